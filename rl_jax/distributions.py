@@ -1,0 +1,32 @@
+"""Diagonal Gaussian policy distribution (pure functions on ``loc``/``scale`` arrays).
+
+Shapes: ``loc`` and ``scale`` are ``[..., A]``; log-probabilities, entropies and KLs sum over
+the last axis and are ``[...]``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+_LOG_2PI = jnp.log(2.0 * jnp.pi)
+
+
+def sample(key: jax.Array, loc: jax.Array, scale: jax.Array) -> jax.Array:
+    return loc + scale * jax.random.normal(key, loc.shape, loc.dtype)
+
+
+def log_prob(x: jax.Array, loc: jax.Array, scale: jax.Array) -> jax.Array:
+    z = (x - loc) / scale
+    return jnp.sum(-0.5 * z**2 - jnp.log(scale) - 0.5 * _LOG_2PI, axis=-1)
+
+
+def entropy(scale: jax.Array) -> jax.Array:
+    return jnp.sum(0.5 + 0.5 * _LOG_2PI + jnp.log(scale), axis=-1)
+
+
+def kl(loc_p: jax.Array, scale_p: jax.Array, loc_q: jax.Array, scale_q: jax.Array) -> jax.Array:
+    """KL(p || q) between diagonal Gaussians, exact."""
+    var_ratio = (scale_p / scale_q) ** 2
+    term = ((loc_p - loc_q) / scale_q) ** 2
+    return jnp.sum(0.5 * (var_ratio + term - 1.0 - jnp.log(var_ratio)), axis=-1)

@@ -1,0 +1,48 @@
+"""Deterministic evaluation: full episodes without auto-reset, randomness apart from training."""
+
+from __future__ import annotations
+
+from typing import Callable, Dict
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.base import Env
+
+
+@struct.dataclass
+class _EvalCarry:
+    env_state: object
+    episode_return: jax.Array
+    episode_length: jax.Array
+    alive: jax.Array
+
+
+def evaluate(
+    env: Env,
+    policy: Callable[[jax.Array], jax.Array],
+    key: jax.Array,
+    num_episodes: int,
+    max_steps: int,
+) -> Dict[str, jax.Array]:
+    """Runs ``num_episodes`` episodes in parallel for up to ``max_steps`` steps each.
+
+    ``policy`` maps a batch of observations ``[N, obs]`` to actions ``[N, act]`` (for example
+    the mean of a Gaussian policy). An episode's return stops accumulating at its first
+    ``done``. Returns ``{"return": [N], "length": [N]}``.
+    """
+    state = jax.vmap(env.reset)(jax.random.split(key, num_episodes))
+
+    def step(carry: _EvalCarry, _):
+        action = policy(carry.env_state.obs)
+        nstate = jax.vmap(env.step)(carry.env_state, action)
+        ret = carry.episode_return + carry.alive * nstate.reward
+        length = carry.episode_length + carry.alive
+        alive = carry.alive * (1.0 - nstate.done)
+        return _EvalCarry(nstate, ret, length, alive), None
+
+    zeros = jnp.zeros((num_episodes,), jnp.float32)
+    init = _EvalCarry(state, zeros, zeros, jnp.ones((num_episodes,), jnp.float32))
+    final, _ = jax.lax.scan(step, init, None, length=max_steps)
+    return {"return": final.episode_return, "length": final.episode_length}

@@ -1,0 +1,74 @@
+"""PPO objectives as pure functions returning ``(loss, metrics)``; testable without an env.
+
+Objectives (``objective``):
+
+* ``"clip"``: the clipped surrogate  -E[min(ρ A, clip(ρ, 1-ε, 1+ε) A)]  (Schulman et al. 2017);
+* ``"kl_fixed"`` / ``"kl_adaptive"``: the KL-penalty surrogate  -E[ρ A] + β E[KL(π_old || π)]
+  with β fixed, or adapted between iterations toward a target KL (see ``adapt_kl_beta``);
+* ``"is"``: the plain importance-sampled surrogate  -E[ρ A]  with no constraint at all. It is
+  the lecture's starting point: correct for the first step, but nothing stops many steps on
+  one batch from moving π far from π_old, where ρ-weighted estimates are useless.
+
+Here ρ = π(a|s) / π_old(a|s), and the KL is exact (both policies are diagonal Gaussians).
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Tuple
+
+import jax
+import jax.numpy as jnp
+
+OBJECTIVES = ("clip", "kl_fixed", "kl_adaptive", "is")
+
+
+def policy_objective(
+    logp: jax.Array,
+    logp_old: jax.Array,
+    advantages: jax.Array,
+    kl: jax.Array,
+    objective: str,
+    clip_eps: jax.Array | float,
+    kl_beta: jax.Array | float,
+) -> Tuple[jax.Array, Dict[str, jax.Array]]:
+    """Policy loss to minimise. Inputs are ``[N]``; ``kl[i]`` = KL(π_old(.|s_i) || π(.|s_i))."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    ratio = jnp.exp(logp - logp_old)
+    surrogate = ratio * advantages
+    if objective == "clip":
+        clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
+        loss = -jnp.mean(jnp.minimum(surrogate, clipped))
+    elif objective == "is":
+        loss = -jnp.mean(surrogate)
+    else:
+        loss = -jnp.mean(surrogate) + kl_beta * jnp.mean(kl)
+    metrics = {
+        "policy_loss": loss,
+        "ratio_mean": jnp.mean(ratio),
+        "ratio_max": jnp.max(ratio),
+        "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32)),
+        "kl": jnp.mean(kl),
+    }
+    return loss, metrics
+
+
+def value_loss(
+    values: jax.Array,
+    values_old: jax.Array,
+    returns: jax.Array,
+    clip: bool,
+    clip_eps: jax.Array | float,
+) -> jax.Array:
+    """0.5 E[(V - R)^2]; with ``clip``, the pessimistic max with the clipped change of V."""
+    unclipped = (values - returns) ** 2
+    if not clip:
+        return 0.5 * jnp.mean(unclipped)
+    v_clipped = values_old + jnp.clip(values - values_old, -clip_eps, clip_eps)
+    return 0.5 * jnp.mean(jnp.maximum(unclipped, (v_clipped - returns) ** 2))
+
+
+def adapt_kl_beta(beta: jax.Array, kl: jax.Array, kl_target: jax.Array | float) -> jax.Array:
+    """The PPO paper's rule: double β when KL > 1.5 target, halve it when KL < target / 1.5."""
+    beta = jnp.where(kl > 1.5 * kl_target, beta * 2.0, beta)
+    return jnp.where(kl < kl_target / 1.5, beta * 0.5, beta)

@@ -1,0 +1,412 @@
+"""Proximal policy optimisation as pure functions over pytree state.
+
+Two levels, each a small set of pure functions in the style of optax:
+
+* ``make_learner(config, observation_size, action_size)`` -> :class:`Learner` with
+  ``init(key, hp)``, ``act(state, obs, key)``, ``mode(state, obs)`` and
+  ``update(state, batch, hp, key)``. ``update`` takes a time-major batch of
+  :class:`~rl_jax.types.Transition` from any source, computes GAE once, runs the epochs of
+  minibatch gradient steps, and returns the new state and metrics. It can be called inside a
+  user's own ``jit``/``lax.scan``.
+* ``make_trainer(env, config)`` -> :class:`Trainer` with ``init(key, hp)``,
+  ``iteration(state, hp)`` (rollout + GAE + epochs, one compiled function) and
+  ``run(state, hp, num_iterations)`` (a ``lax.scan`` of iterations).
+
+Shapes are fixed by the static :class:`PPOConfig` (closed over); every float is in the traced
+:class:`PPOHyperparams` (an argument), so ``jax.vmap`` over seeds and hyperparameter values
+gives many runs in one compiled program.
+
+The observation normaliser's statistics are frozen during an iteration (the rollout and the
+gradient epochs both use the statistics from its start, so the probability ratio is exactly 1
+at the first gradient step) and are updated with the iteration's observations at its end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Dict, NamedTuple, Tuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from rl_jax import distributions, losses, networks, normalization
+from rl_jax.returns import gae
+from rl_jax.types import Transition
+from rl_jax.utils import as_float_arrays, strip_weak_types
+from rl_jax.wrappers import BatchedEnv
+
+LR_SCHEDULES = ("constant", "linear", "cosine")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Static configuration: everything that fixes array shapes or program structure."""
+
+    num_envs: int = 1
+    rollout_length: int = 2048
+    num_epochs: int = 10
+    num_minibatches: int = 32
+    objective: str = "clip"
+    policy_hidden: Tuple[int, ...] = (64, 64)
+    value_hidden: Tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    init_log_std: float = 0.0
+    normalize_observations: bool = True
+    normalize_advantages: bool = True
+    clip_value: bool = False
+    lr_schedule: str = "constant"
+    schedule_iterations: int = 0
+    adam_eps: float = 1e-5
+
+    @property
+    def batch_size(self) -> int:
+        """Env steps per iteration."""
+        return self.num_envs * self.rollout_length
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.num_minibatches
+
+    def validate(self) -> "PPOConfig":
+        """Raises ``ValueError`` naming the field, the value and what is allowed."""
+        for name in ("num_envs", "rollout_length", "num_epochs", "num_minibatches"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise ValueError(f"ppo config: {name} must be a positive integer, got {v!r}")
+        if self.batch_size % self.num_minibatches:
+            raise ValueError(
+                f"ppo config: num_minibatches ({self.num_minibatches}) must divide the batch "
+                f"num_envs × rollout_length = {self.num_envs} × {self.rollout_length} = {self.batch_size}"
+            )
+        if self.objective not in losses.OBJECTIVES:
+            raise ValueError(f"ppo config: objective must be one of {list(losses.OBJECTIVES)}, got {self.objective!r}")
+        if self.activation not in networks.ACTIVATIONS:
+            raise ValueError(
+                f"ppo config: activation must be one of {sorted(networks.ACTIVATIONS)}, got {self.activation!r}"
+            )
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"ppo config: lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if self.lr_schedule != "constant" and self.schedule_iterations <= 0:
+            raise ValueError(
+                f"ppo config: lr_schedule {self.lr_schedule!r} needs schedule_iterations > 0 "
+                f"(the number of iterations it anneals over), got {self.schedule_iterations!r}"
+            )
+        for name in ("policy_hidden", "value_hidden"):
+            v = getattr(self, name)
+            if not isinstance(v, tuple) or not all(isinstance(w, int) and w > 0 for w in v):
+                raise ValueError(f"ppo config: {name} must be a tuple of positive integers, got {v!r}")
+        return self
+
+
+@struct.dataclass
+class PPOHyperparams:
+    """Traced hyperparameters (floats); any field may be batched for a vmapped sweep."""
+
+    learning_rate: Any = 3e-4
+    gamma: Any = 0.99
+    gae_lambda: Any = 0.95
+    clip_eps: Any = 0.2
+    value_clip_eps: Any = 0.2
+    kl_beta: Any = 1.0
+    kl_target: Any = 0.01
+    ent_coef: Any = 0.0
+    vf_coef: Any = 0.5
+    max_grad_norm: Any = 0.5
+    reward_scale: Any = 1.0
+
+    def validate(self) -> "PPOHyperparams":
+        """Checks concrete values (scalars or arrays); raises ``ValueError`` naming the field."""
+        import numpy as np
+
+        def check(name, ok, allowed):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if not np.all(np.isfinite(v)) and name != "max_grad_norm":
+                raise ValueError(f"ppo hyperparameter {name} must be finite, got {v}")
+            if not np.all(ok(v)):
+                raise ValueError(f"ppo hyperparameter {name} must be {allowed}, got {v}")
+
+        check("learning_rate", lambda v: v > 0, "> 0")
+        check("gamma", lambda v: (v >= 0) & (v <= 1), "in [0, 1]")
+        check("gae_lambda", lambda v: (v >= 0) & (v <= 1), "in [0, 1]")
+        check("clip_eps", lambda v: v > 0, "> 0")
+        check("value_clip_eps", lambda v: v > 0, "> 0")
+        check("kl_beta", lambda v: v >= 0, ">= 0")
+        check("kl_target", lambda v: v > 0, "> 0")
+        check("ent_coef", lambda v: v >= 0, ">= 0")
+        check("vf_coef", lambda v: v >= 0, ">= 0")
+        check("max_grad_norm", lambda v: v > 0, "> 0 (inf disables clipping)")
+        check("reward_scale", lambda v: v > 0, "> 0")
+        return self
+
+
+@struct.dataclass
+class LearnerState:
+    params: Dict[str, Any]  # {"policy": ..., "value": ...}
+    opt_state: Any
+    obs_stats: normalization.RunningStats
+    kl_beta: jax.Array  # current β of the KL-penalty objectives
+
+
+class Learner(NamedTuple):
+    init: Callable[..., LearnerState]
+    act: Callable[..., Tuple[jax.Array, Dict[str, jax.Array]]]
+    mode: Callable[[LearnerState, jax.Array], jax.Array]
+    update: Callable[..., Tuple[LearnerState, Dict[str, jax.Array]]]
+    config: PPOConfig
+
+
+@struct.dataclass
+class _Batch:
+    """Flattened learner data, leaves ``[N, ...]``; observations already normalised."""
+
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    loc: jax.Array
+    scale: jax.Array
+    advantages: jax.Array
+    returns: jax.Array
+    values: jax.Array
+
+
+@struct.dataclass
+class _SGDCarry:
+    params: Any
+    opt_state: Any
+
+
+@struct.dataclass
+class _EpochCarry:
+    sgd: _SGDCarry
+    key: jax.Array
+
+
+def _lr_multiplier(config: PPOConfig) -> Callable[[jax.Array], jax.Array]:
+    total = max(1, config.schedule_iterations * config.num_epochs * config.num_minibatches)
+    if config.lr_schedule == "linear":
+        return optax.linear_schedule(1.0, 0.0, total)
+    if config.lr_schedule == "cosine":
+        return optax.cosine_decay_schedule(1.0, total)
+    return optax.constant_schedule(1.0)
+
+
+def _optimizer(config: PPOConfig, hp: PPOHyperparams) -> optax.GradientTransformation:
+    """Built inside the traced function so that the learning rate and clip norm are traced."""
+    multiplier = _lr_multiplier(config)
+    return optax.chain(
+        optax.clip_by_global_norm(hp.max_grad_norm),
+        optax.scale_by_adam(eps=config.adam_eps),
+        optax.scale_by_learning_rate(lambda count: hp.learning_rate * multiplier(count)),
+    )
+
+
+def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> Learner:
+    """The PPO learner alone: no env inside; see the module docstring."""
+    config.validate()
+    policy_net = networks.GaussianPolicy(config.policy_hidden, action_size, config.activation, config.init_log_std)
+    value_net = networks.ValueNet(config.value_hidden, config.activation)
+    n, m = config.batch_size, config.num_minibatches
+
+    def normalize(state: LearnerState, obs):
+        if not config.normalize_observations:
+            return obs
+        return normalization.normalize(state.obs_stats, obs)
+
+    def init(key: jax.Array, hp: PPOHyperparams) -> LearnerState:
+        hp = as_float_arrays(hp)
+        k_pi, k_v = jax.random.split(key)
+        dummy = jnp.zeros((observation_size,), jnp.float32)
+        params = {"policy": policy_net.init(k_pi, dummy), "value": value_net.init(k_v, dummy)}
+        opt_state = _optimizer(config, hp).init(params)
+        state = LearnerState(
+            params=params,
+            opt_state=opt_state,
+            obs_stats=normalization.init(observation_size),
+            kl_beta=jnp.asarray(hp.kl_beta, jnp.float32),
+        )
+        return strip_weak_types(state)
+
+    def act(state: LearnerState, obs: jax.Array, key: jax.Array):
+        """Samples actions for ``obs`` of shape ``[..., obs]``; returns ``(action, extras)``."""
+        loc, scale = policy_net.apply(state.params["policy"], normalize(state, obs))
+        action = distributions.sample(key, loc, scale)
+        return action, {"log_prob": distributions.log_prob(action, loc, scale), "loc": loc, "scale": scale}
+
+    def mode(state: LearnerState, obs: jax.Array) -> jax.Array:
+        """The deterministic action (the Gaussian's mean), clipped to the action range."""
+        loc, _ = policy_net.apply(state.params["policy"], normalize(state, obs))
+        return jnp.clip(loc, -1.0, 1.0)
+
+    def loss_fn(params, mb: _Batch, hp: PPOHyperparams, kl_beta):
+        loc, scale = policy_net.apply(params["policy"], mb.obs)
+        logp = distributions.log_prob(mb.action, loc, scale)
+        kl = distributions.kl(mb.loc, mb.scale, loc, scale)
+        adv = mb.advantages
+        if config.normalize_advantages:
+            adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
+        pi_loss, metrics = losses.policy_objective(
+            logp, mb.log_prob, adv, kl, config.objective, hp.clip_eps, kl_beta
+        )
+        values = value_net.apply(params["value"], mb.obs)
+        v_loss = losses.value_loss(values, mb.values, mb.returns, config.clip_value, hp.value_clip_eps)
+        ent = jnp.mean(distributions.entropy(scale))
+        total = pi_loss + hp.vf_coef * v_loss - hp.ent_coef * ent
+        metrics = dict(metrics, value_loss=v_loss, entropy=ent, loss=total)
+        return total, metrics
+
+    def update(state: LearnerState, batch: Transition, hp: PPOHyperparams, key: jax.Array):
+        """One PPO update on a time-major batch ``[T, B, ...]`` with ``T × B == batch_size``.
+
+        GAE is computed once from the value function before any gradient step; then
+        ``num_epochs`` passes of ``num_minibatches`` shuffled minibatches each.
+        """
+        hp = as_float_arrays(hp)
+        t, b = batch.reward.shape
+        if t * b != n:
+            raise ValueError(f"batch has {t}×{b} = {t * b} transitions, config.batch_size is {n}")
+        obs = normalize(state, batch.obs)
+        next_obs = normalize(state, batch.next_obs)
+        values = value_net.apply(state.params["value"], obs)
+        next_values = value_net.apply(state.params["value"], next_obs)
+        reward = batch.reward * hp.reward_scale
+        advantages, returns = gae(
+            reward, values, next_values, batch.termination, batch.done, hp.gamma, hp.gae_lambda
+        )
+        flat = jax.tree_util.tree_map(
+            lambda x: x.reshape((n,) + x.shape[2:]),
+            _Batch(obs, batch.action, batch.log_prob, batch.loc, batch.scale, advantages, returns, values),
+        )
+        optimizer = _optimizer(config, hp)
+
+        def minibatch_step(carry: _SGDCarry, mb: _Batch):
+            grads, metrics = jax.grad(loss_fn, has_aux=True)(carry.params, mb, hp, state.kl_beta)
+            updates, opt_state = optimizer.update(grads, carry.opt_state, carry.params)
+            params = optax.apply_updates(carry.params, updates)
+            metrics["grad_norm"] = optax.global_norm(grads)
+            return _SGDCarry(params, opt_state), metrics
+
+        def epoch_step(carry: _EpochCarry, _):
+            key, k_perm = jax.random.split(carry.key)
+            perm = jax.random.permutation(k_perm, n)
+            shuffled = jax.tree_util.tree_map(lambda x: x[perm].reshape((m, n // m) + x.shape[1:]), flat)
+            sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, shuffled)
+            return _EpochCarry(sgd, key), metrics
+
+        final, metrics = jax.lax.scan(
+            epoch_step, _EpochCarry(_SGDCarry(state.params, state.opt_state), key), None, length=config.num_epochs
+        )
+        metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+        # KL between the policy before and after this update, over the whole batch.
+        new_loc, new_scale = policy_net.apply(final.sgd.params["policy"], flat.obs)
+        policy_kl = jnp.mean(distributions.kl(flat.loc, flat.scale, new_loc, new_scale))
+        kl_beta = state.kl_beta
+        if config.objective == "kl_adaptive":
+            kl_beta = losses.adapt_kl_beta(kl_beta, policy_kl, hp.kl_target)
+        obs_stats = state.obs_stats
+        if config.normalize_observations:
+            obs_stats = normalization.update(obs_stats, batch.obs)
+        residual_var = jnp.var(returns - values)
+        metrics.update(
+            policy_kl=policy_kl,
+            kl_beta=kl_beta,
+            advantage_mean=jnp.mean(advantages),
+            advantage_std=jnp.std(advantages),
+            explained_variance=1.0 - residual_var / (jnp.var(returns) + 1e-8),
+            value_mean=jnp.mean(values),
+        )
+        new_state = LearnerState(final.sgd.params, final.sgd.opt_state, obs_stats, kl_beta)
+        return new_state, metrics
+
+    return Learner(init=init, act=act, mode=mode, update=update, config=config)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fused with an env: one compiled iteration = rollout + GAE + epochs.
+
+
+@struct.dataclass
+class TrainState:
+    learner: LearnerState
+    env_state: Any
+    key: jax.Array
+    iteration: jax.Array
+    env_steps: jax.Array
+
+
+@struct.dataclass
+class _RolloutCarry:
+    env_state: Any
+    key: jax.Array
+
+
+class Trainer(NamedTuple):
+    init: Callable[[jax.Array, PPOHyperparams], TrainState]
+    iteration: Callable[[TrainState, PPOHyperparams], Tuple[TrainState, Dict[str, jax.Array]]]
+    run: Callable[..., Tuple[TrainState, Dict[str, jax.Array]]]
+    learner: Learner
+    env: BatchedEnv
+    config: PPOConfig
+
+
+def make_trainer(env, config: PPOConfig) -> Trainer:
+    """PPO fused with ``env`` (an unbatched env from ``envs.make``), batched to ``config.num_envs``."""
+    config.validate()
+    benv = BatchedEnv(env, config.num_envs)
+    learner = make_learner(config, env.observation_size, env.action_size)
+
+    def init(key: jax.Array, hp: PPOHyperparams) -> TrainState:
+        k_learner, k_env, k_run = jax.random.split(key, 3)
+        state = TrainState(
+            learner=learner.init(k_learner, hp),
+            env_state=benv.reset(k_env),
+            key=k_run,
+            iteration=jnp.zeros((), jnp.int32),
+            env_steps=jnp.zeros((), jnp.int32),
+        )
+        return strip_weak_types(state)
+
+    def rollout_step(carry: _RolloutCarry, learner_state: LearnerState):
+        key, k_act = jax.random.split(carry.key)
+        action, extras = learner.act(learner_state, carry.env_state.obs, k_act)
+        nstate = benv.step(carry.env_state, action)
+        truncation = nstate.info["truncation"]
+        transition = Transition(
+            obs=carry.env_state.obs,
+            action=action,
+            reward=nstate.reward,
+            next_obs=nstate.info["final_obs"],
+            termination=nstate.done * (1.0 - truncation),
+            truncation=truncation,
+            log_prob=extras["log_prob"],
+            loc=extras["loc"],
+            scale=extras["scale"],
+        )
+        episodes = {"done": nstate.done, "return": nstate.info["final_return"], "length": nstate.info["final_length"]}
+        return _RolloutCarry(nstate, key), (transition, episodes)
+
+    def iteration(state: TrainState, hp: PPOHyperparams):
+        key, k_update = jax.random.split(state.key)
+        carry, (batch, episodes) = jax.lax.scan(
+            lambda c, _: rollout_step(c, state.learner),
+            _RolloutCarry(state.env_state, key),
+            None,
+            length=config.rollout_length,
+        )
+        learner_state, metrics = learner.update(state.learner, batch, hp, k_update)
+        count = jnp.sum(episodes["done"])
+        metrics["episodes"] = count
+        metrics["episode_return"] = jnp.sum(episodes["return"] * episodes["done"]) / jnp.maximum(count, 1.0)
+        metrics["episode_length"] = jnp.sum(episodes["length"] * episodes["done"]) / jnp.maximum(count, 1.0)
+        metrics["reward_mean"] = jnp.mean(batch.reward)
+        env_steps = state.env_steps + config.batch_size
+        metrics["env_steps"] = env_steps
+        new_state = TrainState(learner_state, carry.env_state, carry.key, state.iteration + 1, env_steps)
+        return new_state, metrics
+
+    def run(state: TrainState, hp: PPOHyperparams, num_iterations: int):
+        """``num_iterations`` iterations in one ``lax.scan``; metrics are stacked ``[num_iterations]``."""
+        return jax.lax.scan(lambda s, _: iteration(s, hp), state, None, length=num_iterations)
+
+    return Trainer(init=init, iteration=iteration, run=run, learner=learner, env=benv, config=config)

@@ -1,0 +1,37 @@
+"""Small helpers shared by the algorithms."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def strip_weak_types(tree):
+    """Returns ``tree`` with every weakly typed array made strongly typed.
+
+    A jitted function whose inputs carry weak types (a Python scalar turned into an array) is
+    compiled again when it later sees the strongly typed outputs of its own first call.
+    """
+
+    def strong(x):
+        if isinstance(x, (jax.Array,)) and getattr(x, "weak_type", False):
+            return jnp.asarray(x, dtype=x.dtype).astype(x.dtype)
+        if isinstance(x, (float, int, bool)):
+            return jnp.asarray(x, dtype=jnp.result_type(type(x)))
+        return x
+
+    return jax.tree_util.tree_map(strong, tree)
+
+
+def as_float_arrays(tree):
+    """Float32 arrays for every leaf: traced hyperparameters with no weak types."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), tree)
+
+
+def divisor_at_most(n: int, limit: int) -> int:
+    """Largest divisor of ``n`` that is ``<= limit`` (at least 1)."""
+    limit = max(1, min(n, limit))
+    for d in range(limit, 0, -1):
+        if n % d == 0:
+            return d
+    return 1

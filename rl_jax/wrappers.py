@@ -1,0 +1,89 @@
+"""A batch of envs with auto-reset and episode bookkeeping, as one pure pytree-in/out env.
+
+``BatchedEnv(env, num_envs)`` vmaps an unbatched env (``envs.make(...)``) over a leading env axis.
+When an episode ends, that env is reset with a fresh key inside the same step (a real reset
+from the task's start distribution, not a replay of the first start state). The step's own
+outcome is kept, so a trainer can bootstrap correctly:
+
+* ``reward``, ``done``, ``metrics`` and ``info['truncation']`` are those of the step taken;
+* ``obs`` is the observation to act on next (the reset observation where ``done``);
+* ``info['final_obs']`` is the observation the step reached, before any reset (bootstrap from
+  it on truncation);
+* ``info['final_return']`` and ``info['final_length']`` are the undiscounted return and length
+  of the episode including this step (meaningful where ``done``).
+
+The reset is skipped at run time (``lax.cond``) on steps where no episode ended.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs.base import Env, EnvState
+
+
+def _select(mask: jax.Array, on_true, on_false):
+    """Per-env ``where`` over matching pytrees whose leaves have a leading env axis."""
+
+    def sel(a, b):
+        m = mask.reshape(mask.shape + (1,) * (a.ndim - 1)).astype(bool)
+        return jnp.where(m, a, b)
+
+    return jax.tree_util.tree_map(sel, on_true, on_false)
+
+
+class BatchedEnv:
+    """``num_envs`` copies of ``env`` stepped together; see the module docstring."""
+
+    def __init__(self, env: Env, num_envs: int):
+        if int(num_envs) <= 0:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.env = env
+        self.num_envs = int(num_envs)
+        self.observation_size = env.observation_size
+        self.action_size = env.action_size
+
+    def reset(self, key: jax.Array) -> EnvState:
+        """Batched state, every leaf with a leading ``[num_envs]`` axis."""
+        k_reset, k_next = jax.random.split(key)
+        state = jax.vmap(self.env.reset)(jax.random.split(k_reset, self.num_envs))
+        b = self.num_envs
+        info = dict(state.info)
+        info["reset_key"] = jax.random.split(k_next, b)
+        info["final_obs"] = state.obs
+        info["episode_return"] = jnp.zeros((b,), jnp.float32)
+        info["episode_length"] = jnp.zeros((b,), jnp.int32)
+        info["final_return"] = jnp.zeros((b,), jnp.float32)
+        info["final_length"] = jnp.zeros((b,), jnp.int32)
+        return state.replace(info=info)
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """``action`` is ``[num_envs, action_size]``."""
+        own = {k: state.info[k] for k in ("reset_key", "episode_return", "episode_length")}
+        inner = state.replace(info={k: v for k, v in state.info.items()
+                                    if k not in own and k not in ("final_obs", "final_return", "final_length")})
+        nstate = jax.vmap(self.env.step)(inner, action)
+        done = nstate.done
+        ep_return = own["episode_return"] + nstate.reward
+        ep_length = own["episode_length"] + 1
+        keys = jax.vmap(jax.random.split)(own["reset_key"])  # [B, 2]
+        next_keys, reset_keys = keys[:, 0], keys[:, 1]
+
+        def with_reset(ns: EnvState) -> EnvState:
+            fresh = jax.vmap(self.env.reset)(reset_keys)
+            physics = _select(done, fresh.physics, ns.physics)
+            obs = _select(done, fresh.obs, ns.obs)
+            info = _select(done, {k: fresh.info[k] for k in ns.info}, ns.info)
+            info["truncation"] = ns.info["truncation"]
+            return ns.replace(physics=physics, obs=obs, info=info)
+
+        reset_state = jax.lax.cond(jnp.any(done > 0), with_reset, lambda ns: ns, nstate)
+        info = dict(reset_state.info)
+        info["reset_key"] = next_keys
+        info["final_obs"] = nstate.obs
+        info["final_return"] = ep_return
+        info["final_length"] = ep_length
+        info["episode_return"] = jnp.where(done > 0, 0.0, ep_return)
+        info["episode_length"] = jnp.where(done > 0, 0, ep_length)
+        return reset_state.replace(info=info)
