@@ -120,7 +120,8 @@ def train(
         raise UserError(f"--eval-episodes must be a positive integer, got {eval_episodes!r}")
     config, hp, env_updates = apply_overrides(config, hp, overrides or {})
     try:
-        env = _make_env(env_name, env_updates)
+        hp.validate()
+        dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations)).validate()
         num_iterations = num_timesteps // config.batch_size
         if num_iterations == 0:
             raise UserError(
@@ -130,7 +131,7 @@ def train(
         if config.lr_schedule != "constant":
             config = dataclasses.replace(config, schedule_iterations=num_iterations)
         config.validate()
-        hp.validate()
+        env = _make_env(env_name, env_updates)
     except UserError:
         raise
     except ValueError as e:

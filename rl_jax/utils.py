@@ -35,3 +35,12 @@ def divisor_at_most(n: int, limit: int) -> int:
         if n % d == 0:
             return d
     return 1
+
+
+def batch_axes(tree):
+    """``in_axes`` for ``jax.vmap``: 0 for leaves with a leading batch axis, None for scalars.
+
+    Lets a sweep batch only some hyperparameters:
+    ``jax.vmap(f, in_axes=(batch_axes(hp),))(hp.replace(learning_rate=jnp.array([1e-4, 1e-3])))``.
+    """
+    return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) > 0 else None, tree)

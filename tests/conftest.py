@@ -1,0 +1,43 @@
+"""Shared, session-scoped compiled functions: JAX compiles are the slow part of this suite."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import envs  # noqa: E402
+from rl_jax import ppo  # noqa: E402
+from rl_jax.utils import as_float_arrays  # noqa: E402
+
+# A tiny PPO on cartpole: enough to exercise every stage, fast to compile and run.
+SMALL_CONFIG = ppo.PPOConfig(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4,
+                             policy_hidden=(16, 16), value_hidden=(16, 16))
+SMALL_HP = ppo.PPOHyperparams(learning_rate=1e-3)
+
+
+@pytest.fixture(scope="session")
+def cartpole_env():
+    return envs.make("cartpole")
+
+
+@pytest.fixture(scope="session")
+def small_trainer(cartpole_env):
+    return ppo.make_trainer(cartpole_env, SMALL_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def small_hp():
+    return as_float_arrays(SMALL_HP)
+
+
+@pytest.fixture(scope="session")
+def small_init(small_trainer):
+    return jax.jit(small_trainer.init)
+
+
+@pytest.fixture(scope="session")
+def small_run(small_trainer):
+    """``run(state, hp)`` of 2 iterations, compiled once for the whole session."""
+    return jax.jit(lambda s, hp: small_trainer.run(s, hp, 2))

@@ -1,0 +1,136 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rl_jax import ppo
+from rl_jax.utils import batch_axes
+from tests.conftest import SMALL_CONFIG
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def _params_close(a, b, **tol):
+    for x, y in zip(_leaves(a), _leaves(b)):
+        np.testing.assert_allclose(x, y, **tol)
+
+
+def test_same_seed_same_result(small_init, small_run, small_hp):
+    runs = []
+    for _ in range(2):
+        s = small_init(jax.random.key(3), small_hp)
+        s, m = small_run(s, small_hp)
+        runs.append((s, m))
+    for x, y in zip(_leaves(runs[0][0].learner), _leaves(runs[1][0].learner)):
+        np.testing.assert_array_equal(x, y)
+    other = small_run(small_init(jax.random.key(4), small_hp), small_hp)[0]
+    assert not np.array_equal(_leaves(other.learner.params)[0], _leaves(runs[0][0].learner.params)[0]) or \
+        not all(np.array_equal(x, y) for x, y in zip(_leaves(other.learner.params), _leaves(runs[0][0].learner.params)))
+
+
+def test_second_chunk_does_not_recompile(small_trainer, small_hp):
+    run = jax.jit(lambda s, hp: small_trainer.run(s, hp, 1), donate_argnums=0)
+    s = jax.jit(small_trainer.init)(jax.random.key(0), small_hp)
+    s, _ = run(s, small_hp)
+    s, _ = run(s, small_hp)
+    s, m = run(s, small_hp)
+    assert run._cache_size() == 1
+    assert int(s.iteration) == 3 and int(s.env_steps) == 3 * SMALL_CONFIG.batch_size
+    np.testing.assert_array_equal(np.asarray(m["env_steps"]), [3 * SMALL_CONFIG.batch_size])
+
+
+def test_vmapped_seeds_equal_separate_runs(small_trainer, small_init, small_run, small_hp):
+    keys = jax.random.split(jax.random.key(7), 3)
+    batched = jax.jit(jax.vmap(lambda k: small_trainer.run(small_trainer.init(k, small_hp), small_hp, 2)))
+    vs, vm = batched(keys)
+    for i in range(3):
+        s, m = small_run(small_init(keys[i], small_hp), small_hp)
+        _params_close(jax.tree_util.tree_map(lambda x: x[i], vs.learner.params), s.learner.params, rtol=2e-4, atol=2e-5)
+        np.testing.assert_allclose(vm["policy_loss"][i], m["policy_loss"], rtol=1e-3, atol=1e-5)
+
+
+def test_vmapped_hyperparameters_equal_separate_runs(small_trainer, small_init, small_run, small_hp):
+    lrs = jnp.array([1e-4, 3e-3], jnp.float32)
+    hps = small_hp.replace(learning_rate=lrs)
+    key = jax.random.key(11)
+    sweep = jax.jit(jax.vmap(lambda hp: small_trainer.run(small_trainer.init(key, hp), hp, 2),
+                             in_axes=(batch_axes(hps),)))
+    vs, _ = sweep(hps)
+    finals = []
+    for i in range(2):
+        hp = small_hp.replace(learning_rate=lrs[i])
+        s, _ = small_run(small_init(key, hp), hp)
+        finals.append(s)
+        _params_close(jax.tree_util.tree_map(lambda x: x[i], vs.learner.params), s.learner.params, rtol=2e-4, atol=2e-5)
+    # and the two learning rates really did different things
+    assert not np.allclose(_leaves(finals[0].learner.params)[1], _leaves(finals[1].learner.params)[1])
+
+
+def test_ratio_is_one_at_the_first_step_and_policy_moves(small_trainer, small_init, small_hp):
+    """Rollout and learner use the same normaliser statistics, so the very first minibatch
+    sees π = π_old exactly; after the epochs the policy has moved (KL > 0)."""
+    learner = small_trainer.learner
+    cfg1 = dataclasses.replace(SMALL_CONFIG, num_epochs=1, num_minibatches=1)
+    one_step = ppo.make_learner(cfg1, small_trainer.env.observation_size, small_trainer.env.action_size)
+    s = small_init(jax.random.key(0), small_hp)
+    # two iterations so that the normaliser has data and is non-trivial
+    s, _ = jax.jit(lambda s: small_trainer.run(s, small_hp, 2))(s)
+    assert float(s.learner.obs_stats.count) > 0
+
+    def collect(state, key):
+        def body(carry, k):
+            env_state = carry
+            a, ex = learner.act(state.learner, env_state.obs, k)
+            ns = small_trainer.env.step(env_state, a)
+            from rl_jax.types import Transition
+            tr = Transition(env_state.obs, a, ns.reward, ns.info["final_obs"], ns.done * (1 - ns.info["truncation"]),
+                            ns.info["truncation"], ex["log_prob"], ex["loc"], ex["scale"])
+            return ns, tr
+        _, batch = jax.lax.scan(body, state.env_state, jax.random.split(key, SMALL_CONFIG.rollout_length))
+        return batch
+
+    batch = jax.jit(collect)(s, jax.random.key(1))
+    _, m = jax.jit(one_step.update)(s.learner, batch, small_hp, jax.random.key(2))
+    np.testing.assert_allclose(m["ratio_mean"], 1.0, atol=1e-6)
+    np.testing.assert_allclose(m["kl"], 0.0, atol=1e-7)
+    _, m = jax.jit(learner.update)(s.learner, batch, small_hp, jax.random.key(2))
+    assert float(m["policy_kl"]) > 0
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match=r"num_minibatches \(3\) must divide the batch"):
+        ppo.PPOConfig(num_envs=4, rollout_length=8, num_minibatches=3).validate()
+    with pytest.raises(ValueError, match="objective must be one of"):
+        ppo.PPOConfig(objective="trust").validate()
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        ppo.PPOConfig(num_envs=0).validate()
+    with pytest.raises(ValueError, match="lr_schedule 'linear' needs schedule_iterations"):
+        ppo.PPOConfig(lr_schedule="linear").validate()
+    with pytest.raises(ValueError, match=r"gamma must be in \[0, 1\]"):
+        ppo.PPOHyperparams(gamma=1.5).validate()
+    with pytest.raises(ValueError, match="learning_rate must be > 0"):
+        ppo.PPOHyperparams(learning_rate=-1.0).validate()
+
+
+def test_learning_rate_schedule_anneals(small_trainer):
+    cfg = dataclasses.replace(SMALL_CONFIG, lr_schedule="linear", schedule_iterations=2)
+    mult = ppo._lr_multiplier(cfg)
+    total = 2 * cfg.num_epochs * cfg.num_minibatches
+    np.testing.assert_allclose([mult(0), mult(total // 2), mult(total)], [1.0, 0.5, 0.0], atol=1e-6)
+
+
+def test_ppo_solves_cartpole():
+    """Learning test: the README's main job (quick preset) balances the pole.
+
+    Balancing for the whole 500-step episode scores 500; a random policy scores about 20.
+    With this seed the policy first reaches 500 near 160k steps; the threshold leaves margin.
+    """
+    from rl_jax import cli
+
+    summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=300_000, progress=False)
+    assert summary["env_steps"] == 299_008  # 146 iterations × 2048: never more than asked
+    assert summary["eval_return_mean"] >= 400.0, summary

@@ -1,0 +1,29 @@
+"""The README's code examples run as written."""
+
+import os
+import re
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _python_blocks():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_embedding_example_runs_and_learns():
+    block = next(b for b in _python_blocks() if "make_learner" in b)
+    namespace = {}
+    exec(compile(block, "README.md:embedding", "exec"), namespace)
+    rewards = namespace["mean_reward"]
+    # The point starts uniformly in [-1, 1] (mean reward -0.5); a trained policy walks it to 0.
+    assert float(rewards[-1]) > float(rewards[0]) + 0.2
+
+
+def test_readme_commands_match_ci():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    ci = open(os.path.join(ROOT, ".ci", "run")).read()
+    assert "python -m pytest -q" in text and "python -m pytest -q" in ci
+    assert 'pip install -e ".[cpu,dev]"' in text and 'pip install -q -e ".[cpu,dev]"' in ci
