@@ -84,9 +84,6 @@ def make(name: str, backend: str = "mjx", episode_length: int | None = None, **o
 # Our own tasks register themselves on import.
 from envs import classic as _classic  # noqa: E402,F401
 
-try:  # the locomotion suite is optional until it lands in full
-    from envs import locomotion as _locomotion  # noqa: E402,F401
-except ImportError:  # pragma: no cover
-    pass
+from envs import locomotion as _locomotion  # noqa: E402,F401
 
 __all__ = ["Env", "EnvState", "MjxEnv", "Task", "TimeLimit", "Wrapper", "make", "names", "register", "task_fields"]

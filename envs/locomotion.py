@@ -37,8 +37,8 @@ healthy_angle_range[0] < qpos[2] < healthy_angle_range[1] (±0.2), and every ent
 [qpos[2:], qvel] strictly inside healthy_state_range (±100). Reset: qpos0 + U(-s, s),
 qvel U(-s, s), s = reset_noise_scale = 5e-3. dt = 4 × 0.002 s = 0.008 s. Model: brax dropped the
 ``ref="1.25"`` of the ``rootz`` slide joint; it is restored here, so qpos[1] is the torso
-height (1.25 at rest) as in Gymnasium. Only the foot geom collides with the floor (Gymnasium:
-all four, condim 1 apart from the floor contact).
+height (1.25 at rest) as in Gymnasium. Only the foot geom collides, with the floor only
+(Gymnasium: all four geoms, with the floor and with each other).
 
 ``halfcheetah`` (HalfCheetah-v5) — obs (17) = [qpos[1:9], qvel[0:9]] (rootz, rooty, six joint
 angles; then all nine velocities), unclipped. reward = forward_reward_weight·x_velocity −
@@ -85,9 +85,10 @@ qpos0 + U(-s, s), qvel U(-s, s), s = 1e-2. dt = 5 × 0.003 s = 0.015 s. Delibera
 the contact cost (5e-7 × Σcfrc_ext², clipped at 10) and the cinert (130), cvel (78) and
 cfrc_ext (78) observations, none of which a backend-neutral source gives (Gymnasium's default
 observation has 348 entries). Model: only the two feet collide, with the floor only (Gymnasium:
-every geom, with each other too, condim 1, margin 0.001); Newton with 8 iterations instead of
-PGS with 50; Euler instead of RK4; brax drops the two fixed hip-knee tendons, which carry no
-stiffness, damping or limit and so never act on the dynamics.
+every geom, with the floor and with each other, frictionless condim 1 between bodies, margin
+0.001); Newton with 8 iterations instead of PGS with 50; Euler instead of RK4; brax drops the
+two fixed hip-knee tendons, which carry no stiffness, damping or limit and so never act on the
+dynamics.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ import dataclasses
 import functools
 import importlib.util
 import os
+import warnings
 from typing import Tuple
 
 import jax
@@ -118,6 +120,13 @@ def brax_asset(filename: str) -> str:
     if not os.path.exists(path):
         raise FileNotFoundError(f"brax asset {filename!r} not found at {path}")
     return path
+
+
+def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    with warnings.catch_warnings():
+        # brax's half_cheetah.xml uses <compiler settotalmass>, deprecated but still applied
+        warnings.filterwarnings("ignore", message=".*settotalmass.*")
+        return spec.compile()
 
 
 def _restore_rootz_ref(spec: mujoco.MjSpec) -> None:
@@ -167,7 +176,7 @@ class _Planar(Task):
     def model(self) -> mujoco.MjModel:
         spec = mujoco.MjSpec.from_file(brax_asset(self._xml))
         self._edit(spec)
-        return spec.compile()
+        return _compile(spec)
 
     def _edit(self, spec: mujoco.MjSpec) -> None:
         pass
@@ -284,7 +293,11 @@ class Walker2d(_HealthyPlanar):
 
 @dataclasses.dataclass(frozen=True)
 class _FreeBody(Task):
-    """Shared part of the 3-D runners (free root joint, x/y from a position sensor)."""
+    """Shared part of the 3-D runners (free root joint, x/y from a position sensor).
+
+    Subclasses define the fields forward_reward_weight, ctrl_cost_weight, healthy_reward,
+    terminate_when_unhealthy, healthy_z_range and reset_noise_scale, and ``_healthy``.
+    """
 
     exclude_current_positions_from_observation: bool = True
 
@@ -301,7 +314,7 @@ class _FreeBody(Task):
             objtype=self._sensor_objtype,
             objname="torso",
         )
-        return spec.compile()
+        return _compile(spec)
 
     @functools.cached_property
     def _position_adr(self) -> int:
