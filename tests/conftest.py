@@ -1,15 +1,13 @@
 """Shared, session-scoped compiled functions: JAX compiles are the slow part of this suite."""
 
-import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
-import envs  # noqa: E402
-from rl_jax import ppo  # noqa: E402
-from rl_jax.utils import as_float_arrays  # noqa: E402
+import envs
+from rl_jax import ppo
+from rl_jax.utils import as_float_arrays
 
 # A tiny PPO on cartpole: enough to exercise every stage, fast to compile and run.
 SMALL_CONFIG = ppo.PPOConfig(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4,
