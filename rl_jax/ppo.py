@@ -66,6 +66,10 @@ class PPOConfig:
         return self.num_envs * self.rollout_length
 
     @property
+    def env_steps_per_iteration(self) -> int:
+        return self.batch_size
+
+    @property
     def minibatch_size(self) -> int:
         return self.batch_size // self.num_minibatches
 
@@ -202,6 +206,29 @@ def _optimizer(config: PPOConfig, hp: PPOHyperparams) -> optax.GradientTransform
     )
 
 
+def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
+    """``V(s_t)`` and ``V(s'_t)`` for a time-major batch, with one value pass instead of two.
+
+    Where step ``t`` did not end an episode, ``s'_t`` is ``s_{t+1}``, so ``V(s'_t)`` is the next
+    row of ``V(s)``; at a termination it is multiplied by zero in GAE. Only truncated steps need
+    ``V`` of their own pre-reset observation, and those rows are evaluated separately, skipped at
+    run time (``lax.cond``) in the rows without a truncation.
+    """
+    values_all = value_fn(jnp.concatenate([obs, next_obs[-1:]], axis=0))  # [T+1, B]
+    values, following = values_all[:-1], values_all[1:]
+
+    def bootstrap_row(row):
+        v_row, next_obs_row, trunc_row = row
+        truncated = trunc_row > 0
+        return jax.lax.cond(
+            jnp.any(truncated),
+            lambda: jnp.where(truncated, value_fn(next_obs_row), v_row),
+            lambda: v_row,
+        )
+
+    return values, jax.lax.map(bootstrap_row, (following, next_obs, truncation))
+
+
 def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> Learner:
     """The PPO learner alone: no env inside; see the module docstring."""
     config.validate()
@@ -268,8 +295,9 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             raise ValueError(f"batch has {t}×{b} = {t * b} transitions, config.batch_size is {n}")
         obs = normalize(state, batch.obs)
         next_obs = normalize(state, batch.next_obs)
-        values = value_net.apply(state.params["value"], obs)
-        next_values = value_net.apply(state.params["value"], next_obs)
+        values, next_values = _values_and_bootstraps(
+            lambda o: value_net.apply(state.params["value"], o), obs, next_obs, batch.truncation
+        )
         reward = batch.reward * hp.reward_scale
         advantages, returns = gae(
             reward, values, next_values, batch.termination, batch.done, hp.gamma, hp.gae_lambda
@@ -345,6 +373,8 @@ class Trainer(NamedTuple):
     init: Callable[[jax.Array, PPOHyperparams], TrainState]
     iteration: Callable[[TrainState, PPOHyperparams], Tuple[TrainState, Dict[str, jax.Array]]]
     run: Callable[..., Tuple[TrainState, Dict[str, jax.Array]]]
+    mode: Callable[[TrainState, jax.Array], jax.Array]
+    policy_params: Callable[[TrainState], Any]
     learner: Learner
     env: BatchedEnv
     config: PPOConfig
@@ -409,4 +439,13 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
         """``num_iterations`` iterations in one ``lax.scan``; metrics are stacked ``[num_iterations]``."""
         return jax.lax.scan(lambda s, _: iteration(s, hp), state, None, length=num_iterations)
 
-    return Trainer(init=init, iteration=iteration, run=run, learner=learner, env=benv, config=config)
+    def mode(state: TrainState, obs):
+        """Deterministic action of the current policy for raw observations ``[..., obs]``."""
+        return learner.mode(state.learner, obs)
+
+    def policy_params(state: TrainState):
+        """What the deployed policy needs: its network parameters and normaliser statistics."""
+        return {"params": state.learner.params, "obs_stats": state.learner.obs_stats}
+
+    return Trainer(init=init, iteration=iteration, run=run, mode=mode, policy_params=policy_params,
+                   learner=learner, env=benv, config=config)

@@ -134,3 +134,26 @@ def test_ppo_solves_cartpole():
     summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=300_000, progress=False)
     assert summary["env_steps"] == 299_008  # 146 iterations × 2048: never more than asked
     assert summary["eval_return_mean"] >= 400.0, summary
+
+
+def test_one_pass_bootstrap_values_equal_direct_evaluation():
+    """V(s'_t) from the shifted value pass equals V evaluated on next_obs wherever GAE uses it
+    (everywhere but at terminations, where it is multiplied by zero)."""
+    rng = np.random.default_rng(0)
+    T, B, D = 6, 4, 3
+    w = jnp.asarray(rng.normal(size=(D,)), jnp.float32)
+    value_fn = lambda o: jnp.tanh(o @ w)
+    obs = jnp.asarray(rng.normal(size=(T, B, D)), jnp.float32)
+    next_obs = jnp.concatenate([obs[1:], jnp.asarray(rng.normal(size=(1, B, D)), jnp.float32)])
+    truncation = np.zeros((T, B), np.float32)
+    termination = np.zeros((T, B), np.float32)
+    truncation[1, 2] = truncation[4, 0] = 1.0
+    termination[3, 1] = 1.0
+    # after a truncation or termination, next_obs is the pre-reset observation, not obs[t+1]
+    reset_rows = jnp.asarray(rng.normal(size=(T, B, D)), jnp.float32)
+    ended = jnp.asarray((truncation + termination) > 0)[..., None]
+    next_obs = jnp.where(ended, reset_rows, next_obs)
+    values, boot = ppo._values_and_bootstraps(value_fn, obs, next_obs, jnp.asarray(truncation))
+    np.testing.assert_allclose(values, value_fn(obs), rtol=1e-6)
+    used = termination == 0
+    np.testing.assert_allclose(np.asarray(boot)[used], np.asarray(value_fn(next_obs))[used], rtol=1e-6)

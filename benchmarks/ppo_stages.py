@@ -1,0 +1,88 @@
+"""Where a PPO iteration's time goes: rollout (policy + physics + auto-reset) against the
+learner update (GAE + epochs), timed separately on the same configuration.
+
+    python benchmarks/ppo_stages.py --env brax:inverted_pendulum --num-envs 2048 --rollout-length 80
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from rl_jax import ppo
+from rl_jax.types import Transition
+from rl_jax.utils import as_float_arrays
+
+
+def timed(fn, *args, repeats=3):
+    out = fn(*args)
+    jax.block_until_ready(out)
+    out = fn(*args)
+    jax.block_until_ready(out)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--env", default="brax:inverted_pendulum")
+    p.add_argument("--num-envs", type=int, default=2048)
+    p.add_argument("--rollout-length", type=int, default=80)
+    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--minibatches", type=int, default=32)
+    args = p.parse_args()
+    env = envs.make(args.env)
+    config = ppo.PPOConfig(num_envs=args.num_envs, rollout_length=args.rollout_length, num_epochs=args.epochs,
+                           num_minibatches=args.minibatches, policy_hidden=(32,) * 4, value_hidden=(256,) * 5,
+                           activation="silu")
+    trainer = ppo.make_trainer(env, config)
+    hp = as_float_arrays(ppo.PPOHyperparams(max_grad_norm=float("inf")))
+    state = jax.jit(trainer.init)(jax.random.key(0), hp)
+    benv = trainer.env
+    T, B = config.rollout_length, config.num_envs
+
+    @jax.jit
+    def physics_only(env_state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)
+            return jax.vmap(env.step)(s, a), None
+        own = ("reset_key", "final_obs", "episode_return", "episode_length", "final_return", "final_length")
+        inner = env_state.replace(info={k: v for k, v in env_state.info.items() if k not in own})
+        return jax.lax.scan(body, inner, jax.random.split(key, T))[0].obs
+
+    @jax.jit
+    def rollout(state, key):
+        def body(s, k):
+            a, ex = trainer.learner.act(state.learner, s.obs, k)
+            ns = benv.step(s, a)
+            tr = Transition(s.obs, a, ns.reward, ns.info["final_obs"], ns.done * (1 - ns.info["truncation"]),
+                            ns.info["truncation"], ex["log_prob"], ex["loc"], ex["scale"])
+            return ns, tr
+        return jax.lax.scan(body, state.env_state, jax.random.split(key, T))
+
+    iteration = jax.jit(trainer.iteration)
+    _, batch = rollout(state, jax.random.key(1))
+    update = jax.jit(trainer.learner.update)
+    res = {
+        "physics_only_s": timed(physics_only, state.env_state, jax.random.key(2)),
+        "rollout_s": timed(rollout, state, jax.random.key(3)),
+        "update_s": timed(update, state.learner, batch, hp, jax.random.key(4)),
+        "iteration_s": timed(iteration, state, hp),
+    }
+    steps = T * B
+    for k, v in res.items():
+        print(f"{k:16s} {v * 1e3:9.1f} ms   ({steps / v:,.0f} env steps/s)")
+    print(json.dumps({"config": vars(args), **res}))
+
+
+if __name__ == "__main__":
+    main()

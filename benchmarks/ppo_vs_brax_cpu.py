@@ -1,0 +1,182 @@
+"""rl_jax PPO against brax's own ``ppo.train``: same task, same configuration, one run.
+
+Both trainers train brax's ``inverted_pendulum`` on its MJX backend (ours through the
+``brax:<name>`` adapter) with brax's published configuration for that task, mapped field by
+field (below). They run alternately, ``--rounds`` times each, so that both see the machine in
+the same state; the figure to read is the ratio of their steady-state training throughputs
+(env steps per second, learning included, compilation excluded).
+
+Mapping of brax's configuration onto ours: brax collects ``batch_size × num_minibatches``
+unrolls of ``unroll_length`` steps per training step from ``num_envs`` envs, i.e.
+``batch_size × num_minibatches × unroll_length / num_envs`` steps per env, and takes
+``num_updates_per_batch`` passes of ``num_minibatches`` minibatches over them. Ours:
+``rollout_length`` = that many steps per env, ``num_epochs`` = ``num_updates_per_batch``, the
+same ``num_minibatches``, so both take the same number of gradient steps on minibatches of the
+same size per env step. Networks (4×32 policy, 5×256 value, swish), learning rate, entropy
+cost, γ, λ, clip ε, reward scaling and observation normalisation are the same. Differences that
+remain: brax's policy is a tanh-squashed Gaussian with a state-dependent scale, ours a Gaussian
+with a learned state-independent scale; brax computes GAE per 5-step unroll, ours over the whole
+rollout; brax's auto-reset replays each env's first start state, ours resets from the start
+distribution.
+
+    python benchmarks/ppo_vs_brax_cpu.py                 # writes benchmarks/results/ppo_vs_brax_cpu.json
+    python benchmarks/ppo_vs_brax_cpu.py --timesteps 3000000 --rounds 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import jax
+import numpy as np
+
+# brax 0.14.2's trainers call jax.device_put_replicated / device_put_sharded, which jax 0.10
+# removed. Equivalent definitions for the single-host case, before brax's trainers are imported.
+if not hasattr(jax, "device_put_replicated"):
+    def _device_put_replicated(x, devices):
+        return jax.tree_util.tree_map(
+            lambda a: jax.device_put_sharded([a] * len(devices), devices), x)
+
+    def _device_put_sharded(shards, devices):
+        def stack(*xs):
+            return jax.pmap(lambda v: v, devices=devices)(np.stack([np.asarray(v) for v in xs]))
+        return jax.tree_util.tree_map(stack, *shards)
+
+    jax.device_put_sharded = _device_put_sharded
+    jax.device_put_replicated = _device_put_replicated
+
+import functools  # noqa: E402
+
+from brax import envs as brax_envs  # noqa: E402
+from brax.training.agents.ppo import networks as brax_ppo_networks  # noqa: E402
+from brax.training.agents.ppo import train as brax_ppo  # noqa: E402
+
+import envs  # noqa: E402
+from rl_jax import ppo  # noqa: E402
+from rl_jax.utils import as_float_arrays  # noqa: E402
+
+# brax's published configuration for inverted_pendulum (brax training colab).
+BRAX_CONFIG = dict(
+    num_envs=2048, batch_size=1024, num_minibatches=32, unroll_length=5, num_updates_per_batch=4,
+    learning_rate=3e-4, entropy_cost=1e-2, discounting=0.97, reward_scaling=10.0,
+    normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
+)
+POLICY_HIDDEN = (32, 32, 32, 32)
+VALUE_HIDDEN = (256, 256, 256, 256, 256)
+
+
+def ours_config(c):
+    steps_per_env = c["batch_size"] * c["num_minibatches"] * c["unroll_length"] // c["num_envs"]
+    config = ppo.PPOConfig(
+        num_envs=c["num_envs"], rollout_length=steps_per_env, num_epochs=c["num_updates_per_batch"],
+        num_minibatches=c["num_minibatches"], policy_hidden=POLICY_HIDDEN, value_hidden=VALUE_HIDDEN,
+        activation="silu", normalize_observations=c["normalize_observations"],
+    )
+    hp = ppo.PPOHyperparams(
+        learning_rate=c["learning_rate"], gamma=c["discounting"], gae_lambda=c["gae_lambda"],
+        clip_eps=c["clipping_epsilon"], ent_coef=c["entropy_cost"], vf_coef=0.5,
+        max_grad_norm=float("inf"), reward_scale=c["reward_scaling"],
+    )
+    return config, hp
+
+
+def time_weighted(sps):
+    """Throughput over the timed segments after the first (equal steps each): total steps over
+    total time, so a slow segment weighs by the time it took (a median would hide it)."""
+    steady = sps[1:] or sps
+    return len(steady) / sum(1.0 / x for x in steady)
+
+
+def run_brax(env_name, timesteps, num_epochs, c):
+    env = brax_envs.get_environment(env_name, backend="mjx")
+    sps, returns = [], []
+    network_factory = functools.partial(
+        brax_ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=POLICY_HIDDEN,
+        value_hidden_layer_sizes=VALUE_HIDDEN)
+
+    def progress(step, metrics):
+        if "training/sps" in metrics:
+            sps.append(float(metrics["training/sps"]))
+        if "training/episode/reward" in metrics:
+            returns.append(float(metrics["training/episode/reward"]))
+
+    t0 = time.perf_counter()
+    brax_ppo.train(environment=env, num_timesteps=timesteps, num_evals=num_epochs + 1, run_evals=False,
+                   log_training_metrics=True, progress_fn=progress, network_factory=network_factory,
+                   seed=0, **c)
+    wall = time.perf_counter() - t0
+    steady = sps[1:] or sps
+    steps_per_epoch = c["batch_size"] * c["num_minibatches"] * c["unroll_length"] * int(
+        np.ceil(timesteps / (num_epochs * c["batch_size"] * c["num_minibatches"] * c["unroll_length"])))
+    # The first epoch includes compilation: its time minus a steady epoch's time.
+    compile_s = steps_per_epoch / sps[0] - steps_per_epoch / statistics.median(steady)
+    return {"steady_sps": time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
+            "compile_s_estimate": compile_s}
+
+
+def run_ours(env_name, timesteps, num_epochs, c):
+    env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
+    config, hp = ours_config(c)
+    trainer = ppo.make_trainer(env, config)
+    hp = as_float_arrays(hp)
+    iterations = max(num_epochs, timesteps // config.batch_size)
+    chunk = max(1, iterations // num_epochs)
+    t0 = time.perf_counter()
+    state = jax.jit(trainer.init)(jax.random.key(0), hp)
+    run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(state, hp, chunk).compile()
+    compile_s = time.perf_counter() - t0
+    sps, returns = [], []
+    for _ in range(num_epochs):
+        t = time.perf_counter()
+        state, m = run(state, hp)
+        jax.block_until_ready(m)
+        sps.append(chunk * config.batch_size / (time.perf_counter() - t))
+        returns.append(float(np.asarray(m["episode_return"])[-1]))
+    wall = time.perf_counter() - t0
+    return {"steady_sps": time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
+            "compile_s": compile_s, "training_return_last": returns[-1]}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--env", default="inverted_pendulum")
+    p.add_argument("--timesteps", type=int, default=1_966_080)  # 12 brax training steps
+    p.add_argument("--epochs", type=int, default=4, help="timed segments per run (first one is warm-up)")
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "ppo_vs_brax_cpu.json"))
+    args = p.parse_args()
+    c = dict(BRAX_CONFIG)
+    if args.num_envs:
+        c["num_envs"] = args.num_envs
+    results = {"brax": [], "rl_jax": []}
+    for r in range(args.rounds):
+        for name, fn in (("brax", run_brax), ("rl_jax", run_ours)):
+            res = fn(args.env, args.timesteps, args.epochs, c)
+            results[name].append(res)
+            print(f"round {r}: {name:7s} steady {res['steady_sps']:>10,.0f} env steps/s  (wall {res['wall_s']:.1f} s)",
+                  flush=True)
+    brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
+    ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
+    summary = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
+        "jax": jax.__version__, "backend": jax.default_backend(), "device": str(jax.devices()[0]),
+        "env": args.env, "brax_config": c, "timesteps_per_run": args.timesteps, "rounds": args.rounds,
+        "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
+        "runs": results, "date": time.strftime("%Y-%m-%d"),
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(summary, f, indent=2)
+    print(f"\n{args.env}, {c['num_envs']} envs: rl_jax {ours_sps:,.0f} env steps/s, brax {brax_sps:,.0f}; "
+          f"ratio {ours_sps / brax_sps:.2f} (wrote {args.out})")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
