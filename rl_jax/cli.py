@@ -75,11 +75,18 @@ def apply_overrides(config, hp, overrides: Dict[str, Any]):
         elif key in cfg_fields:
             cfg_updates[key] = _coerce(key, value, getattr(config, key))
         elif key in hp_fields:
-            hp_updates[key] = _coerce(key, value, float(getattr(hp, key)))
+            default = getattr(hp, key)
+            hp_updates[key] = _coerce(key, value, 0.0 if default is None else float(default))
         else:
             allowed = sorted(cfg_fields) + sorted(hp_fields) + ["env.<task field>"]
             raise UserError(f"unknown --set key {key!r}; allowed: {', '.join(allowed)}")
     return dataclasses.replace(config, **cfg_updates), hp.replace(**hp_updates), env_updates
+
+
+def _iteration_words(config) -> str:
+    if hasattr(config, "rollout_length"):
+        return f"num_envs × rollout_length = {config.num_envs} × {config.rollout_length}"
+    return f"num_envs × steps_per_iteration = {config.num_envs} × {config.steps_per_iteration}"
 
 
 def _make_env(name: str, env_updates: Dict[str, Any]):
@@ -104,12 +111,14 @@ def train(
     """Runs one training from start to end; returns a summary (also written to ``out``)."""
     import jax
 
-    from rl_jax import checkpoint, evaluation, ppo, presets
+    from rl_jax import checkpoint, evaluation, ppo, presets, sac
     from rl_jax.logging import RunLogger
     from rl_jax.utils import as_float_arrays, divisor_at_most
 
-    if algo != "ppo":
-        raise UserError(f"unknown --algo {algo!r}; allowed: ['ppo']")
+    algos = {"ppo": ppo, "sac": sac}
+    if algo not in algos:
+        raise UserError(f"unknown --algo {algo!r}; allowed: {sorted(algos)}")
+    module = algos[algo]
     try:
         config, hp = presets.get(algo, preset)
     except ValueError as e:
@@ -121,24 +130,26 @@ def train(
     config, hp, env_updates = apply_overrides(config, hp, overrides or {})
     try:
         hp.validate()
-        dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations)).validate()
-        num_iterations = num_timesteps // config.batch_size
+        scheduled = getattr(config, "lr_schedule", "constant") != "constant"
+        (dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations))
+         if scheduled else config).validate()
+        per_iteration = config.env_steps_per_iteration
+        num_iterations = num_timesteps // per_iteration
         if num_iterations == 0:
             raise UserError(
-                f"--num-timesteps {num_timesteps} is less than one PPO batch "
-                f"(num_envs × rollout_length = {config.num_envs} × {config.rollout_length} = {config.batch_size})"
+                f"--num-timesteps {num_timesteps} is less than one iteration of {algo} "
+                f"({per_iteration} env steps: {_iteration_words(config)})"
             )
-        if config.lr_schedule != "constant":
+        if scheduled:
             config = dataclasses.replace(config, schedule_iterations=num_iterations)
         config.validate()
         env = _make_env(env_name, env_updates)
+        trainer = module.make_trainer(env, config)
     except UserError:
         raise
     except ValueError as e:
         raise UserError(str(e)) from None
-    total_steps = num_iterations * config.batch_size
-
-    trainer = ppo.make_trainer(env, config)
+    total_steps = num_iterations * per_iteration
     hp_arr = as_float_arrays(hp)
     root = jax.random.key(seed)
     train_key, eval_key = jax.random.fold_in(root, 0), jax.random.fold_in(root, 1)
@@ -146,13 +157,15 @@ def train(
     log = print if progress else (lambda *a, **k: None)
     log(
         f"rl_jax: {algo} on {env_name} (preset {preset}, seed {seed}), backend mjx on {jax.default_backend()}; "
-        f"{total_steps:,} env steps = {num_iterations} iterations × {config.batch_size:,}"
+        f"{total_steps:,} env steps = {num_iterations} iterations × {per_iteration:,}"
         + (f" (asked for {num_timesteps:,})" if total_steps != num_timesteps else "")
     )
     t0 = time.perf_counter()
     state = jax.jit(trainer.init)(train_key, hp_arr)
     run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(state, hp_arr, chunk).compile()
     compile_s = time.perf_counter() - t0
+    if algo == "sac":
+        log(sac.describe_buffer(trainer.buffer))
     log(f"compiled in {compile_s:.1f} s; {num_iterations // chunk} chunks of {chunk} iterations")
 
     logger = RunLogger(out) if out else None
@@ -172,7 +185,7 @@ def train(
         if logger:
             logger.log_chunk(metrics)
         if bar is not None:
-            bar.update(chunk * config.batch_size)
+            bar.update(chunk * per_iteration)
             bar.set_postfix_str(f"return {last_return:.1f}")
     jax.block_until_ready(state)
     train_s = time.perf_counter() - t_train
@@ -183,7 +196,7 @@ def train(
     assert env_steps == total_steps, (env_steps, total_steps)
     max_steps = env.episode_length or 1000
     ev = jax.jit(
-        lambda s, k: evaluation.evaluate(env, lambda o: trainer.learner.mode(s.learner, o), k, eval_episodes, max_steps)
+        lambda s, k: evaluation.evaluate(env, lambda o: trainer.mode(s, o), k, eval_episodes, max_steps)
     )(state, eval_key)
     returns = np.asarray(ev["return"])
     summary = {
@@ -215,8 +228,7 @@ def train(
         logger.log_scalars("eval", {"return_mean": summary["eval_return_mean"]}, env_steps)
         logger.close()
         logger.plot_curve(f"{algo} on {env_name} (seed {seed})")
-        policy = {"params": state.learner.params, "obs_stats": state.learner.obs_stats}
-        checkpoint.save(os.path.join(out, "policy"), policy)
+        checkpoint.save(os.path.join(out, "policy"), trainer.policy_params(state))
         run_config = {
             "algo": algo,
             "env": env_name,
@@ -224,7 +236,7 @@ def train(
             "preset": preset,
             "seed": seed,
             "config": dataclasses.asdict(config),
-            "hyperparams": {k: float(v) for k, v in dataclasses.asdict(hp).items()},
+            "hyperparams": {k: (None if v is None else float(v)) for k, v in dataclasses.asdict(hp).items()},
         }
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump(run_config, f, indent=2)

@@ -30,3 +30,13 @@ def kl(loc_p: jax.Array, scale_p: jax.Array, loc_q: jax.Array, scale_q: jax.Arra
     var_ratio = (scale_p / scale_q) ** 2
     term = ((loc_p - loc_q) / scale_q) ** 2
     return jnp.sum(0.5 * (var_ratio + term - 1.0 - jnp.log(var_ratio)), axis=-1)
+
+
+def tanh_log_prob(u: jax.Array, loc: jax.Array, scale: jax.Array) -> jax.Array:
+    """log-density of ``a = tanh(u)`` for ``u ~ N(loc, scale)``, given the pre-squash ``u``.
+
+    log π(a) = log N(u) - Σ log(1 - tanh(u)²), with the stable form
+    log(1 - tanh(u)²) = 2 (log 2 - u - softplus(-2u)).
+    """
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return log_prob(u, loc, scale) - jnp.sum(log_det, axis=-1)

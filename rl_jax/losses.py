@@ -72,3 +72,40 @@ def adapt_kl_beta(beta: jax.Array, kl: jax.Array, kl_target: jax.Array | float) 
     """The PPO paper's rule: double β when KL > 1.5 target, halve it when KL < target / 1.5."""
     beta = jnp.where(kl > 1.5 * kl_target, beta * 2.0, beta)
     return jnp.where(kl < kl_target / 1.5, beta * 0.5, beta)
+
+
+# ---------------------------------------------------------------------------------------------
+# SAC (Haarnoja et al. 2018, with twin critics and a learned temperature).
+
+
+def sac_critic_target(
+    r_t: jax.Array,
+    termination_t: jax.Array,
+    next_q: jax.Array,
+    next_log_prob: jax.Array,
+    gamma: jax.Array | float,
+    alpha: jax.Array | float,
+) -> jax.Array:
+    """y = r + γ (1 − termination) (min_i Q'_i(s', a') − α log π(a'|s')), ``a' ~ π(.|s')``.
+
+    ``next_q`` is ``[N, num_critics]`` from the *target* critics at the next action drawn from
+    the *current* policy; a truncated transition keeps its bootstrap (only termination cuts it).
+    """
+    soft_value = jnp.min(next_q, axis=-1) - alpha * next_log_prob
+    return r_t + gamma * (1.0 - termination_t) * soft_value
+
+
+def sac_critic_loss(q: jax.Array, target: jax.Array) -> jax.Array:
+    """Σ_i 0.5 E[(Q_i(s, a) − y)²]; ``q`` is ``[N, num_critics]``, ``target`` ``[N]`` (no gradient)."""
+    target = jax.lax.stop_gradient(target)
+    return 0.5 * jnp.sum(jnp.mean((q - target[:, None]) ** 2, axis=0))
+
+
+def sac_actor_loss(q_pi: jax.Array, log_prob: jax.Array, alpha: jax.Array | float) -> jax.Array:
+    """E[α log π(ã|s) − min_i Q_i(s, ã)], ``ã`` reparameterised so gradients reach the actor."""
+    return jnp.mean(alpha * log_prob - jnp.min(q_pi, axis=-1))
+
+
+def sac_alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: jax.Array | float) -> jax.Array:
+    """−E[log α · (log π(ã|s) + H̄)]: α grows while the entropy −log π is below the target H̄."""
+    return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))

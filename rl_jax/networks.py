@@ -66,3 +66,46 @@ class ValueNet(nn.Module):
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         return MLP(self.hidden, 1, self.activation, head_scale=1.0)(obs)[..., 0]
+
+
+class SquashedGaussianPolicy(nn.Module):
+    """Gaussian with a state-dependent scale, to be squashed by tanh (SAC's actor).
+
+    Returns ``(loc, scale)`` of the pre-squash Gaussian, each ``[..., action_size]``; the log
+    standard deviation is bounded smoothly to ``[log_std_min, log_std_max]``.
+    """
+
+    hidden: Sequence[int]
+    action_size: int
+    activation: str = "relu"
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    @nn.compact
+    def __call__(self, obs: jax.Array):
+        out = MLP(self.hidden, 2 * self.action_size, self.activation, head_scale=0.01)(obs)
+        loc, raw = jnp.split(out, 2, axis=-1)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (jnp.tanh(raw) + 1.0)
+        return loc, jnp.exp(log_std)
+
+
+class EnsembleQ(nn.Module):
+    """``num_critics`` independent Q(s, a) MLPs; returns ``[..., num_critics]``."""
+
+    hidden: Sequence[int]
+    num_critics: int = 2
+    activation: str = "relu"
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        x = jnp.concatenate([obs, action], axis=-1)
+        ensemble = nn.vmap(
+            MLP,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=-1,
+            axis_size=self.num_critics,
+        )
+        return ensemble(self.hidden, 1, self.activation, 1.0, self.layer_norm)(x)[..., 0, :]

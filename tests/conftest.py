@@ -1,7 +1,5 @@
 """Shared, session-scoped compiled functions: JAX compiles are the slow part of this suite."""
 
-
-
 import jax
 import pytest
 

@@ -52,7 +52,7 @@ def _policy_like(config):
 
 @pytest.mark.parametrize("args, message", [
     (["--env", "nope"], "unknown env 'nope'"),
-    (["--algo", "dqn"], "unknown --algo 'dqn'; allowed: ['ppo']"),
+    (["--algo", "dqn"], "unknown --algo 'dqn'; allowed: ['ppo', 'sac']"),
     (["--preset", "huge"], "unknown preset 'huge' for ppo; allowed: ['classic', 'parallel', 'quick']"),
     (["--set", "lr=0.1"], "unknown --set key 'lr'; allowed:"),
     (["--set", "num_minibatches=3"], "num_minibatches (3) must divide the batch"),
@@ -62,7 +62,11 @@ def _policy_like(config):
     (["--set", "num_envs=2.5"], "--set num_envs: expected an integer"),
     (["--set", "objective=trpo"], "objective must be one of"),
     (["--set", "env.frameskip=2"], "unknown option(s) ['frameskip'] for env 'cartpole'"),
-    (["--num-timesteps", "100"], "is less than one PPO batch"),
+    (["--num-timesteps", "100"], "--num-timesteps 100 is less than one iteration of ppo (2048 env steps"),
+    (["--algo", "sac", "--set", "buffer_capacity=0"], "buffer_capacity must be a positive integer"),
+    (["--algo", "sac", "--set", "buffer_capacity=3000000000"], "replay buffer: capacity must be below 2**31"),
+    (["--algo", "sac", "--set", "tau=2.0"], "tau must be in (0, 1]"),
+    (["--algo", "sac", "--set", "rollout_length=5"], "unknown --set key 'rollout_length'"),
     (["--set", "noequals"], "--set expects key=value"),
 ])
 def test_bad_input_gives_a_clear_error_before_compiling(args, message, capsys):

@@ -1,0 +1,57 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rl_jax.replay import ReplayBuffer
+
+
+def _buffer(capacity=5):
+    return ReplayBuffer(capacity, {"x": jax.ShapeDtypeStruct((2,), jnp.float32), "id": jax.ShapeDtypeStruct((), jnp.int32)})
+
+
+def _items(ids):
+    ids = jnp.asarray(ids, jnp.int32)
+    return {"x": jnp.stack([ids, -ids], axis=-1).astype(jnp.float32), "id": ids}
+
+
+def test_circular_writes_wrap_around():
+    buf = _buffer(5)
+    s = buf.init()
+    insert = jax.jit(buf.insert)
+    s = insert(s, _items([1, 2]))
+    s = insert(s, _items([3, 4]))
+    assert int(s.position) == 4 and int(s.size) == 4
+    s = insert(s, _items([5, 6]))  # slot 4, then wraps to slot 0
+    assert int(s.position) == 1 and int(s.size) == 5
+    np.testing.assert_array_equal(s.data["id"], [6, 2, 3, 4, 5])
+    np.testing.assert_array_equal(s.data["x"][:, 1], [-6, -2, -3, -4, -5])
+    s = insert(s, _items([7, 8]))
+    np.testing.assert_array_equal(s.data["id"], [6, 7, 8, 4, 5])
+    assert int(s.position) == 3 and int(s.size) == 5
+
+
+def test_sampling_reaches_every_written_slot_and_no_unwritten_one():
+    buf = _buffer(7)
+    s = buf.init()
+    s = buf.insert(s, _items([1, 2, 3]))  # slots 3..6 never written yet
+    sample = jax.jit(lambda s, k: buf.sample(s, k, 4096))
+    got = sample(s, jax.random.key(0))
+    assert set(np.asarray(got["id"]).tolist()) == {1, 2, 3}  # no zeros: unwritten slots are never drawn
+    np.testing.assert_array_equal(got["x"][:, 0], got["id"])  # leaves of one item stay together
+    s = buf.insert(s, _items([4, 5, 6, 7, 8]))  # fills and wraps: holds 8, 2..7
+    got = sample(s, jax.random.key(1))
+    ids = np.asarray(got["id"])
+    assert set(ids.tolist()) == {2, 3, 4, 5, 6, 7, 8}
+    counts = np.bincount(ids, minlength=9)[2:]
+    assert counts.min() > 4096 / 7 * 0.8  # roughly uniform
+
+
+def test_memory_known_before_allocation_and_clear_error():
+    buf = ReplayBuffer(1000, {"obs": jax.ShapeDtypeStruct((17,), jnp.float32), "r": jax.ShapeDtypeStruct((), jnp.float32)})
+    assert buf.item_bytes == 18 * 4 and buf.nbytes == 1000 * 72
+    huge = ReplayBuffer(2**30, {"obs": jax.ShapeDtypeStruct((100_000,), jnp.float32)})
+    with pytest.raises(ValueError, match=r"capacity 1,073,741,824 needs 390.6 TiB \(390.6 KiB per transition\), .* use buffer_capacity <= "):
+        huge.check_fits()
+    with pytest.raises(ValueError, match="capacity must be a positive integer"):
+        ReplayBuffer(0, {"r": jax.ShapeDtypeStruct((), jnp.float32)})

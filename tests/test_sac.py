@@ -1,0 +1,133 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from rl_jax import losses, sac
+from rl_jax.replay import Experience
+from rl_jax.utils import as_float_arrays
+
+SMALL = sac.SACConfig(num_envs=4, steps_per_iteration=2, updates_per_iteration=2, batch_size=16,
+                      buffer_capacity=64, warmup_steps=16, actor_hidden=(16, 16), critic_hidden=(16, 16))
+HP = sac.SACHyperparams(learning_rate=1e-3, alpha_learning_rate=1e-3, tau=0.1)
+
+
+def test_critic_target_hand_computed():
+    # Three transitions: ordinary, truncated (keeps the bootstrap), terminal (cuts it).
+    r = jnp.array([1.0, 1.0, 1.0])
+    termination = jnp.array([0.0, 0.0, 1.0])
+    next_q = jnp.array([[2.0, 3.0], [2.0, 3.0], [2.0, 3.0]])  # min is 2
+    next_logp = jnp.array([-1.0, -1.0, -1.0])
+    y = losses.sac_critic_target(r, termination, next_q, next_logp, 0.9, 0.5)
+    # ordinary/truncated: 1 + 0.9 * (2 - 0.5 * (-1)) = 1 + 0.9 * 2.5 = 3.25; terminal: 1
+    np.testing.assert_allclose(y, [3.25, 3.25, 1.0], rtol=1e-6)
+
+
+def test_critic_loss_sums_the_twin_critics():
+    q = jnp.array([[1.0, 2.0], [3.0, 3.0]])
+    y = jnp.array([2.0, 3.0])
+    # critic 1: 0.5 * mean([1, 0]) = 0.25; critic 2: 0.5 * mean([0, 0]) = 0
+    np.testing.assert_allclose(losses.sac_critic_loss(q, y), 0.25)
+
+
+def test_actor_and_temperature_loss_signs():
+    # The actor loss falls as min Q rises and as the policy's log-probability falls (more entropy).
+    q_pi = jnp.array([[1.0, 2.0]])
+    g_q = jax.grad(lambda q: losses.sac_actor_loss(q, jnp.array([0.0]), 0.2))(q_pi)
+    np.testing.assert_allclose(g_q, [[-1.0, 0.0]])  # only the smaller critic gets gradient
+    g_logp = jax.grad(lambda lp: losses.sac_actor_loss(q_pi, lp, 0.2))(jnp.array([0.0]))
+    np.testing.assert_allclose(g_logp, [0.2])
+    # Entropy (−log π = 1) below the target (3): gradient descent must raise log α.
+    g = jax.grad(losses.sac_alpha_loss)(jnp.array(0.0), jnp.array([-1.0]), 3.0)
+    assert float(g) < 0
+    # Entropy above the target: lower α.
+    g = jax.grad(losses.sac_alpha_loss)(jnp.array(0.0), jnp.array([-5.0]), 3.0)
+    assert float(g) > 0
+
+
+def _random_batch(key, n, obs_size, act_size):
+    ks = jax.random.split(key, 4)
+    return Experience(
+        obs=jax.random.normal(ks[0], (n, obs_size)), action=jax.random.uniform(ks[1], (n, act_size), minval=-1, maxval=1),
+        reward=jax.random.normal(ks[2], (n,)), next_obs=jax.random.normal(ks[3], (n, obs_size)),
+        termination=jnp.zeros((n,)), truncation=jnp.zeros((n,)),
+    )
+
+
+def test_polyak_update_and_learner_inside_user_jit():
+    learner = sac.make_learner(SMALL, 3, 1)
+    hp = as_float_arrays(HP)
+    state = learner.init(jax.random.key(0), hp)
+    batch = _random_batch(jax.random.key(1), 32, 3, 1)
+    new, m = jax.jit(learner.update)(state, batch, hp, jax.random.key(2))
+    expected = jax.tree_util.tree_map(lambda c, t: 0.1 * c + 0.9 * t, new.critic_params, state.target_critic_params)
+    for a, b in zip(jax.tree_util.tree_leaves(new.target_critic_params), jax.tree_util.tree_leaves(expected)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    assert int(new.num_updates) == 1
+
+    # A user's own jit + scan of many updates on one fixed batch: the critics fit it.
+    @jax.jit
+    def fit(state, key):
+        def body(s, k):
+            return learner.update(s, batch, hp, k)
+        return jax.lax.scan(body, state, jax.random.split(key, 200))
+
+    _, metrics = fit(state, jax.random.key(3))
+    assert float(metrics["critic_loss"][-20:].mean()) < 0.5 * float(metrics["critic_loss"][:5].mean())
+
+
+def test_fixed_alpha_stays_fixed():
+    cfg = dataclasses.replace(SMALL, learn_alpha=False)
+    learner = sac.make_learner(cfg, 3, 1)
+    hp = as_float_arrays(HP.replace(init_alpha=0.3))
+    s = learner.init(jax.random.key(0), hp)
+    s, m = learner.update(s, _random_batch(jax.random.key(1), 16, 3, 1), hp, jax.random.key(2))
+    np.testing.assert_allclose(m["alpha"], 0.3, rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def small_sac():
+    trainer = sac.make_trainer(envs.make("pendulum"), SMALL)
+    hp = as_float_arrays(HP)
+    return trainer, hp, jax.jit(trainer.init), jax.jit(lambda s, hp: trainer.run(s, hp, 3))
+
+
+def test_determinism_and_no_recompile(small_sac):
+    trainer, hp, init, run = small_sac
+    a, ma = run(init(jax.random.key(5), hp), hp)
+    a, ma = run(a, hp)
+    b, mb = run(init(jax.random.key(5), hp), hp)
+    b, mb = run(b, hp)
+    assert run._cache_size() == 1
+    for x, y in zip(jax.tree_util.tree_leaves(a.learner), jax.tree_util.tree_leaves(b.learner)):
+        np.testing.assert_array_equal(x, y)
+    # 6 iterations × 8 env steps: warm-up (16 steps) first, updates once 16 transitions are stored
+    np.testing.assert_array_equal(ma["env_steps"], [32, 40, 48])
+    assert int(a.learner.num_updates) == 2 * 5  # iterations 2..6 learn (replay size >= 16)
+    assert int(a.replay.size) == 48 and int(a.replay.position) == 48
+
+
+def test_buffer_too_large_is_refused_before_compiling():
+    cfg = dataclasses.replace(SMALL, buffer_capacity=2**31 - 1)
+    # pendulum transitions are 40 B: 2^31 of them need 80 GiB
+    with pytest.raises(ValueError, match=r"replay buffer: capacity 2,147,483,647 needs 80.0 GiB .* use buffer_capacity <="):
+        sac.make_trainer(envs.make("pendulum"), cfg)
+
+
+def test_sac_solves_pendulum_with_fewer_env_steps_than_ppo():
+    """The lecture's data-efficiency claim, checked: at 12k env steps (60 episodes) SAC swings
+    the pendulum up and holds it (a good policy scores about -150 to -200, a random one about
+    -1200), while PPO at the same number of env steps is still far from it."""
+    from rl_jax import cli
+
+    threshold = -400.0
+    steps = 12_000
+    s = cli.train("sac", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False)
+    assert s["env_steps"] == steps
+    assert s["eval_return_mean"] >= threshold, s
+    p = cli.train("ppo", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False,
+                  overrides={"gamma": 0.95, "gae_lambda": 0.9})
+    assert p["eval_return_mean"] < threshold, p
