@@ -6,7 +6,9 @@
     to pump energy first. The dynamics equal Gymnasium's ``Pendulum-v1`` (angular acceleration
     1.5 g sin θ + 3 u / (m l²)), with g = 9.81 and no speed clipping.
     obs = [cos θ, sin θ, θ̇] (θ = 0 upright); action u ∈ [-1, 1] → torque 2u;
-    reward = -(θ² + 0.1 θ̇² + 0.001 torque²) with θ wrapped to [-π, π];
+    reward = -(θ² + 0.1 θ̇² + 0.001 torque²) with θ wrapped to [-π, π], taken on the state the
+    step reaches (Gymnasium scores the state the step starts from, so returns are shifted by a
+    step and not strictly comparable);
     start θ ~ U(-π, π), θ̇ ~ U(-1, 1); dt = 0.05 s (2 × 0.025 s); 200 steps; never terminates.
     A random policy scores about -1200 per episode; a good one about -150 to -200.
 

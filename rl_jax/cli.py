@@ -33,7 +33,10 @@ def parse_set(items: List[str]) -> Dict[str, Any]:
         try:
             value = ast.literal_eval(raw)
         except (ValueError, SyntaxError):
-            value = raw
+            try:
+                value = float(raw)  # inf, -inf, nan
+            except ValueError:
+                value = raw
         out[key.strip()] = value
     return out
 
@@ -76,7 +79,10 @@ def apply_overrides(config, hp, overrides: Dict[str, Any]):
             cfg_updates[key] = _coerce(key, value, getattr(config, key))
         elif key in hp_fields:
             default = getattr(hp, key)
-            hp_updates[key] = _coerce(key, value, 0.0 if default is None else float(default))
+            if default is None and value is None:  # back to the algorithm's own default
+                hp_updates[key] = None
+            else:
+                hp_updates[key] = _coerce(key, value, 0.0 if default is None else float(default))
         else:
             allowed = sorted(cfg_fields) + sorted(hp_fields) + ["env.<task field>"]
             raise UserError(f"unknown --set key {key!r}; allowed: {', '.join(allowed)}")
@@ -140,8 +146,13 @@ def train(
                 f"--num-timesteps {num_timesteps} is less than one iteration of {algo} "
                 f"({per_iteration} env steps: {_iteration_words(config)})"
             )
-        if scheduled:
+        if scheduled and config.schedule_iterations == 0:  # anneal over this run unless told otherwise
             config = dataclasses.replace(config, schedule_iterations=num_iterations)
+        if num_iterations * per_iteration >= 2**31:
+            raise UserError(
+                f"--num-timesteps {num_timesteps:,} is too large: env step counters are int32 "
+                f"(at most {2**31 - 1:,}); split the run and resume it"
+            )
         config.validate()
         env = _make_env(env_name, env_updates)
         trainer = module.make_trainer(env, config)
@@ -160,12 +171,12 @@ def train(
         f"{total_steps:,} env steps = {num_iterations} iterations × {per_iteration:,}"
         + (f" (asked for {num_timesteps:,})" if total_steps != num_timesteps else "")
     )
+    if algo == "sac":  # known before anything is allocated
+        log(sac.describe_buffer(trainer.buffer))
     t0 = time.perf_counter()
     state = jax.jit(trainer.init)(train_key, hp_arr)
     run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(state, hp_arr, chunk).compile()
     compile_s = time.perf_counter() - t0
-    if algo == "sac":
-        log(sac.describe_buffer(trainer.buffer))
     log(f"compiled in {compile_s:.1f} s; {num_iterations // chunk} chunks of {chunk} iterations")
 
     logger = RunLogger(out) if out else None

@@ -37,7 +37,8 @@ def evaluate(
     def step(carry: _EvalCarry, _):
         action = policy(carry.env_state.obs)
         nstate = jax.vmap(env.step)(carry.env_state, action)
-        ret = carry.episode_return + carry.alive * nstate.reward
+        # where, not a product: a finished episode's physics may blow up, and 0 × NaN is NaN
+        ret = carry.episode_return + jnp.where(carry.alive > 0, nstate.reward, 0.0)
         length = carry.episode_length + carry.alive
         alive = carry.alive * (1.0 - nstate.done)
         return _EvalCarry(nstate, ret, length, alive), None

@@ -90,7 +90,12 @@ class SquashedGaussianPolicy(nn.Module):
 
 
 class EnsembleQ(nn.Module):
-    """``num_critics`` independent Q(s, a) MLPs; returns ``[..., num_critics]``."""
+    """``num_critics`` independent Q(s, a) MLPs; returns ``[..., num_critics]``.
+
+    The critics are separate modules rather than one ``nn.vmap``-ed MLP: on CPU a batched
+    matmul over the critic axis ran about 1.6× slower, fwd + bwd, than the separate matmuls
+    (``benchmarks/NOTES.md``).
+    """
 
     hidden: Sequence[int]
     num_critics: int = 2
@@ -100,12 +105,6 @@ class EnsembleQ(nn.Module):
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, action], axis=-1)
-        ensemble = nn.vmap(
-            MLP,
-            variable_axes={"params": 0},
-            split_rngs={"params": True},
-            in_axes=None,
-            out_axes=-1,
-            axis_size=self.num_critics,
-        )
-        return ensemble(self.hidden, 1, self.activation, 1.0, self.layer_norm)(x)[..., 0, :]
+        qs = [MLP(self.hidden, 1, self.activation, 1.0, self.layer_norm, name=f"q{i}")(x)[..., 0]
+              for i in range(self.num_critics)]
+        return jnp.stack(qs, axis=-1)

@@ -16,9 +16,12 @@ Shapes are fixed by the static :class:`PPOConfig` (closed over); every float is 
 :class:`PPOHyperparams` (an argument), so ``jax.vmap`` over seeds and hyperparameter values
 gives many runs in one compiled program.
 
-The observation normaliser's statistics are frozen during an iteration (the rollout and the
-gradient epochs both use the statistics from its start, so the probability ratio is exactly 1
-at the first gradient step) and are updated with the iteration's observations at its end.
+The observation normaliser's statistics are updated with a batch's observations at the start
+of ``update``, before GAE and the gradient steps, so the value function and the policy are
+trained on exactly the statistics they are then run with (in the next rollout, in evaluation
+and in the saved policy). The behaviour policy's log-probabilities stored in the batch came
+from the previous statistics; importance sampling accounts for that small change like any
+other difference between the behaviour and the current policy.
 """
 
 from __future__ import annotations
@@ -212,7 +215,8 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
     Where step ``t`` did not end an episode, ``s'_t`` is ``s_{t+1}``, so ``V(s'_t)`` is the next
     row of ``V(s)``; at a termination it is multiplied by zero in GAE. Only truncated steps need
     ``V`` of their own pre-reset observation, and those rows are evaluated separately, skipped at
-    run time (``lax.cond``) in the rows without a truncation.
+    run time (``lax.cond``) in the rows without a truncation (under ``vmap`` the cond becomes a
+    select and every row is evaluated: the results are the same, the saving is lost).
     """
     values_all = value_fn(jnp.concatenate([obs, next_obs[-1:]], axis=0))  # [T+1, B]
     values, following = values_all[:-1], values_all[1:]
@@ -288,11 +292,19 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
 
         GAE is computed once from the value function before any gradient step; then
         ``num_epochs`` passes of ``num_minibatches`` shuffled minibatches each.
+
+        The batch must be contiguous in time per env: row ``t + 1`` follows row ``t`` unless
+        step ``t`` ended the episode (``termination`` or ``truncation`` set), as a rollout gives
+        it. ``V(s'_t)`` is then read from the value of row ``t + 1``; only truncated steps are
+        bootstrapped from their own ``next_obs``. An env whose time limit is not flagged as a
+        truncation would be bootstrapped from the next episode's first state.
         """
         hp = as_float_arrays(hp)
         t, b = batch.reward.shape
         if t * b != n:
             raise ValueError(f"batch has {t}×{b} = {t * b} transitions, config.batch_size is {n}")
+        if config.normalize_observations:
+            state = state.replace(obs_stats=normalization.update(state.obs_stats, batch.obs))
         obs = normalize(state, batch.obs)
         next_obs = normalize(state, batch.next_obs)
         values, next_values = _values_and_bootstraps(
@@ -332,9 +344,6 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         kl_beta = state.kl_beta
         if config.objective == "kl_adaptive":
             kl_beta = losses.adapt_kl_beta(kl_beta, policy_kl, hp.kl_target)
-        obs_stats = state.obs_stats
-        if config.normalize_observations:
-            obs_stats = normalization.update(obs_stats, batch.obs)
         residual_var = jnp.var(returns - values)
         metrics.update(
             policy_kl=policy_kl,
@@ -344,7 +353,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             explained_variance=1.0 - residual_var / (jnp.var(returns) + 1e-8),
             value_mean=jnp.mean(values),
         )
-        new_state = LearnerState(final.sgd.params, final.sgd.opt_state, obs_stats, kl_beta)
+        new_state = LearnerState(final.sgd.params, final.sgd.opt_state, state.obs_stats, kl_beta)
         return new_state, metrics
 
     return Learner(init=init, act=act, mode=mode, update=update, config=config)

@@ -76,6 +76,12 @@ class SACConfig:
                 raise ValueError(f"sac config: {name} must be a positive integer, got {v!r}")
         if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
             raise ValueError(f"sac config: warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        starts = max(self.batch_size, self.warmup_steps)
+        if starts > self.buffer_capacity:
+            raise ValueError(
+                f"sac config: learning starts once the buffer holds max(batch_size, warmup_steps) = {starts} "
+                f"transitions, more than buffer_capacity ({self.buffer_capacity}) can hold"
+            )
         if self.buffer_capacity < self.env_steps_per_iteration:
             raise ValueError(
                 f"sac config: buffer_capacity ({self.buffer_capacity}) must hold at least one iteration's "
@@ -212,18 +218,10 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
     def update(state: LearnerState, batch: Experience, hp: SACHyperparams, key: jax.Array):
         """One SAC gradient step on ``batch`` (leaves ``[N, ...]``, raw observations)."""
         hp = _resolve(hp, action_size)
-        k_alpha, k_target, k_actor = jax.random.split(key, 3)
+        k_target, k_actor = jax.random.split(key)
         obs = normalize(state, batch.obs)
         next_obs = normalize(state, batch.next_obs)
         alpha = jnp.exp(state.log_alpha)
-
-        # Temperature.
-        log_alpha, alpha_opt, alpha_loss = state.log_alpha, state.alpha_opt, jnp.zeros(())
-        _, logp_now = sample_action(state.actor_params, obs, k_alpha)
-        if config.learn_alpha:
-            alpha_loss, g = jax.value_and_grad(losses.sac_alpha_loss)(state.log_alpha, logp_now, hp.target_entropy)
-            upd, alpha_opt = opt(hp.alpha_learning_rate).update(g, state.alpha_opt)
-            log_alpha = optax.apply_updates(state.log_alpha, upd)
 
         # Critics, toward targets from the target critics at a' ~ π(.|s').
         next_a, next_logp = sample_action(state.actor_params, next_obs, k_target)
@@ -248,6 +246,14 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
         (actor_loss, logp), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
         upd, actor_opt = opt(hp.learning_rate).update(g, state.actor_opt)
         actor_params = optax.apply_updates(state.actor_params, upd)
+
+        # Temperature, from the log-probabilities of the same sampled actions (as SB3 does):
+        # one actor pass serves both losses. α in this step's targets is the one before it.
+        log_alpha, alpha_opt, alpha_loss = state.log_alpha, state.alpha_opt, jnp.zeros(())
+        if config.learn_alpha:
+            alpha_loss, g = jax.value_and_grad(losses.sac_alpha_loss)(state.log_alpha, logp, hp.target_entropy)
+            upd, alpha_opt = opt(hp.alpha_learning_rate).update(g, state.alpha_opt)
+            log_alpha = optax.apply_updates(state.log_alpha, upd)
 
         target_critic_params = optax.incremental_update(critic_params, state.target_critic_params, hp.tau)
         new_state = LearnerState(actor_params, critic_params, target_critic_params, log_alpha, actor_opt,

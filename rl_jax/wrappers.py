@@ -12,7 +12,9 @@ outcome is kept, so a trainer can bootstrap correctly:
 * ``info['final_return']`` and ``info['final_length']`` are the undiscounted return and length
   of the episode including this step (meaningful where ``done``).
 
-The reset is skipped at run time (``lax.cond``) on steps where no episode ended.
+The reset is skipped at run time (``lax.cond``) on steps where no episode ended (under an outer
+``vmap``, e.g. over seeds, the cond becomes a select and the reset runs every step: same
+results, more work).
 """
 
 from __future__ import annotations
@@ -72,6 +74,12 @@ class BatchedEnv:
 
         def with_reset(ns: EnvState) -> EnvState:
             fresh = jax.vmap(self.env.reset)(reset_keys)
+            missing = sorted(set(ns.info) - set(fresh.info))
+            if missing:
+                raise ValueError(
+                    f"env info keys {missing} appear after step() but not after reset(); an env must "
+                    "return the same info keys from both so that a reset can replace a finished episode"
+                )
             physics = _select(done, fresh.physics, ns.physics)
             obs = _select(done, fresh.obs, ns.obs)
             info = _select(done, {k: fresh.info[k] for k in ns.info}, ns.info)

@@ -14,6 +14,26 @@ def _run(*args, **kw):
     return subprocess.run([sys.executable, "-m", "rl_jax", *args], capture_output=True, text=True, timeout=600, **kw)
 
 
+def test_sac_train_writes_the_same_outputs(tmp_path):
+    out = tmp_path / "sac"
+    r = _run("train", "--algo", "sac", "--env", "pendulum", "--preset", "quick", "--num-timesteps", "1500",
+             "--set", "warmup_steps=1000", "--set", "actor_hidden=(16,16)", "--set", "critic_hidden=(16,16)",
+             "--set", "buffer_capacity=5000", "--eval-episodes", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "1,500 env steps = 375 iterations × 4" in r.stdout
+    assert "replay buffer: 5,000 transitions × 40 B = 195.3 KiB" in r.stdout
+    for name in ("metrics.jsonl", "metrics.csv", "curve.png", "config.json", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert os.listdir(out / "tb") and os.listdir(out / "policy")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 1500 and summary["algo"] == "sac"
+    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 375
+    # no gradient update before the warm-up's 1000 random steps are in the buffer
+    assert all(r["critic_loss"] == 0.0 for r in rows if r["replay_size"] < 1000)
+    assert all(r["critic_loss"] > 0.0 for r in rows if r["replay_size"] >= 1000)
+
+
 def test_train_writes_every_output(tmp_path):
     out = tmp_path / "run"
     r = _run("train", "--env", "pendulum", "--preset", "quick", "--num-timesteps", "5000",
@@ -50,6 +70,11 @@ def _policy_like(config):
     return {"params": s.params, "obs_stats": s.obs_stats}
 
 
+def test_set_parses_inf_and_none():
+    assert cli.parse_set(["max_grad_norm=inf", "target_entropy=None", "policy_hidden=(8,8)", "objective=is"]) == {
+        "max_grad_norm": float("inf"), "target_entropy": None, "policy_hidden": (8, 8), "objective": "is"}
+
+
 @pytest.mark.parametrize("args, message", [
     (["--env", "nope"], "unknown env 'nope'"),
     (["--algo", "dqn"], "unknown --algo 'dqn'; allowed: ['ppo', 'sac']"),
@@ -68,6 +93,9 @@ def _policy_like(config):
     (["--algo", "sac", "--set", "tau=2.0"], "tau must be in (0, 1]"),
     (["--algo", "sac", "--set", "rollout_length=5"], "unknown --set key 'rollout_length'"),
     (["--set", "noequals"], "--set expects key=value"),
+    (["--set", "max_grad_norm=-inf"], "max_grad_norm must be > 0"),
+    (["--num-timesteps", "3000000000"], "env step counters are int32"),
+    (["--algo", "sac", "--set", "buffer_capacity=500"], "more than buffer_capacity (500) can hold"),
 ])
 def test_bad_input_gives_a_clear_error_before_compiling(args, message, capsys):
     code = cli.main(["train", "--no-progress", *args])

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rl_jax import ppo
+from rl_jax import normalization, ppo
 from rl_jax.utils import batch_axes
 from tests.conftest import SMALL_CONFIG
 
@@ -71,10 +71,12 @@ def test_vmapped_hyperparameters_equal_separate_runs(small_trainer, small_init, 
 
 
 def test_ratio_is_one_at_the_first_step_and_policy_moves(small_trainer, small_init, small_hp):
-    """Rollout and learner use the same normaliser statistics, so the very first minibatch
-    sees π = π_old exactly; after the epochs the policy has moved (KL > 0)."""
+    """Without normalisation the first minibatch sees π = π_old exactly (the stored behaviour
+    log-probabilities are right); after the epochs the policy has moved (KL > 0). With
+    normalisation the statistics first absorb the batch, so the ratio is near 1, not exactly."""
     learner = small_trainer.learner
-    cfg1 = dataclasses.replace(SMALL_CONFIG, num_epochs=1, num_minibatches=1)
+    cfg1 = dataclasses.replace(SMALL_CONFIG, num_epochs=1, num_minibatches=1, normalize_observations=False)
+    cfg1n = dataclasses.replace(cfg1, normalize_observations=True)
     one_step = ppo.make_learner(cfg1, small_trainer.env.observation_size, small_trainer.env.action_size)
     s = small_init(jax.random.key(0), small_hp)
     # two iterations so that the normaliser has data and is non-trivial
@@ -93,10 +95,17 @@ def test_ratio_is_one_at_the_first_step_and_policy_moves(small_trainer, small_in
         _, batch = jax.lax.scan(body, state.env_state, jax.random.split(key, SMALL_CONFIG.rollout_length))
         return batch
 
-    batch = jax.jit(collect)(s, jax.random.key(1))
-    _, m = jax.jit(one_step.update)(s.learner, batch, small_hp, jax.random.key(2))
+    raw = s.replace(learner=s.learner.replace(obs_stats=normalization.init(small_trainer.env.observation_size)))
+    batch = jax.jit(collect)(raw, jax.random.key(1))  # acted on raw observations
+    _, m = jax.jit(one_step.update)(raw.learner, batch, small_hp, jax.random.key(2))
     np.testing.assert_allclose(m["ratio_mean"], 1.0, atol=1e-6)
     np.testing.assert_allclose(m["kl"], 0.0, atol=1e-7)
+    # with normalisation, the update first folds the batch into the statistics it then trains on
+    one_step_n = ppo.make_learner(cfg1n, small_trainer.env.observation_size, small_trainer.env.action_size)
+    batch = jax.jit(collect)(s, jax.random.key(1))
+    new, m = jax.jit(one_step_n.update)(s.learner, batch, small_hp, jax.random.key(2))
+    assert float(new.obs_stats.count) == float(s.learner.obs_stats.count) + SMALL_CONFIG.batch_size
+    assert abs(float(m["ratio_mean"]) - 1.0) < 0.05
     _, m = jax.jit(learner.update)(s.learner, batch, small_hp, jax.random.key(2))
     assert float(m["policy_kl"]) > 0
 

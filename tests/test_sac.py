@@ -68,7 +68,10 @@ def test_polyak_update_and_learner_inside_user_jit():
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
     assert int(new.num_updates) == 1
 
-    # A user's own jit + scan of many updates on one fixed batch: the critics fit it.
+    # A user's own jit + scan of many updates on one fixed batch of terminal transitions (so the
+    # target is the reward itself): the critics fit it.
+    batch = batch.replace(termination=jnp.ones_like(batch.termination))
+
     @jax.jit
     def fit(state, key):
         def body(s, k):
@@ -131,3 +134,16 @@ def test_sac_solves_pendulum_with_fewer_env_steps_than_ppo():
     p = cli.train("ppo", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False,
                   overrides={"gamma": 0.95, "gae_lambda": 0.9})
     assert p["eval_return_mean"] < threshold, p
+
+
+def test_vmapped_seeds_equal_separate_runs(small_sac):
+    trainer, hp, init, run = small_sac
+    keys = jax.random.split(jax.random.key(9), 2)
+    batched = jax.jit(jax.vmap(lambda k: trainer.run(trainer.init(k, hp), hp, 3)))
+    vs, vm = batched(keys)
+    for i in range(2):
+        s, m = run(init(keys[i], hp), hp)
+        for a, b in zip(jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], vs.learner)),
+                        jax.tree_util.tree_leaves(s.learner)):
+            np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5)
+        np.testing.assert_allclose(vm["critic_loss"][i], m["critic_loss"], rtol=1e-3, atol=1e-5)

@@ -1,7 +1,7 @@
 """rl_jax PPO against brax's own ``ppo.train``: same task, same configuration, one run.
 
-Both trainers train brax's ``inverted_pendulum`` on its MJX backend (ours through the
-``brax:<name>`` adapter) with brax's published configuration for that task, mapped field by
+Both trainers train brax's ``inverted_pendulum`` (or ``ant``) on its MJX backend (ours through
+the ``brax:<name>`` adapter) with brax's published configuration for that task, mapped field by
 field (below). They run alternately, ``--rounds`` times each, so that both see the machine in
 the same state; the figure to read is the ratio of their steady-state training throughputs
 (env steps per second, learning included, compilation excluded).
@@ -19,8 +19,8 @@ with a learned state-independent scale; brax computes GAE per 5-step unroll, our
 rollout; brax's auto-reset replays each env's first start state, ours resets from the start
 distribution.
 
-    python benchmarks/ppo_vs_brax_cpu.py                 # writes benchmarks/results/ppo_vs_brax_cpu.json
-    python benchmarks/ppo_vs_brax_cpu.py --timesteps 3000000 --rounds 3
+    python benchmarks/ppo_vs_brax.py        # writes benchmarks/results/ppo_vs_brax_inverted_pendulum_cpu.json
+    python benchmarks/ppo_vs_brax.py --env ant --timesteps 10000000     # brax's Ant config (for a GPU)
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -36,21 +35,7 @@ import time
 import jax
 import numpy as np
 
-# brax 0.14.2's trainers call jax.device_put_replicated / device_put_sharded, which jax 0.10
-# removed. Equivalent definitions for the single-host case, before brax's trainers are imported.
-if not hasattr(jax, "device_put_replicated"):
-    def _device_put_replicated(x, devices):
-        return jax.tree_util.tree_map(
-            lambda a: jax.device_put_sharded([a] * len(devices), devices), x)
-
-    def _device_put_sharded(shards, devices):
-        def stack(*xs):
-            return jax.pmap(lambda v: v, devices=devices)(np.stack([np.asarray(v) for v in xs]))
-        return jax.tree_util.tree_map(stack, *shards)
-
-    jax.device_put_sharded = _device_put_sharded
-    jax.device_put_replicated = _device_put_replicated
-
+import brax_compat  # noqa: E402,F401  (must precede brax.training)
 import functools  # noqa: E402
 
 from brax import envs as brax_envs  # noqa: E402
@@ -61,12 +46,19 @@ import envs  # noqa: E402
 from rl_jax import ppo  # noqa: E402
 from rl_jax.utils import as_float_arrays  # noqa: E402
 
-# brax's published configuration for inverted_pendulum (brax training colab).
-BRAX_CONFIG = dict(
-    num_envs=2048, batch_size=1024, num_minibatches=32, unroll_length=5, num_updates_per_batch=4,
-    learning_rate=3e-4, entropy_cost=1e-2, discounting=0.97, reward_scaling=10.0,
-    normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
-)
+# brax's published configurations (brax training colab) for these tasks.
+CONFIGS = {
+    "inverted_pendulum": dict(
+        num_envs=2048, batch_size=1024, num_minibatches=32, unroll_length=5, num_updates_per_batch=4,
+        learning_rate=3e-4, entropy_cost=1e-2, discounting=0.97, reward_scaling=10.0,
+        normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
+    ),
+    "ant": dict(
+        num_envs=4096, batch_size=2048, num_minibatches=32, unroll_length=5, num_updates_per_batch=4,
+        learning_rate=3e-4, entropy_cost=1e-2, discounting=0.97, reward_scaling=10.0,
+        normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
+    ),
+}
 POLICY_HIDDEN = (32, 32, 32, 32)
 VALUE_HIDDEN = (256, 256, 256, 256, 256)
 
@@ -84,13 +76,6 @@ def ours_config(c):
         max_grad_norm=float("inf"), reward_scale=c["reward_scaling"],
     )
     return config, hp
-
-
-def time_weighted(sps):
-    """Throughput over the timed segments after the first (equal steps each): total steps over
-    total time, so a slow segment weighs by the time it took (a median would hide it)."""
-    steady = sps[1:] or sps
-    return len(steady) / sum(1.0 / x for x in steady)
 
 
 def run_brax(env_name, timesteps, num_epochs, c):
@@ -116,7 +101,7 @@ def run_brax(env_name, timesteps, num_epochs, c):
         np.ceil(timesteps / (num_epochs * c["batch_size"] * c["num_minibatches"] * c["unroll_length"])))
     # The first epoch includes compilation: its time minus a steady epoch's time.
     compile_s = steps_per_epoch / sps[0] - steps_per_epoch / statistics.median(steady)
-    return {"steady_sps": time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
+    return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
             "compile_s_estimate": compile_s}
 
 
@@ -139,7 +124,7 @@ def run_ours(env_name, timesteps, num_epochs, c):
         sps.append(chunk * config.batch_size / (time.perf_counter() - t))
         returns.append(float(np.asarray(m["episode_return"])[-1]))
     wall = time.perf_counter() - t0
-    return {"steady_sps": time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
+    return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
             "compile_s": compile_s, "training_return_last": returns[-1]}
 
 
@@ -150,9 +135,13 @@ def main():
     p.add_argument("--epochs", type=int, default=4, help="timed segments per run (first one is warm-up)")
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "ppo_vs_brax_cpu.json"))
+    p.add_argument("--config", default=None, help=f"one of {sorted(CONFIGS)} (default: --env's)")
+    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/ppo_vs_brax_<env>_<cpu|gpu>.json)")
     args = p.parse_args()
-    c = dict(BRAX_CONFIG)
+    c = dict(CONFIGS[args.config or args.env])
+    if args.out is None:
+        args.out = os.path.join(os.path.dirname(__file__), "results",
+                                f"ppo_vs_brax_{args.env}_{jax.default_backend()}.json")
     if args.num_envs:
         c["num_envs"] = args.num_envs
     results = {"brax": [], "rl_jax": []}
@@ -165,7 +154,7 @@ def main():
     brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
     ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
     summary = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
+        "machine": brax_compat.machine(),
         "jax": jax.__version__, "backend": jax.default_backend(), "device": str(jax.devices()[0]),
         "env": args.env, "brax_config": c, "timesteps_per_run": args.timesteps, "rounds": args.rounds,
         "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,

@@ -1,0 +1,127 @@
+"""rl_jax SAC against brax's own ``sac.train``: same task, same configuration, one run.
+
+Configuration: MuJoCo Playground's SAC for MJX (128 envs, batch 512, 8 gradient updates per
+env-batch step, lr 1e-3, γ 0.99, τ 0.005, normalised observations, 256×256 ReLU networks,
+8,192 random prefill steps). brax's training step = one step of all envs + ``grad_updates_per_step``
+updates; ours: ``steps_per_iteration=1``, ``updates_per_iteration`` = the same. Both train brax's
+env on its MJX backend (ours through the ``brax:<name>`` adapter), alternating ``--rounds``
+times; the figure to read is the ratio of steady-state training throughputs (env steps per
+second after the random prefill, learning included, compilation excluded).
+
+Differences that remain: brax's replay buffer holds ``max_replay_size`` (default
+``num_timesteps``) transitions, ours ``buffer_capacity`` (set equal here); brax samples with
+replacement from its buffer as ours does.
+
+    python benchmarks/sac_vs_brax.py                       # inverted_pendulum (CPU-sized)
+    python benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 300000   # for a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import statistics
+import sys
+import time
+
+import jax
+import numpy as np
+
+import brax_compat  # noqa: F401  (must precede brax.training)
+from brax import envs as brax_envs
+from brax.training.agents.sac import networks as brax_sac_networks
+from brax.training.agents.sac import train as brax_sac
+
+import envs
+from rl_jax import sac
+from rl_jax.utils import as_float_arrays
+
+CONFIG = dict(num_envs=128, batch_size=512, grad_updates_per_step=8, learning_rate=1e-3, discounting=0.99,
+              tau=0.005, reward_scaling=1.0, normalize_observations=True, min_replay_size=8192,
+              episode_length=1000)
+HIDDEN = (256, 256)
+
+
+def run_brax(env_name, timesteps, num_epochs, c):
+    env = brax_envs.get_environment(env_name, backend="mjx")
+    sps = []
+
+    def progress(step, metrics):
+        if "training/sps" in metrics:
+            sps.append(float(metrics["training/sps"]))
+
+    network_factory = functools.partial(brax_sac_networks.make_sac_networks, hidden_layer_sizes=HIDDEN)
+    t0 = time.perf_counter()
+    brax_sac.train(environment=env, num_timesteps=timesteps, num_evals=num_epochs + 1, progress_fn=progress,
+                   network_factory=network_factory, max_replay_size=timesteps, seed=0, num_eval_envs=1,
+                   **c)
+    return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0}
+
+
+def run_ours(env_name, timesteps, num_epochs, c):
+    env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
+    config = sac.SACConfig(num_envs=c["num_envs"], steps_per_iteration=1, updates_per_iteration=c["grad_updates_per_step"],
+                           batch_size=c["batch_size"], buffer_capacity=timesteps, warmup_steps=c["min_replay_size"],
+                           actor_hidden=HIDDEN, critic_hidden=HIDDEN, normalize_observations=c["normalize_observations"])
+    hp = as_float_arrays(sac.SACHyperparams(learning_rate=c["learning_rate"], alpha_learning_rate=c["learning_rate"],
+                                            gamma=c["discounting"], tau=c["tau"], reward_scale=c["reward_scaling"]))
+    trainer = sac.make_trainer(env, config)
+    prefill = -(-c["min_replay_size"] // c["num_envs"])
+    iterations = (timesteps - prefill * c["num_envs"]) // c["num_envs"]
+    chunk = max(1, iterations // num_epochs)
+    t0 = time.perf_counter()
+    state = jax.jit(trainer.init)(jax.random.key(0), hp)
+    run_prefill = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(state, hp, prefill).compile()
+    run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(state, hp, chunk).compile()
+    compile_s = time.perf_counter() - t0
+    state, _ = run_prefill(state, hp)
+    sps, returns = [], []
+    for _ in range(num_epochs):
+        t = time.perf_counter()
+        state, m = run(state, hp)
+        jax.block_until_ready(m)
+        sps.append(chunk * c["num_envs"] / (time.perf_counter() - t))
+        done = np.asarray(m["episodes"]) > 0
+        returns.append(float(np.asarray(m["episode_return"])[done][-1]) if done.any() else float("nan"))
+    return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0,
+            "compile_s": compile_s, "training_return_last": returns[-1]}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--env", default="inverted_pendulum")
+    p.add_argument("--timesteps", type=int, default=8192 + 4 * 128 * 50)
+    p.add_argument("--epochs", type=int, default=4, help="timed segments per run (first one is warm-up)")
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    out = args.out or os.path.join(os.path.dirname(__file__), "results",
+                                   f"sac_vs_brax_{args.env}_{jax.default_backend()}.json")
+    c = dict(CONFIG)
+    results = {"brax": [], "rl_jax": []}
+    for r in range(args.rounds):
+        for name, fn in (("brax", run_brax), ("rl_jax", run_ours)):
+            res = fn(args.env, args.timesteps, args.epochs, c)
+            results[name].append(res)
+            print(f"round {r}: {name:7s} steady {res['steady_sps']:>10,.0f} env steps/s  (wall {res['wall_s']:.1f} s)",
+                  flush=True)
+    brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
+    ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
+    summary = {
+        "machine": brax_compat.machine(), "jax": jax.__version__, "backend": jax.default_backend(),
+        "env": args.env, "config": c, "timesteps_per_run": args.timesteps, "rounds": args.rounds,
+        "statistic": "steady_sps = total steps / total time over the timed segments after the first",
+        "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
+        "runs": results, "date": time.strftime("%Y-%m-%d"),
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w") as f:
+        json.dump(summary, f, indent=2)
+    print(f"\n{args.env}, {c['num_envs']} envs: rl_jax SAC {ours_sps:,.0f} env steps/s, brax {brax_sps:,.0f}; "
+          f"ratio {ours_sps / brax_sps:.2f} (wrote {out})")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
