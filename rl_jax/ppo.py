@@ -38,7 +38,7 @@ from rl_jax import distributions, losses, networks, normalization
 from rl_jax.returns import gae
 from rl_jax.types import Transition
 from rl_jax.utils import as_float_arrays, strip_weak_types
-from rl_jax.wrappers import BatchedEnv
+from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
 
 LR_SCHEDULES = ("constant", "linear", "cosine")
 
@@ -422,8 +422,7 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
             loc=extras["loc"],
             scale=extras["scale"],
         )
-        episodes = {"done": nstate.done, "return": nstate.info["final_return"], "length": nstate.info["final_length"]}
-        return _RolloutCarry(nstate, key), (transition, episodes)
+        return _RolloutCarry(nstate, key), (transition, episode_record(nstate))
 
     def iteration(state: TrainState, hp: PPOHyperparams):
         key, k_update = jax.random.split(state.key)
@@ -434,10 +433,7 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
             length=config.rollout_length,
         )
         learner_state, metrics = learner.update(state.learner, batch, hp, k_update)
-        count = jnp.sum(episodes["done"])
-        metrics["episodes"] = count
-        metrics["episode_return"] = jnp.sum(episodes["return"] * episodes["done"]) / jnp.maximum(count, 1.0)
-        metrics["episode_length"] = jnp.sum(episodes["length"] * episodes["done"]) / jnp.maximum(count, 1.0)
+        metrics.update(episode_metrics(episodes))
         metrics["reward_mean"] = jnp.mean(batch.reward)
         env_steps = state.env_steps + config.batch_size
         metrics["env_steps"] = env_steps

@@ -42,7 +42,7 @@ from flax import struct
 from rl_jax import distributions, losses, networks, normalization
 from rl_jax.replay import Experience, ReplayBuffer, ReplayState, format_bytes
 from rl_jax.utils import as_float_arrays, strip_weak_types
-from rl_jax.wrappers import BatchedEnv
+from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,8 +354,7 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
             obs=carry.env_state.obs, action=action, reward=nstate.reward, next_obs=nstate.info["final_obs"],
             termination=nstate.done * (1.0 - truncation), truncation=truncation,
         )
-        episodes = {"done": nstate.done, "return": nstate.info["final_return"], "length": nstate.info["final_length"]}
-        return _CollectCarry(nstate, key), (exp, episodes)
+        return _CollectCarry(nstate, key), (exp, episode_record(nstate))
 
     def updates(learner_state: LearnerState, replay: ReplayState, hp, key):
         def one(carry: _UpdateCarry, _):
@@ -387,13 +386,10 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
             lambda ls: (ls, skip_metrics),
             learner_state,
         )
-        count = jnp.sum(episodes["done"])
         env_steps = state.env_steps + config.env_steps_per_iteration
         metrics = dict(
             metrics,
-            episodes=count,
-            episode_return=jnp.sum(episodes["return"] * episodes["done"]) / jnp.maximum(count, 1.0),
-            episode_length=jnp.sum(episodes["length"] * episodes["done"]) / jnp.maximum(count, 1.0),
+            **episode_metrics(episodes),
             reward_mean=jnp.mean(exp.reward),
             env_steps=env_steps,
             replay_size=replay.size,

@@ -95,3 +95,19 @@ class BatchedEnv:
         info["episode_return"] = jnp.where(done > 0, 0.0, ep_return)
         info["episode_length"] = jnp.where(done > 0, 0, ep_length)
         return reset_state.replace(info=info)
+
+
+def episode_record(state: EnvState) -> dict:
+    """What a trainer keeps of each batched step for logging: ``done`` and the finished returns."""
+    return {"done": state.done, "return": state.info["final_return"], "length": state.info["final_length"]}
+
+
+def episode_metrics(records: dict) -> dict:
+    """Count, mean return and mean length of the episodes that ended in ``records`` (any shape)."""
+    done = records["done"]
+    count = jnp.sum(done)
+    return {
+        "episodes": count,
+        "episode_return": jnp.sum(records["return"] * done) / jnp.maximum(count, 1.0),
+        "episode_length": jnp.sum(records["length"] * done) / jnp.maximum(count, 1.0),
+    }

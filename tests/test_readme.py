@@ -27,3 +27,16 @@ def test_readme_commands_match_ci():
     ci = open(os.path.join(ROOT, ".ci", "run")).read()
     assert "python -m pytest -q" in text and "python -m pytest -q" in ci
     assert 'pip install -e ".[cpu,dev]"' in text and 'pip install -q -e ".[cpu,dev]"' in ci
+
+
+def test_vmapped_sweep_example_runs():
+    block = next(b for b in _python_blocks() if "batch_axes(sweep)" in b)
+    namespace = {}
+    exec(compile(block, "README.md:sweep", "exec"), namespace)
+    import numpy as np
+
+    returns = np.asarray(namespace["metrics"]["episode_return"])
+    assert returns.shape == (3, 50)
+    assert np.all(np.isfinite(returns))
+    # every learning rate learns something on cartpole (a random policy balances ~20 steps)
+    assert np.all(returns[:, -5:].max(axis=1) > 60)
