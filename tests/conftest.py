@@ -37,3 +37,22 @@ def small_init(small_trainer):
 def small_run(small_trainer):
     """``run(state, hp)`` of 2 iterations, compiled once for the whole session."""
     return jax.jit(lambda s, hp: small_trainer.run(s, hp, 2))
+
+
+# Per task: (env with a 3-step time limit, jit(vmap(reset)), jit(vmap(step))), compiled once for
+# the session: the contract tests and the locomotion tests share them (an MJX step of a
+# locomotion task takes 15-35 s to compile here).
+CONTRACT_EPISODE_LENGTH = 3
+
+
+@pytest.fixture(scope="session")
+def compiled_env():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            env = envs.make(name, episode_length=CONTRACT_EPISODE_LENGTH)
+            cache[name] = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
+        return cache[name]
+
+    return get

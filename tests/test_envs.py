@@ -1,4 +1,5 @@
-"""The env contract, checked for every registered task (one compiled function per task)."""
+"""The env contract, checked for every registered task (compiled functions shared with
+tests/test_locomotion.py through conftest), and auto-reset through BatchedEnv."""
 
 import jax
 import jax.numpy as jnp
@@ -8,13 +9,64 @@ import pytest
 import envs
 from rl_jax.wrappers import BatchedEnv
 
-EPISODE_LENGTH = 3
-STEPS = 7
+from tests.conftest import CONTRACT_EPISODE_LENGTH as EPISODE_LENGTH
+
 NUM_ENVS = 2
+NEVER_TERMINATE = ("pendulum", "halfcheetah")
 
 
-def _rollout(name):
-    env = envs.make(name, episode_length=EPISODE_LENGTH)
+@pytest.fixture(scope="module", params=envs.names())
+def stepped(request, compiled_env):
+    """Every registered task: reset 2 envs, then step them to the time limit with random actions."""
+    env, reset, step = compiled_env(request.param)
+    s = reset(jax.random.split(jax.random.key(0), NUM_ENVS))
+    states = [s]
+    for k in jax.random.split(jax.random.key(1), EPISODE_LENGTH):
+        a = jax.random.uniform(k, (NUM_ENVS, env.action_size), minval=-1.0, maxval=1.0)
+        s = step(s, a)
+        states.append(s)
+    return request.param, env, states
+
+
+def test_shapes_and_finite_values(stepped):
+    name, env, states = stepped
+    assert env.observation_size > 0 and env.action_size > 0
+    for s in states:
+        assert s.obs.shape == (NUM_ENVS, env.observation_size), name
+        assert s.reward.shape == (NUM_ENVS,) and s.done.shape == (NUM_ENVS,)
+        assert s.info["truncation"].shape == (NUM_ENVS,)
+        assert s.obs.dtype == jnp.float32 and s.reward.dtype == jnp.float32
+        for leaf in jax.tree_util.tree_leaves((s.obs, s.reward, s.done, s.metrics)):
+            assert np.all(np.isfinite(np.asarray(leaf))), name
+
+
+def test_truncation_exactly_at_the_episode_limit(stepped):
+    name, env, states = stepped
+    assert env.episode_length == EPISODE_LENGTH
+    ended = np.zeros(NUM_ENVS, bool)  # envs whose episode ended earlier (not reset here)
+    for t, s in enumerate(states[1:], start=1):
+        done = np.asarray(s.done) > 0
+        trunc = np.asarray(s.info["truncation"]) > 0
+        np.testing.assert_array_equal(np.asarray(s.info["steps"]), t)
+        assert np.all(trunc <= done), "a truncation must also end the episode"
+        if t < EPISODE_LENGTH:
+            assert not trunc.any(), f"{name}: truncated before the time limit"
+        else:
+            # every episode still running ends here; it is a truncation unless the task
+            # terminated on this very step
+            assert np.all(done[~ended]), f"{name}: ran past the time limit"
+            if name in NEVER_TERMINATE:
+                assert np.all(trunc), f"{name}: the time limit must be a truncation"
+        ended |= done
+
+
+AUTO_RESET_TASKS = ["cartpole", "pendulum"]  # the wrapper is task-independent; two cheap tasks
+STEPS = 7
+
+
+@pytest.fixture(scope="module", params=AUTO_RESET_TASKS)
+def rollout(request):
+    env = envs.make(request.param, episode_length=EPISODE_LENGTH)
     benv = BatchedEnv(env, NUM_ENVS)
 
     @jax.jit
@@ -25,48 +77,28 @@ def _rollout(name):
         def body(s, k):
             a = jax.random.uniform(k, (NUM_ENVS, env.action_size), minval=-1.0, maxval=1.0)
             ns = benv.step(s, a)
-            out = dict(obs=ns.obs, reward=ns.reward, done=ns.done, truncation=ns.info["truncation"],
+            out = dict(obs=ns.obs, done=ns.done, truncation=ns.info["truncation"],
                        final_obs=ns.info["final_obs"], steps=ns.info["steps"],
                        final_length=ns.info["final_length"])
             return ns, out
 
         _, traj = jax.lax.scan(body, s0, jax.random.split(k_act, STEPS))
-        return s0, traj
+        return traj
 
-    return env, run(jax.random.key(0))
-
-
-@pytest.fixture(scope="module", params=envs.names())
-def rollout(request):
-    return (request.param,) + _rollout(request.param)
+    return run(jax.random.key(0))
 
 
-def test_shapes_and_finite_values(rollout):
-    name, env, (s0, traj) = rollout
-    assert env.observation_size > 0 and env.action_size > 0
-    assert s0.obs.shape == (NUM_ENVS, env.observation_size)
-    assert traj["obs"].shape == (STEPS, NUM_ENVS, env.observation_size)
-    assert traj["reward"].shape == (STEPS, NUM_ENVS)
-    assert traj["done"].shape == (STEPS, NUM_ENVS)
-    for k, v in traj.items():
-        assert np.all(np.isfinite(np.asarray(v))), (name, k)
-    assert s0.obs.dtype == jnp.float32 and traj["reward"].dtype == jnp.float32
-
-
-def test_truncation_at_episode_limit_and_auto_reset(rollout):
-    name, env, (s0, traj) = rollout
+def test_auto_reset_keeps_the_final_observation(rollout):
+    traj = rollout
     done = np.asarray(traj["done"]) > 0
     trunc = np.asarray(traj["truncation"]) > 0
     length = np.asarray(traj["final_length"])
     steps = np.asarray(traj["steps"])
-    # A truncation happens exactly when an episode reaches the limit without terminating.
     assert np.all(trunc <= done)
     assert np.all(length[trunc] == EPISODE_LENGTH)
     assert np.all(length[done] <= EPISODE_LENGTH)
-    reached = length == EPISODE_LENGTH
-    assert np.all(done[reached]), "an episode went past the time limit"
-    # Without early terminations the limit is hit at steps 3 and 6.
-    if not (done & ~trunc).any():
+    assert np.all(done[length == EPISODE_LENGTH]), "an episode went past the time limit"
+    if not (done & ~trunc).any():  # no early termination: the limit is hit at steps 3 and 6
         assert trunc[EPISODE_LENGTH - 1].all() and trunc[2 * EPISODE_LENGTH - 1].all()
     # After a done the env is reset: counter back to 0 and the next obs is not the final one.
     assert np.all(steps[done] == 0)

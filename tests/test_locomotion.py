@@ -216,17 +216,9 @@ def test_humanoid_actuator_forces_match_mujoco():
 
 
 @pytest.fixture(scope="module")
-def compiled():
-    """Per task: (env, jit(vmap(reset)), jit(vmap(step))), built once on first use."""
-    cache = {}
-
-    def get(name):
-        if name not in cache:
-            env = envs.make(name)
-            cache[name] = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
-        return cache[name]
-
-    return get
+def compiled(compiled_env):
+    """Per task: (env, jit(vmap(reset)), jit(vmap(step))), shared with the contract tests."""
+    return compiled_env
 
 
 def _np(x):
