@@ -165,7 +165,7 @@ def train(
     root = jax.random.key(seed)
     train_key, eval_key = jax.random.fold_in(root, 0), jax.random.fold_in(root, 1)
     chunk = divisor_at_most(num_iterations, max(1, num_iterations // 25))
-    log = print if progress else (lambda *a, **k: None)
+    log = print  # the bar is optional (--no-progress); what was run and how it ended is not
     log(
         f"rl_jax: {algo} on {env_name} (preset {preset}, seed {seed}), backend mjx on {jax.default_backend()}; "
         f"{total_steps:,} env steps = {num_iterations} iterations × {per_iteration:,}"
