@@ -18,9 +18,11 @@ def test_sac_train_writes_the_same_outputs(tmp_path):
     out = tmp_path / "sac"
     r = _run("train", "--algo", "sac", "--env", "pendulum", "--preset", "quick", "--num-timesteps", "1500",
              "--set", "warmup_steps=1000", "--set", "actor_hidden=(16,16)", "--set", "critic_hidden=(16,16)",
-             "--set", "buffer_capacity=5000", "--eval-episodes", "2", "--out", str(out))
+             "--set", "buffer_capacity=5000", "--eval-episodes", "2", "--out", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "1,500 env steps = 375 iterations × 4" in r.stdout
+    assert "evaluation (2 episodes, deterministic policy)" in r.stdout  # --no-progress hides the bar only
+    assert "step/s" not in r.stdout
     assert "replay buffer: 5,000 transitions × 40 B = 195.3 KiB" in r.stdout
     for name in ("metrics.jsonl", "metrics.csv", "curve.png", "config.json", "summary.json"):
         assert (out / name).stat().st_size > 0, name
