@@ -46,3 +46,38 @@ def machine() -> str:
     except OSError:
         pass
     return f"{model}, {os.cpu_count()} cores, {platform.system()}"
+
+
+def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rounds: int, out: str,
+            run_brax, run_ours) -> dict:
+    """Runs brax's trainer and ours alternately ``rounds`` times, writes and prints the ratio.
+
+    ``run_*(env, timesteps, epochs, config)`` return dicts with ``steady_sps`` and ``wall_s``.
+    """
+    import json
+    import statistics
+    import time
+
+    results = {"brax": [], "rl_jax": []}
+    for r in range(rounds):
+        for name, fn in (("brax", run_brax), ("rl_jax", run_ours)):
+            res = fn(env, timesteps, epochs, config)
+            results[name].append(res)
+            print(f"round {r}: {name:7s} steady {res['steady_sps']:>10,.0f} env steps/s  (wall {res['wall_s']:.1f} s)",
+                  flush=True)
+    brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
+    ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
+    summary = {
+        "machine": machine(), "jax": jax.__version__, "backend": jax.default_backend(),
+        "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
+        "rounds": rounds,
+        "statistic": "steady_sps = total steps / total time over the timed segments after the first",
+        "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
+        "runs": results, "date": time.strftime("%Y-%m-%d"),
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w") as f:
+        json.dump(summary, f, indent=2)
+    print(f"\n{label} on {env}, {config['num_envs']} envs: rl_jax {ours_sps:,.0f} env steps/s, "
+          f"brax {brax_sps:,.0f}; ratio {ours_sps / brax_sps:.2f} (wrote {out})")
+    return summary

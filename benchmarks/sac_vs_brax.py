@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
-import statistics
 import sys
 import time
 
@@ -100,27 +98,7 @@ def main():
     out = args.out or os.path.join(os.path.dirname(__file__), "results",
                                    f"sac_vs_brax_{args.env}_{jax.default_backend()}.json")
     c = dict(CONFIG)
-    results = {"brax": [], "rl_jax": []}
-    for r in range(args.rounds):
-        for name, fn in (("brax", run_brax), ("rl_jax", run_ours)):
-            res = fn(args.env, args.timesteps, args.epochs, c)
-            results[name].append(res)
-            print(f"round {r}: {name:7s} steady {res['steady_sps']:>10,.0f} env steps/s  (wall {res['wall_s']:.1f} s)",
-                  flush=True)
-    brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
-    ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
-    summary = {
-        "machine": brax_compat.machine(), "jax": jax.__version__, "backend": jax.default_backend(),
-        "env": args.env, "config": c, "timesteps_per_run": args.timesteps, "rounds": args.rounds,
-        "statistic": "steady_sps = total steps / total time over the timed segments after the first",
-        "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
-        "runs": results, "date": time.strftime("%Y-%m-%d"),
-    }
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(summary, f, indent=2)
-    print(f"\n{args.env}, {c['num_envs']} envs: rl_jax SAC {ours_sps:,.0f} env steps/s, brax {brax_sps:,.0f}; "
-          f"ratio {ours_sps / brax_sps:.2f} (wrote {out})")
+    brax_compat.compare("SAC", args.env, c, args.timesteps, args.epochs, args.rounds, out, run_brax, run_ours)
 
 
 if __name__ == "__main__":

@@ -67,8 +67,6 @@ def _coerce(field: str, value: Any, default: Any) -> Any:
 
 def apply_overrides(config, hp, overrides: Dict[str, Any]):
     """Splits ``--set`` values between the static config, the hyperparameters and the env."""
-    import envs  # noqa: F401
-
     cfg_fields = {f.name: f for f in dataclasses.fields(config)}
     hp_fields = {f.name: f for f in dataclasses.fields(hp)}
     cfg_updates, hp_updates, env_updates = {}, {}, {}
