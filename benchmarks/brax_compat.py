@@ -27,9 +27,13 @@ if not hasattr(jax, "device_put_replicated"):
 
 
 def time_weighted(sps):
-    """Throughput over the timed segments after the first (equal steps each): total steps over
-    total time, so a slow segment weighs by the time it took (a median would hide it)."""
-    steady = sps[1:] or sps
+    """Throughput over the second half of the timed segments (equal steps each): total steps
+    over total time, so a slow segment weighs by the time it took (a median would hide it).
+
+    The first half is warm-up: brax's trainers compile in their first segment and, on a GPU,
+    compile again in their second (seen on an H100: 57k, 75k, then 512k and 518k env steps/s).
+    """
+    steady = sps[len(sps) // 2:] or sps
     return len(steady) / sum(1.0 / x for x in steady)
 
 
@@ -71,7 +75,7 @@ def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rou
         "machine": machine(), "jax": jax.__version__, "backend": jax.default_backend(),
         "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
         "rounds": rounds,
-        "statistic": "steady_sps = total steps / total time over the timed segments after the first",
+        "statistic": "steady_sps = total steps / total time over the second half of the timed segments",
         "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
         "runs": results, "date": time.strftime("%Y-%m-%d"),
     }
