@@ -14,10 +14,8 @@ def strip_weak_types(tree):
     """
 
     def strong(x):
-        if isinstance(x, (jax.Array,)) and getattr(x, "weak_type", False):
-            return jnp.asarray(x, dtype=x.dtype).astype(x.dtype)
-        if isinstance(x, (float, int, bool)):
-            return jnp.asarray(x, dtype=jnp.result_type(type(x)))
+        if isinstance(x, jax.Array) and getattr(x, "weak_type", False):
+            return jnp.asarray(x, dtype=x.dtype)  # an explicit dtype makes the result strongly typed
         return x
 
     return jax.tree_util.tree_map(strong, tree)

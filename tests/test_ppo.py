@@ -28,8 +28,8 @@ def test_same_seed_same_result(small_init, small_run, small_hp):
     for x, y in zip(_leaves(runs[0][0].learner), _leaves(runs[1][0].learner)):
         np.testing.assert_array_equal(x, y)
     other = small_run(small_init(jax.random.key(4), small_hp), small_hp)[0]
-    assert not np.array_equal(_leaves(other.learner.params)[0], _leaves(runs[0][0].learner.params)[0]) or \
-        not all(np.array_equal(x, y) for x, y in zip(_leaves(other.learner.params), _leaves(runs[0][0].learner.params)))
+    # and another seed gives another result
+    assert not all(np.array_equal(x, y) for x, y in zip(_leaves(other.learner.params), _leaves(runs[0][0].learner.params)))
 
 
 def test_second_chunk_does_not_recompile(small_trainer, small_hp):
