@@ -111,11 +111,15 @@ def train(
     out: str | None = None,
     eval_episodes: int = 16,
     progress: bool = True,
+    devices: int | None = None,
 ) -> Dict[str, Any]:
-    """Runs one training from start to end; returns a summary (also written to ``out``)."""
+    """Runs one training from start to end; returns a summary (also written to ``out``).
+
+    ``devices``: local devices (per process) to split the env batch over; default all.
+    """
     import jax
 
-    from rl_jax import checkpoint, evaluation, ppo, presets, sac
+    from rl_jax import checkpoint, distributed, evaluation, ppo, presets, sac
     from rl_jax.logging import RunLogger
     from rl_jax.utils import as_float_arrays, divisor_at_most
 
@@ -154,6 +158,8 @@ def train(
         config.validate()
         env = _make_env(env_name, env_updates)
         trainer = module.make_trainer(env, config)
+        mesh = distributed.make_mesh(devices)
+        distributed.check_config(config, mesh, trainer)
     except UserError:
         raise
     except ValueError as e:
@@ -163,23 +169,27 @@ def train(
     root = jax.random.key(seed)
     train_key, eval_key = jax.random.fold_in(root, 0), jax.random.fold_in(root, 1)
     chunk = divisor_at_most(num_iterations, max(1, num_iterations // 25))
-    log = print  # the bar is optional (--no-progress); what was run and how it ended is not
+    writer = distributed.is_writer()  # several processes: only process 0 prints and writes
+    log = print if writer else (lambda *a, **k: None)  # the bar is optional; the summary is not
+    out = out if writer else None
     log(
-        f"rl_jax: {algo} on {env_name} (preset {preset}, seed {seed}), backend mjx on {jax.default_backend()}; "
+        f"rl_jax: {algo} on {env_name} (preset {preset}, seed {seed}), backend mjx on {jax.default_backend()}"
+        + (f" ({mesh.size} devices, {jax.process_count()} processes)" if mesh.size > 1 else "") + "; "
         f"{total_steps:,} env steps = {num_iterations} iterations × {per_iteration:,}"
         + (f" (asked for {num_timesteps:,})" if total_steps != num_timesteps else "")
     )
     if algo == "sac":  # known before anything is allocated
         log(sac.describe_buffer(trainer.buffer))
     t0 = time.perf_counter()
-    state = jax.jit(trainer.init)(train_key, hp_arr)
-    run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(state, hp_arr, chunk).compile()
+    sharded = distributed.Sharded(trainer, mesh, hp_arr, chunk, key=train_key)  # env batch split over mesh
+    state = sharded.init(train_key, hp_arr)
+    run = sharded.run
     compile_s = time.perf_counter() - t0
     log(f"compiled in {compile_s:.1f} s; {num_iterations // chunk} chunks of {chunk} iterations")
 
     logger = RunLogger(out) if out else None
     bar = None
-    if progress:
+    if progress and writer:
         from tqdm import tqdm
 
         bar = tqdm(total=total_steps, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stdout)
@@ -198,6 +208,7 @@ def train(
             bar.set_postfix_str(f"return {last_return:.1f}")
     jax.block_until_ready(state)
     train_s = time.perf_counter() - t_train
+    state = distributed.gather(state)  # whole, on this process's first device: eval and checkpoint
     if bar is not None:
         bar.close()
 
@@ -237,7 +248,7 @@ def train(
         logger.log_scalars("eval", {"return_mean": summary["eval_return_mean"]}, env_steps)
         logger.close()
         logger.plot_curve(f"{algo} on {env_name} (seed {seed})")
-        checkpoint.save(os.path.join(out, "policy"), trainer.policy_params(state))
+        checkpoint.save(os.path.join(out, "policy"), jax.device_get(trainer.policy_params(state)))
         run_config = {
             "algo": algo,
             "env": env_name,
@@ -279,6 +290,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default=None, help="output folder (default runs/<algo>-<env>-s<seed>)")
     t.add_argument("--eval-episodes", type=int, default=16)
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--devices", type=int, default=None,
+                   help="local devices per process to split the env batch over (default: all)")
+    t.add_argument("--coordinator-address", default=None, metavar="HOST:PORT",
+                   help="several hosts: process 0's address (default $JAX_COORDINATOR_ADDRESS)")
+    t.add_argument("--num-processes", type=int, default=None, help="several hosts (default $JAX_NUM_PROCESSES)")
+    t.add_argument("--process-id", type=int, default=None, help="several hosts (default $JAX_PROCESS_ID)")
+    t.add_argument("--distributed", action="store_true",
+                   help="start jax.distributed from the cluster's own variables (SLURM, Open MPI, ...)")
     sub.add_parser("list", help="list tasks and presets")
     return p
 
@@ -289,9 +308,15 @@ def main(argv: List[str] | None = None) -> int:
         if args.command == "list":
             _list()
             return 0
+        from rl_jax import distributed
+
+        try:  # first: before anything touches a device
+            distributed.initialize(args.coordinator_address, args.num_processes, args.process_id, args.distributed)
+        except ValueError as e:
+            raise UserError(str(e)) from None
         out = args.out or os.path.join("runs", f"{args.algo}-{args.env.replace(':', '_')}-s{args.seed}")
         train(args.algo, args.env, args.preset, args.seed, args.num_timesteps, parse_set(args.set), out,
-              args.eval_episodes, progress=not args.no_progress)
+              args.eval_episodes, progress=not args.no_progress, devices=args.devices)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from rl_jax import distributions, losses, networks, normalization
+from rl_jax import distributed, distributions, losses, networks, normalization
 from rl_jax.returns import gae
 from rl_jax.types import Transition
 from rl_jax.utils import as_float_arrays, strip_weak_types
@@ -331,6 +331,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             key, k_perm = jax.random.split(carry.key)
             perm = jax.random.permutation(k_perm, n)
             shuffled = jax.tree_util.tree_map(lambda x: x[perm].reshape((m, n // m) + x.shape[1:]), flat)
+            shuffled = distributed.constrain_batch(shuffled, axis=1)  # on several devices: split each minibatch
             sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, shuffled)
             return _EpochCarry(sgd, key), metrics
 

@@ -8,6 +8,14 @@ saved and restored with the rest of the train state.
 Whole env batches are written circularly: ``insert`` of ``n`` items writes slots
 ``pos, pos+1, ..., pos+n-1 (mod capacity)``. ``sample`` draws indices uniformly from the
 ``size`` slots written so far, so no slot is sampled before it holds data.
+
+With ``lanes > 1`` (SAC passes its ``num_envs``), the same slots are stored as a grid
+``[capacity // lanes, lanes, ...]``: slot ``i`` is row ``i // lanes``, lane ``i % lanes``, and an
+env batch of ``lanes`` items fills one row, env ``b`` always in lane ``b``. Inserting and sampling
+mean exactly what they mean for the flat layout (same slots, same sampled indices), but the lane
+axis can be sharded along with the env axis: each device keeps one shard of the buffer, its own
+envs write into it without communication, and a uniform sample over the whole buffer gathers
+each item from the device that holds it (:mod:`rl_jax.distributed`).
 """
 
 from __future__ import annotations
@@ -75,12 +83,15 @@ class ReplayBuffer:
     """Spec of a buffer of ``capacity`` items shaped like ``item_spec`` (a pytree of arrays or
     ``jax.ShapeDtypeStruct``, one item without a batch axis)."""
 
-    def __init__(self, capacity: int, item_spec: Any):
+    def __init__(self, capacity: int, item_spec: Any, lanes: int = 1):
         if not isinstance(capacity, int) or isinstance(capacity, bool) or capacity <= 0:
             raise ValueError(f"replay buffer: capacity must be a positive integer, got {capacity!r}")
+        if not isinstance(lanes, int) or lanes <= 0 or capacity % lanes:
+            raise ValueError(f"replay buffer: lanes must be a positive divisor of capacity {capacity}, got {lanes!r}")
         if capacity >= 2**31:
             raise ValueError(f"replay buffer: capacity must be below 2**31 (int32 indices), got {capacity}")
         self.capacity = capacity
+        self.lanes = lanes
         self.item_spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)), item_spec)
         self.item_bytes = _bytes_of(self.item_spec)
 
@@ -103,16 +114,37 @@ class ReplayBuffer:
                 f"use buffer_capacity <= {largest:,}"
             )
 
+    @property
+    def _slots_shape(self) -> tuple:
+        return (self.capacity,) if self.lanes == 1 else (self.capacity // self.lanes, self.lanes)
+
     def init(self) -> ReplayState:
-        data = jax.tree_util.tree_map(lambda s: jnp.zeros((self.capacity,) + s.shape, s.dtype), self.item_spec)
+        data = jax.tree_util.tree_map(lambda s: jnp.zeros(self._slots_shape + s.shape, s.dtype), self.item_spec)
         return ReplayState(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
     def insert(self, state: ReplayState, items: Any) -> ReplayState:
-        """Writes a batch of ``n`` items (leaves ``[n, ...]``) at the next ``n`` slots, wrapping."""
-        n = jax.tree_util.tree_leaves(items)[0].shape[0]
+        """Writes a batch of ``n`` items at the next ``n`` slots, wrapping.
+
+        Leaves are ``[n, ...]``, or ``[k, lanes, ...]`` (``k`` env-batch steps, env-major within a
+        step, as a collect scan gives them; this is slot order ``k * lanes + lane``).
+        """
+        spec_rank = jax.tree_util.tree_leaves(self.item_spec)[0].ndim
+        lead = jax.tree_util.tree_leaves(items)[0].shape[: -spec_rank or None]
+        if len(lead) == 2 and self.lanes == 1:  # flatten the step and env axes into slots
+            items = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), items)
+        elif len(lead) == 1 and self.lanes > 1:
+            if lead[0] % self.lanes:
+                raise ValueError(f"replay buffer: inserts must be whole rows of {self.lanes} lanes, got {lead[0]} items")
+            items = jax.tree_util.tree_map(lambda x: x.reshape((-1, self.lanes) + x.shape[1:]), items)
+        elif len(lead) == 2 and lead[1] != self.lanes:
+            raise ValueError(f"replay buffer: items [k, lanes, ...] need lanes = {self.lanes}, got {lead[1]}")
+        lead = jax.tree_util.tree_leaves(items)[0].shape[:1]
+        n = lead[0] * self.lanes
         if n > self.capacity:
             raise ValueError(f"replay buffer: cannot insert {n} items into capacity {self.capacity}")
-        idx = (state.position + jnp.arange(n, dtype=jnp.int32)) % self.capacity
+        rows = self.capacity // self.lanes
+        # position is a multiple of lanes (whole rows are written), so row r starts at slot r * lanes
+        idx = (state.position // self.lanes + jnp.arange(lead[0], dtype=jnp.int32)) % rows
         data = jax.tree_util.tree_map(lambda buf, x: buf.at[idx].set(x.astype(buf.dtype)), state.data, items)
         return ReplayState(
             data=data,
@@ -126,5 +158,8 @@ class ReplayBuffer:
 
     def sample(self, state: ReplayState, key: jax.Array, batch_size: int) -> Any:
         idx = self.sample_indices(state, key, batch_size)
-        return jax.tree_util.tree_map(lambda buf: buf[idx], state.data)
+        if self.lanes == 1:
+            return jax.tree_util.tree_map(lambda buf: buf[idx], state.data)
+        row, lane = idx // self.lanes, idx % self.lanes
+        return jax.tree_util.tree_map(lambda buf: buf[row, lane], state.data)
 

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from rl_jax import distributions, losses, networks, normalization
+from rl_jax import distributed, distributions, losses, networks, normalization
 from rl_jax.replay import Experience, ReplayBuffer, ReplayState, format_bytes
 from rl_jax.utils import as_float_arrays, strip_weak_types
 from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
@@ -327,7 +327,9 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
         reward=jax.ShapeDtypeStruct((), f32), next_obs=jax.ShapeDtypeStruct((obs_size,), f32),
         termination=jax.ShapeDtypeStruct((), f32), truncation=jax.ShapeDtypeStruct((), f32),
     )
-    buffer = ReplayBuffer(config.buffer_capacity, item)
+    # One lane per env where the capacity allows it, so the buffer can be sharded with the envs.
+    lanes = config.num_envs if config.buffer_capacity % config.num_envs == 0 else 1
+    buffer = ReplayBuffer(config.buffer_capacity, item, lanes=lanes)
     if check_memory:
         buffer.check_fits()
     learning_starts = max(config.batch_size, config.warmup_steps)
@@ -360,6 +362,7 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
         def one(carry: _UpdateCarry, _):
             key, k_sample, k_update = jax.random.split(carry.key, 3)
             batch = buffer.sample(replay, k_sample, config.batch_size)
+            batch = distributed.constrain_batch(batch)  # on several devices: split the batch
             ls, metrics = learner.update(carry.learner, batch, hp, k_update)
             return _UpdateCarry(ls, key), metrics
 
@@ -374,7 +377,7 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
             _CollectCarry(state.env_state, k_collect), None, length=config.steps_per_iteration,
         )
         flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), exp)
-        replay = buffer.insert(state.replay, flat)
+        replay = buffer.insert(state.replay, exp)  # [steps, envs]: each env writes its own lane
         learner_state = learner.update_obs_stats(state.learner, flat.obs)
         skip_metrics = jax.tree_util.tree_map(
             lambda s: jnp.zeros(s.shape, s.dtype),

@@ -55,3 +55,26 @@ def test_memory_known_before_allocation_and_clear_error():
         huge.check_fits()
     with pytest.raises(ValueError, match="capacity must be a positive integer"):
         ReplayBuffer(0, {"r": jax.ShapeDtypeStruct((), jnp.float32)})
+
+
+def test_lanes_store_the_same_slots_as_a_grid_and_sample_the_same_items():
+    # capacity 6 as 3 rows × 2 lanes: slot i is row i // 2, lane i % 2, so env b of each batch
+    # always lands in lane b (the axis that is sharded across devices).
+    flat, grid = _buffer(6), ReplayBuffer(6, _buffer(6).item_spec, lanes=2)
+    a, b = flat.init(), grid.init()
+    assert b.data["x"].shape == (3, 2, 2)
+    for ids in ([1, 2], [3, 4, 5, 6], [7, 8]):  # the last insert wraps to row 0
+        a, b = flat.insert(a, _items(ids)), grid.insert(b, _items(ids))
+    np.testing.assert_array_equal(b.data["id"], [[7, 8], [3, 4], [5, 6]])
+    np.testing.assert_array_equal(b.data["id"].reshape(-1), a.data["id"])
+    assert (int(b.position), int(b.size)) == (int(a.position), int(a.size)) == (2, 6)
+    # items [steps, lanes] (as a collect scan gives them) go in the same slot order
+    c = grid.insert(grid.init(), {"x": _items([1, 2, 3, 4])["x"].reshape(2, 2, 2), "id": jnp.array([[1, 2], [3, 4]])})
+    np.testing.assert_array_equal(c.data["id"], [[1, 2], [3, 4], [0, 0]])
+    key = jax.random.key(3)
+    for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(flat.sample(a, key, 64)), jax.tree_util.tree_leaves(grid.sample(b, key, 64))):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    with pytest.raises(ValueError, match="lanes must be a positive divisor of capacity 6"):
+        ReplayBuffer(6, _buffer(6).item_spec, lanes=4)
+    with pytest.raises(ValueError, match="inserts must be whole rows of 2 lanes"):
+        grid.insert(grid.init(), _items([1, 2, 3]))

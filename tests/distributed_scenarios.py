@@ -1,0 +1,188 @@
+"""Scenarios of tests/test_distributed.py, run in subprocesses that set up their own devices.
+
+The parent pytest process has already started JAX with one CPU device; these need two (forced
+host devices) or a second process. Each scenario writes what it measured to a JSON file (and
+arrays to an ``.npz``) for the parent test to check.
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python -m tests.distributed_scenarios devices OUT
+    python -m tests.distributed_scenarios process ID PORT OUT   # twice, ID 0 and 1
+"""
+
+import json
+import os
+import sys
+
+import numpy as np
+
+# Tiny configs on the probe env: the subject here is the layout across devices, not learning.
+PPO_CONFIG = dict(num_envs=8, rollout_length=8, num_epochs=2, num_minibatches=2, policy_hidden=(16, 16),
+                  value_hidden=(16, 16))
+PPO_ITERATIONS = 3  # per compiled call
+SAC_CONFIG = dict(num_envs=4, steps_per_iteration=2, updates_per_iteration=2, batch_size=16, buffer_capacity=64,
+                  warmup_steps=8, actor_hidden=(16, 16), critic_hidden=(16, 16), normalize_observations=True)
+SAC_ITERATIONS = 4
+
+
+def _flat(tree):
+    import jax
+
+    def arr(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x = jax.random.key_data(x)
+        return np.ravel(np.asarray(x, np.float64))
+
+    return np.concatenate([arr(x) for x in jax.tree_util.tree_leaves(tree)])
+
+
+def _max_diff(a, b):
+    return float(np.max(np.abs(_flat(a) - _flat(b))))
+
+
+def _ppo():
+    import jax
+
+    from rl_jax import ppo
+    from rl_jax.utils import as_float_arrays
+    from tests import probe_env
+
+    trainer = ppo.make_trainer(probe_env.make(), ppo.PPOConfig(**PPO_CONFIG))
+    # the key the CLI trains seed 0 with, so the two-process CLI run is comparable
+    return trainer, as_float_arrays(ppo.PPOHyperparams(learning_rate=3e-3)), jax.random.fold_in(jax.random.key(0), 0)
+
+
+def devices(out: str) -> None:
+    import jax
+
+    from rl_jax import cli, distributed, ppo, sac
+    from rl_jax.utils import as_float_arrays
+    from tests import probe_env
+
+    assert jax.device_count() == 2, jax.devices()
+    res, arrays = {}, {}
+    mesh = distributed.make_mesh()
+    assert mesh.size == 2
+
+    # --- PPO: one device (the plain jitted trainer) against two (sharded), same total batch.
+    trainer, hp, key = _ppo()
+    one_run = jax.jit(lambda s, h: trainer.run(s, h, PPO_ITERATIONS))
+    s1 = jax.jit(trainer.init)(key, hp)
+    init_params = jax.device_get(s1.learner.params)
+    s1, m1 = one_run(s1, hp)
+    s1, m1b = one_run(s1, hp)
+    two = distributed.Sharded(trainer, mesh, hp, PPO_ITERATIONS)
+    s2 = two.init(key, hp)
+    res["ppo_env_sharding"] = str(s2.env_state.obs.sharding.spec)
+    res["ppo_env_shard_shapes"] = [list(sh.data.shape) for sh in s2.env_state.obs.addressable_shards]
+    res["ppo_params_replicated"] = bool(all(x.sharding.is_fully_replicated for x in jax.tree_util.tree_leaves(s2.learner)))
+    s2, m2 = two.run(s2, hp)
+    s2, m2b = two.run(s2, hp)
+    res["ppo_param_diff"] = _max_diff(s1.learner.params, s2.learner.params)
+    res["ppo_stats_diff"] = _max_diff(s1.learner.obs_stats, s2.learner.obs_stats)
+    res["ppo_obs_count"] = [float(s1.learner.obs_stats.count), float(s2.learner.obs_stats.count)]
+    res["ppo_param_change"] = _max_diff(init_params, s1.learner.params)
+    res["ppo_env_obs_diff"] = _max_diff(s1.env_state.obs, s2.env_state.obs)
+    res["ppo_return_diff"] = _max_diff(m1b["episode_return"], m2b["episode_return"])
+    res["ppo_episodes"] = float(np.sum(m1["episodes"]) + np.sum(m1b["episodes"]))
+    arrays.update({f"ppo_{i}": x for i, x in enumerate(jax.tree_util.tree_leaves(jax.device_get(s2.learner.params)))})
+
+    # --- Checkpoint written on 2 devices, resumed on 1: continues as the 2-device run does.
+    path = os.path.join(os.path.dirname(out), "ckpt")
+    distributed.save_state(path, s2)
+    restored = distributed.restore_state(path, jax.eval_shape(trainer.init, key, hp))
+    res["ckpt_restored_devices"] = sorted({str(d) for x in jax.tree_util.tree_leaves(restored) for d in x.devices()})
+    res["ckpt_roundtrip_diff"] = _max_diff(distributed.gather(s2), restored)
+    res["ckpt_key_equal"] = bool(np.array_equal(jax.random.key_data(restored.key), jax.random.key_data(s2.key)))
+    s1r, _ = one_run(restored, hp)
+    s2r, _ = two.run(two.place(restored), hp)  # and back onto 2 devices
+    s2, _ = two.run(s2, hp)
+    res["ckpt_resume_diff"] = _max_diff(s1r.learner.params, s2.learner.params)
+    res["ckpt_resume2_diff"] = _max_diff(s2r, s2)
+    res["ckpt_resume_steps"] = [int(s1r.env_steps), int(s2.env_steps)]
+
+    # --- SAC: the replay buffer keeps one shard per device.
+    sac_trainer = sac.make_trainer(probe_env.make(), sac.SACConfig(**SAC_CONFIG))
+    sac_hp = as_float_arrays(sac.SACHyperparams(learning_rate=3e-3, alpha_learning_rate=3e-3, tau=0.1))
+    sac_one = jax.jit(lambda s, h: sac_trainer.run(s, h, SAC_ITERATIONS))
+    t1 = jax.jit(sac_trainer.init)(key, sac_hp)
+    sac_init = jax.device_get(t1.learner.critic_params)
+    t1, _ = sac_one(t1, sac_hp)
+    t1, n1 = sac_one(t1, sac_hp)
+    sac_two = distributed.Sharded(sac_trainer, mesh, sac_hp, SAC_ITERATIONS)
+    t2 = sac_two.init(key, sac_hp)
+    t2, _ = sac_two.run(t2, sac_hp)
+    t2, n2 = sac_two.run(t2, sac_hp)
+    res["sac_buffer_sharding"] = str(t2.replay.data.obs.sharding.spec)
+    res["sac_buffer_shard_shapes"] = [list(sh.data.shape) for sh in t2.replay.data.obs.addressable_shards]
+    # each device's lanes hold exactly the transitions of its own envs: env b writes lane b
+    res["sac_buffer_diff"] = _max_diff(t1.replay.data, t2.replay.data)
+    res["sac_param_diff"] = max(_max_diff(t1.learner.critic_params, t2.learner.critic_params),
+                                _max_diff(t1.learner.actor_params, t2.learner.actor_params))
+    res["sac_param_change"] = _max_diff(sac_init, t1.learner.critic_params)
+    res["sac_updates"] = [int(t1.learner.num_updates), int(t2.learner.num_updates)]
+    res["sac_critic_loss_diff"] = _max_diff(n1["critic_loss"], n2["critic_loss"])
+
+    # --- A sweep (2 seeds × 2 learning rates) across 2 devices against the same sweep on 1.
+    seeds = jax.random.split(jax.random.key(7), 4)
+    sweep_hp = hp.replace(learning_rate=np.array([1e-3, 3e-3, 1e-3, 3e-3], np.float32))
+    one_mesh = distributed.make_mesh(1, axis=distributed.SWEEP_AXIS)
+    w1, v1 = distributed.sweep_run(trainer, 2, sweep_hp, seeds, mesh=one_mesh)
+    w2, v2 = distributed.sweep_run(trainer, 2, sweep_hp, seeds)
+    res["sweep_diff"] = _max_diff(w1.learner.params, w2.learner.params)
+    res["sweep_return_diff"] = _max_diff(v1["episode_return"], v2["episode_return"])
+    first = jax.tree_util.tree_leaves(w2.learner.params)[0]
+    res["sweep_runs_per_device"] = [sh.data.shape[0] for sh in first.addressable_shards]
+    res["sweep_runs_differ"] = _max_diff(*(jax.tree_util.tree_map(lambda x: x[i], w1.learner.params) for i in (0, 1)))
+
+    # --- The CLI refuses an env batch that does not split over the devices, before compiling.
+    errors = {}
+    for name, kwargs in {"num_envs": dict(overrides={"num_envs": 3}), "devices": dict(devices=3),
+                         "buffer": dict(algo="sac", overrides={"num_envs": 4, "buffer_capacity": 1002, "warmup_steps": 0})}.items():
+        try:
+            cli.train(kwargs.pop("algo", "ppo"), "pendulum", "quick", 0, 10_000, out=None, progress=False, **kwargs)
+            errors[name] = None
+        except cli.UserError as e:
+            errors[name] = str(e)
+    res["cli_errors"] = errors
+
+    with open(out, "w") as f:
+        json.dump(res, f, indent=1)
+    np.savez(out.replace(".json", ".npz"), **arrays)
+
+
+def process(process_id: int, port: int, out: str) -> None:
+    """One of two processes of a run over loopback: the CLI's train, on the probe env."""
+    from rl_jax import cli, distributed
+    from tests import probe_env
+
+    distributed.initialize(f"127.0.0.1:{port}", 2, process_id)
+    import jax
+
+    cli._make_env = lambda name, updates: probe_env.make()  # the CLI's path, a cheap env
+    run_dir = os.path.join(os.path.dirname(out), f"run{process_id}")  # distinct, to see who wrote
+    overrides = {k: v for k, v in PPO_CONFIG.items()}
+    summary = cli.train("ppo", "point", "quick", 0, 2 * PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"],
+                        overrides=dict(overrides, learning_rate=3e-3), out=run_dir, eval_episodes=2, progress=False,
+                        devices=1)
+    state = summary["state"]
+    res = {
+        "process_index": jax.process_index(),
+        "process_count": jax.process_count(),
+        "global_devices": jax.device_count(),
+        "env_steps": int(state.env_steps),
+        "wrote": sorted(os.listdir(run_dir)) if os.path.isdir(run_dir) else None,
+    }
+    # save_state is collective: both call it, process 0 writes
+    ckpt = os.path.join(os.path.dirname(out), "ckpt_mp")
+    distributed.save_state(ckpt, state)
+    res["ckpt_written"] = os.path.isdir(ckpt)
+    with open(out, "w") as f:
+        json.dump(res, f)
+    leaves = jax.tree_util.tree_leaves(jax.device_get(state.learner.params))
+    np.savez(out.replace(".json", ".npz"), **{f"ppo_{i}": x for i, x in enumerate(leaves)})
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "devices":
+        devices(sys.argv[2])
+    else:
+        process(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])

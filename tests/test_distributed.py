@@ -1,0 +1,140 @@
+"""Data parallelism across devices and processes (rl_jax.distributed).
+
+This pytest process already runs JAX on one CPU device, so the scenarios run in subprocesses
+(tests/distributed_scenarios.py): one with two forced host devices, and two processes joined
+over loopback by ``jax.distributed``. Each scenario is run once per session and several tests
+read what it measured.
+
+Tolerance: a sharded program sums over the batch in another order than the one-device program
+(per device, then across devices), so results agree to float32 rounding, not bit for bit. After
+6 PPO iterations (24 Adam steps) the parameters agree to within 1e-5 while training moved them
+by more than 1e-2; training on the wrong data (e.g. one device's half of the batch) would move
+them apart by about the learning rate per step, orders of magnitude more.
+"""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rl_jax import cli
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ATOL = 1e-5
+
+
+def _env(**extra):
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("XLA_FLAGS", None)
+    env.update(extra)
+    return env
+
+
+@pytest.fixture(scope="module")
+def two_devices(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("two_devices") / "res.json")
+    proc = subprocess.run(
+        [sys.executable, "-m", "tests.distributed_scenarios", "devices", out], cwd=ROOT, capture_output=True,
+        text=True, timeout=600, env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    with open(out) as f:
+        res = json.load(f)
+    return res, dict(np.load(out.replace(".json", ".npz")))
+
+
+def test_ppo_on_two_devices_equals_one_device(two_devices):
+    res, _ = two_devices
+    # the env batch is split (4 of the 8 envs per device), the learner is replicated
+    assert res["ppo_env_sharding"] == "P('env',)" and res["ppo_env_shard_shapes"] == [[4, 2], [4, 2]]
+    assert res["ppo_params_replicated"]
+    assert res["ppo_param_change"] > 1e-2 and res["ppo_episodes"] > 0  # it trained, episodes ended
+    assert res["ppo_param_diff"] < ATOL
+    # normaliser statistics combined exactly: every observation of both devices counted once
+    assert res["ppo_obs_count"] == [6 * 64, 6 * 64] and res["ppo_stats_diff"] < ATOL
+    assert res["ppo_env_obs_diff"] < ATOL and res["ppo_return_diff"] < 1e-4
+
+
+def test_sac_on_two_devices_keeps_a_buffer_shard_per_device_and_equals_one_device(two_devices):
+    res, _ = two_devices
+    # buffer [capacity / num_envs, num_envs, obs] = [16, 4, 2], split along the env lanes
+    assert res["sac_buffer_sharding"] == "P(None, 'env')"
+    assert res["sac_buffer_shard_shapes"] == [[16, 2, 2], [16, 2, 2]]
+    assert res["sac_buffer_diff"] < ATOL  # the same transitions in the same slots
+    assert res["sac_updates"][0] == res["sac_updates"][1] > 0
+    assert res["sac_param_change"] > 1e-2 and res["sac_param_diff"] < ATOL
+    assert res["sac_critic_loss_diff"] < 1e-4
+
+
+def test_checkpoint_written_on_two_devices_resumes_on_one(two_devices):
+    res, _ = two_devices
+    assert res["ckpt_restored_devices"] == ["cpu:0"]
+    assert res["ckpt_roundtrip_diff"] == 0.0 and res["ckpt_key_equal"]  # bit for bit, RNG key included
+    assert res["ckpt_resume_steps"] == [9 * 64, 9 * 64]
+    assert res["ckpt_resume_diff"] < ATOL  # 3 more iterations on 1 device = on 2 devices
+    assert res["ckpt_resume2_diff"] == 0.0  # and placed back on 2 devices, the same program exactly
+
+
+def test_sweep_across_two_devices_equals_the_same_sweep_on_one(two_devices):
+    res, _ = two_devices
+    assert res["sweep_runs_per_device"] == [2, 2]  # 4 runs, 2 on each device
+    assert res["sweep_runs_differ"] > 1e-2  # the runs are not copies of each other
+    assert res["sweep_diff"] < ATOL and res["sweep_return_diff"] < 1e-4
+
+
+def test_cli_refuses_a_batch_that_does_not_split_before_compiling(two_devices):
+    errors = two_devices[0]["cli_errors"]
+    assert "num_envs (3) must be a multiple of the number of devices (2)" in errors["num_envs"]
+    assert "--devices must be an integer in [1, 2]" in errors["devices"]
+    assert "buffer_capacity (1002) must be a multiple of num_envs (4)" in errors["buffer"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_over_loopback_train_to_the_end_and_agree(two_devices, tmp_path):
+    port = _free_port()
+    outs = [str(tmp_path / f"p{i}.json") for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-m", "tests.distributed_scenarios", "process", str(i), str(port), outs[i]],
+                              cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for i in range(2)]
+    logs = []
+    try:
+        for p in procs:
+            logs.append(p.communicate(timeout=400)[0])
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    assert [p.returncode for p in procs] == [0, 0], "\n----\n".join(log[-3000:] for log in logs)
+    res = [json.load(open(o)) for o in outs]
+    assert [r["process_index"] for r in res] == [0, 1]
+    assert all(r["process_count"] == 2 and r["global_devices"] == 2 and r["env_steps"] == 384 for r in res)
+    # only process 0 wrote its run directory (each was given its own, to tell them apart)
+    assert "policy" in res[0]["wrote"] and "metrics.jsonl" in res[0]["wrote"] and res[1]["wrote"] is None
+    assert res[0]["ckpt_written"] and res[1]["ckpt_written"]  # written by 0, seen by 1 after the barrier
+    params = [np.load(o.replace(".json", ".npz")) for o in outs]
+    for k in params[0].files:  # replicated parameters: the same on both processes
+        np.testing.assert_array_equal(params[0][k], params[1][k])
+    # and the same as 2 devices of one process (same config, key and iterations)
+    reference = two_devices[1]
+    for k in params[0].files:
+        np.testing.assert_allclose(params[0][k], reference[k], atol=ATOL)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--num-processes", "2"], "--num-processes/--process-id need --coordinator-address"),
+    (["--coordinator-address", "127.0.0.1:1234", "--num-processes", "2"], "needs --num-processes and --process-id"),
+    (["--coordinator-address", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"],
+     "--process-id must be in [0, --num-processes)"),
+])
+def test_multi_host_flags_are_checked_before_starting(args, message, capsys):
+    assert cli.main(["train", "--no-progress"] + args) == 2
+    assert message in capsys.readouterr().err
