@@ -189,7 +189,9 @@ class MjxEnv(Env):
             raise ValueError(f"frame_skip must be a positive integer, got {task.frame_skip!r}")
         self.task = task
         self.mj_model = task.model()
-        self.sys = mjx.put_model(self.mj_model)
+        # On this process's own device: mjx's default, jax.devices()[0], belongs to process 0 when
+        # several processes share a run (rl_jax.distributed), and the others could not use it.
+        self.sys = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
         self.frame_skip = int(task.frame_skip)
         self.dt = float(self.mj_model.opt.timestep) * self.frame_skip
         self.action_size = int(self.mj_model.nu)

@@ -36,6 +36,8 @@ device count.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import os
 from typing import Any, Callable, Optional, Sequence, Tuple
 
@@ -46,6 +48,21 @@ from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec as P
 
 AXIS = "env"  # the data-parallel mesh axis: the env batch
 SWEEP_AXIS = "run"  # the mesh axis of independent runs in a sweep
+
+# The mesh a program is being traced for, for constrain_batch. Not jax.set_mesh: under it, eager
+# constants an env creates while being traced would be placed on every device of the mesh, and
+# across processes such arrays cannot be closed over.
+_TRACING_MESH: contextvars.ContextVar = contextvars.ContextVar("rl_jax_tracing_mesh", default=None)
+
+
+@contextlib.contextmanager
+def tracing_for(mesh: Mesh):
+    """While tracing a program for ``mesh``: :func:`constrain_batch` then splits batches over it."""
+    token = _TRACING_MESH.set(mesh)
+    try:
+        yield
+    finally:
+        _TRACING_MESH.reset(token)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -164,20 +181,21 @@ def state_shardings(trainer, state, mesh: Mesh):
 def constrain_batch(tree, axis: int = 0):
     """Asks the compiler to split ``axis`` of every leaf over the data-parallel devices.
 
-    A no-op outside :func:`sharded` programs (no ``"env"`` axis in the current mesh) and for
+    A no-op outside :func:`tracing_for` (as in :class:`Sharded`) a mesh with an ``"env"`` axis, and for
     leaves whose ``axis`` does not divide evenly, so the learners call it unconditionally.
     Called on a minibatch, it makes each device compute the loss and gradient of its part of
     the minibatch; the gradient (a mean over the minibatch) is then all-reduced.
     """
-    mesh = jax.sharding.get_abstract_mesh()
-    if mesh.empty or AXIS not in mesh.axis_names:
+    mesh = _TRACING_MESH.get()
+    if mesh is None or AXIS not in mesh.axis_names:
         return tree
     size = mesh.shape[AXIS]
+    sharding = NamedSharding(mesh, P(*([None] * axis + [AXIS])))
 
     def one(x):
         if x.ndim <= axis or x.shape[axis] % size:
             return x
-        return jax.lax.with_sharding_constraint(x, P(*([None] * axis + [AXIS])))
+        return jax.lax.with_sharding_constraint(x, sharding)
 
     return jax.tree_util.tree_map(one, tree)
 
@@ -206,7 +224,7 @@ class Sharded:
         self._init = jax.jit(trainer.init, in_shardings=(rep, rep), out_shardings=self.shardings)
         run = jax.jit(lambda s, h: trainer.run(s, h, num_iterations), in_shardings=(self.shardings, rep),
                       out_shardings=(self.shardings, rep), donate_argnums=(0,) if donate else ())
-        with jax.set_mesh(mesh):  # lets constrain_batch see the mesh while tracing
+        with tracing_for(mesh):
             self._run = run.lower(self.abstract, hp).compile()
 
     def init(self, key: jax.Array, hp) -> Any:

@@ -135,10 +135,11 @@ def devices(out: str) -> None:
 
     # --- The CLI refuses an env batch that does not split over the devices, before compiling.
     errors = {}
+    cli._make_env = lambda name, updates: probe_env.make()  # the CLI's path, without building MJX models
     for name, kwargs in {"num_envs": dict(overrides={"num_envs": 3}), "devices": dict(devices=3),
                          "buffer": dict(algo="sac", overrides={"num_envs": 4, "buffer_capacity": 1002, "warmup_steps": 0})}.items():
         try:
-            cli.train(kwargs.pop("algo", "ppo"), "pendulum", "quick", 0, 10_000, out=None, progress=False, **kwargs)
+            cli.train(kwargs.pop("algo", "ppo"), "point", "quick", 0, 10_000, out=None, progress=False, **kwargs)
             errors[name] = None
         except cli.UserError as e:
             errors[name] = str(e)
