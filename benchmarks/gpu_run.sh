@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# One GPU session of the comparison benchmarks, for the device tool (wheels carried in .whl/).
+# One GPU session of the comparison benchmarks (several modes run in order: gpu_run.sh sac stages), for the device tool (wheels carried in .whl/).
 #   bash benchmarks/gpu_run.sh ppo    # PPO on ant, brax's published config, vs brax ppo.train
 #   bash benchmarks/gpu_run.sh sac    # SAC on halfcheetah, Playground's config, vs brax sac.train
+#   bash benchmarks/gpu_run.sh stages # PPO on ant: rollout against learner-update time
+#   bash benchmarks/gpu_run.sh suite1 # one part (1-3) of benchmarks/suite.py --machine gpu
 # .whl/ (git-ignored) must hold, for Python 3.12 manylinux x86_64 (pip download --no-deps, see the
 # device tool's README): mujoco, mujoco-core and mujoco-studio 4.0.1, mujoco-mjx 3.17.0,
 # brax 0.14.2, ml_collections, tensorboardx, trimesh, jaxopt, glfw, pyopengl, flask, flask-cors,
@@ -11,7 +13,8 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
-case "${1:-ppo}" in
+for mode in "${@:-ppo}"; do
+case "$mode" in
   ppo)
     python3 benchmarks/physics_ceiling.py --env brax:ant --num-envs 4096 --steps 100 --out "$OUT/physics_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/physics.log"
     python3 benchmarks/ppo_vs_brax.py --env ant --timesteps 5242880 --epochs 4 --rounds 2 \
@@ -19,4 +22,11 @@ case "${1:-ppo}" in
   sac)
     python3 benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 74752 --epochs 4 --rounds 2 \
       --out "$OUT/sac_vs_brax_halfcheetah_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/sac.log" ;;
+  stages)
+    # Where PPO's time goes on ant (brax's published config: 4096 envs, 80 steps per env per update).
+    timeout 200 python3 benchmarks/ppo_stages.py --env brax:ant --num-envs 4096 --rollout-length 80 \
+      2>&1 | grep -v -i warn | tee "$OUT/stages_ant.log" ;;
+  suite1|suite2|suite3)
+    python3 benchmarks/suite.py --machine gpu --part "${mode#suite}" --out-dir "$OUT" 2>&1 | grep -v -i warn | tee "$OUT/$mode.log" ;;
 esac
+done

@@ -18,6 +18,11 @@ import jax
 import envs
 from rl_jax.wrappers import BatchedEnv
 
+try:
+    from brax_compat import machine
+except ImportError:  # pragma: no cover
+    from benchmarks.brax_compat import machine
+
 
 def measure(name: str, num_envs: int, steps: int, repeats: int = 3) -> dict:
     env = envs.make(name)
@@ -66,9 +71,14 @@ def main():
             rows.append(r)
             print(f"{name:22s} {n:6d} envs: raw {r['raw_sps']:>12,.0f} env steps/s, with auto-reset "
                   f"{r['batched_sps']:>12,.0f}", flush=True)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump({"backend": jax.default_backend(), "device": str(jax.devices()[0]), "rows": rows}, f, indent=2)
+            save(args.out, rows)
+
+
+def save(out, rows):
+    if out:
+        with open(out, "w") as f:
+            json.dump({"machine": machine(), "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
+                       "backend": jax.default_backend(), "device": str(jax.devices()[0]), "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

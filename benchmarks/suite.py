@@ -1,0 +1,180 @@
+"""The benchmark suite: one command per machine, JSON per step, one Markdown table and a PNG.
+
+    python benchmarks/suite.py --machine cpu            # this 2-core CPU (about 40 min)
+    python benchmarks/suite.py --machine gpu --part 1   # a GPU, in parts that each fit a 10-minute call
+    python benchmarks/suite.py --machine cpu --report   # only rebuild SUMMARY.md and scaling.png
+
+Each step runs as its own process with a time limit (so one that fails or runs long costs only
+itself) and writes ``benchmarks/results/<machine>/<step>.json``; the report then reads every JSON
+there and writes ``SUMMARY.md`` (the tables the README shows) and ``scaling.png``. Steps:
+
+- ``physics_*``: the physics ceiling, random actions in a compiled scan, raw and with auto-reset;
+- ``ppo_vs_brax_*``, ``sac_vs_brax_*``: rl_jax against brax's own trainer, same task and
+  configuration, alternated in one run (the ratio is the figure to read);
+- ``scaling_*``: rl_jax training throughput against num_envs and against vmapped seeds, with
+  compile time, the compiled program's memory, and the share of the physics speed kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+PY = sys.executable
+
+
+def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, list[str], int]]:
+    """(name, argv, time limit in seconds) for each step."""
+    b = lambda script: os.path.join(HERE, script)  # noqa: E731
+    if machine == "cpu":
+        n = [16, 64, 256] if quick else [16, 64, 256, 1024]
+        steps = [
+            ("physics_classic", [b("physics_ceiling.py"), "--env", "cartpole", "--env", "pendulum",
+                                 "--env", "brax:inverted_pendulum", *sum((["--num-envs", str(k)] for k in (64, 256, 1024)), [])], 900),
+            ("physics_locomotion", [b("physics_ceiling.py"), "--env", "hopper", "--env", "halfcheetah", "--env", "ant",
+                                    "--env", "humanoid", "--num-envs", "64", "--steps", "20"], 1500),
+            ("ppo_vs_brax_inverted_pendulum", [b("ppo_vs_brax.py"), "--env", "inverted_pendulum"], 1800),
+            ("sac_vs_brax_inverted_pendulum", [b("sac_vs_brax.py"), "--env", "inverted_pendulum"], 1800),
+            ("scaling_ppo_cartpole", [b("scaling.py"), "--algo", "ppo", "--env", "cartpole",
+                                      *sum((["--num-envs", str(k)] for k in n), []),
+                                      "--seeds", "1", "--seeds", "4", "--seeds", "16"], 1800),
+            ("scaling_sac_pendulum", [b("scaling.py"), "--algo", "sac", "--env", "pendulum",
+                                      "--num-envs", "16", "--num-envs", "128", "--seeds", "1", "--seeds", "4"], 1200),
+        ]
+        return steps if part is None else [steps[part - 1]]
+    parts = {
+        1: [("sac_vs_brax_halfcheetah", [b("sac_vs_brax.py"), "--env", "halfcheetah", "--timesteps", "74752"], 330),
+            ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
+                                 *sum((["--num-envs", str(k)] for k in (256, 1024, 4096, 16384)), []),
+                                 "--seeds", "1", "--seeds", "4"], 200)],
+        2: [("ppo_vs_brax_ant", [b("ppo_vs_brax.py"), "--env", "ant", "--timesteps", "5242880"], 400),
+            ("physics_locomotion", [b("physics_ceiling.py"), "--env", "brax:ant", "--env", "brax:halfcheetah",
+                                    "--env", "humanoid", *sum((["--num-envs", str(k)] for k in (1024, 4096, 16384)), [])], 150)],
+        3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
+                                         "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300)],
+    }
+    return [s for k in sorted(parts) if part in (None, k) for s in parts[k]]
+
+
+def run_steps(machine: str, out_dir: str, steps) -> None:
+    os.makedirs(out_dir, exist_ok=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1",
+               PYTHONPATH=os.pathsep.join(filter(None, [os.path.dirname(HERE), HERE, os.environ.get("PYTHONPATH")])))
+    for name, argv, limit in steps:
+        out = os.path.join(out_dir, f"{name}.json")
+        print(f"\n=== {name} (limit {limit} s) ===", flush=True)
+        t = time.perf_counter()
+        try:
+            proc = subprocess.run([PY, *argv, "--out", out], env=env, timeout=limit)
+            status = f"exit {proc.returncode}"
+        except subprocess.TimeoutExpired:
+            status = "timed out (partial results kept where the step writes as it goes)"
+        print(f"=== {name}: {status} after {time.perf_counter() - t:.0f} s ===", flush=True)
+
+
+def _fmt(x, unit=""):
+    if x is None:
+        return "–"
+    if isinstance(x, float) and x < 100:
+        return f"{x:.2f}{unit}"
+    return f"{x:,.0f}{unit}"
+
+
+def report(machine: str, out_dir: str) -> str:
+    files = sorted(glob.glob(os.path.join(out_dir, "*.json")))
+    data = {os.path.basename(f)[:-5]: json.load(open(f)) for f in files}
+    lines = [f"# Benchmark results: {machine}", ""]
+    described = next((d["machine"] for d in data.values() if "machine" in d), None)
+    dates = sorted({d.get("date") for d in data.values() if d.get("date")})
+    lines += [f"Machine: {described or 'not recorded'}. Dates: {', '.join(dates) or 'not recorded'}.", ""]
+    comps = {k: v for k, v in data.items() if "_vs_brax_" in k}
+    if comps:
+        lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
+                  "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |",
+                  "|---|---|---|---|---|---|"]
+        for k, v in comps.items():
+            compile_s = [r.get("compile_s") for r in v["runs"]["rl_jax"] if r.get("compile_s")]
+            lines.append(f"| {k} | {v['config']['num_envs']} | {_fmt(v['rl_jax_steady_sps'])} | "
+                         f"{_fmt(v['brax_steady_sps'])} | **{v['ratio_rl_jax_over_brax']:.2f}** | "
+                         f"{_fmt(min(compile_s) if compile_s else None)} |")
+        lines.append("")
+    phys = [r for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
+    if phys:
+        lines += ["## Physics ceiling (random actions in a compiled scan)", "",
+                  "| task | backend | num_envs | raw env steps/s | with auto-reset |", "|---|---|---|---|---|"]
+        for r in phys:
+            lines.append(f"| {r['env']} | {r.get('backend', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
+                         f"{_fmt(r['batched_sps'])} |")
+        lines.append("")
+    scal = {k: v for k, v in data.items() if k.startswith("scaling")}
+    if scal:
+        lines += ["## Training throughput against num_envs and vmapped seeds", "",
+                  "| run | algo | task | num_envs | seeds | training env steps/s | physics env steps/s | kept | "
+                  "compile s | program MiB |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for k, v in scal.items():
+            for r in v["rows"]:
+                mib = r["program_bytes"] / 2**20 if r.get("program_bytes") else None
+                kept = f"{100 * r['overhead']:.0f} %" if r.get("overhead") else "–"
+                lines.append(f"| {k} | {r['algo']} | {r['env']} | {r['num_envs']} | {r['seeds']} | {_fmt(r['sps'])} | "
+                             f"{_fmt(r.get('physics_sps'))} | {kept} | {_fmt(r['compile_s'])} | {_fmt(mib)} |")
+        lines.append("")
+        _plot(scal, os.path.join(out_dir, "scaling.png"))
+        lines += ["![scaling](scaling.png)", ""]
+    text = "\n".join(lines)
+    with open(os.path.join(out_dir, "SUMMARY.md"), "w") as f:
+        f.write(text)
+    return text
+
+
+def _plot(scal: dict, path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for k, v in scal.items():
+        rows = [r for r in v["rows"] if r["seeds"] == 1]
+        rows.sort(key=lambda r: r["num_envs"])
+        label = f"{rows[0]['algo']} {rows[0]['env']}" if rows else k
+        if rows:
+            a.plot([r["num_envs"] for r in rows], [r["sps"] for r in rows], "o-", label=f"{label} training")
+            if all(r.get("physics_sps") for r in rows):
+                a.plot([r["num_envs"] for r in rows], [r["physics_sps"] for r in rows], "x--", label=f"{label} physics")
+        srows = sorted((r for r in v["rows"] if r["num_envs"] == (rows[0]["num_envs"] if rows else 0)),
+                       key=lambda r: r["seeds"])
+        if len(srows) > 1:
+            b.plot([r["seeds"] for r in srows], [r["sps"] for r in srows], "o-", label=label)
+    for ax, xl in ((a, "num_envs"), (b, "vmapped seeds (at the smallest num_envs)")):
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel(xl)
+        ax.set_ylabel("env steps / s")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-3, CPU: step 1-6)")
+    p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
+    p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
+    p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")
+    args = p.parse_args()
+    out_dir = args.out_dir or os.path.join(HERE, "results", args.machine)
+    if not args.report:
+        run_steps(args.machine, out_dir, steps_for(args.machine, args.part, args.quick))
+    print(report(args.machine, out_dir))
+
+
+if __name__ == "__main__":
+    main()
