@@ -1,12 +1,39 @@
-"""Saving and loading pytrees with orbax (writes are atomic: orbax renames a finished tmp dir)."""
+"""Checkpoints with orbax: a deployable policy, and the whole train state of a run.
+
+Two kinds:
+
+* :func:`save` / :func:`load` / :func:`load_tree`: one pytree in one directory (the final
+  ``policy/`` of a run).
+* :class:`RunCheckpoints`: the whole train state (params, optimizer state, normaliser
+  statistics, RNG key, env state, replay buffer, counters) every N iterations, under
+  ``<run>/checkpoints/<iteration>/``, through orbax's ``CheckpointManager``. Each step holds
+  three items: ``state`` (the train state's leaves, bit for bit), ``policy`` (what
+  :mod:`rl_jax.export` needs, readable without building a trainer) and ``meta`` (JSON: algo,
+  task, config, hyperparameters, iteration, env steps, ...), so that ``--resume`` can refuse a
+  checkpoint of another run before building anything.
+
+Writes are atomic: orbax writes a step into a temporary directory and renames it when it is
+complete, so a run killed mid-write (SIGKILL) leaves the previous steps intact and an
+unfinished temporary directory that is ignored (and cleaned up when the run is resumed). The
+last ``max_to_keep`` steps are kept. Saving is synchronous: when :meth:`RunCheckpoints.save`
+returns, the step is on disk.
+
+The train state is stored as its flat list of leaves (typed PRNG keys as their raw key data),
+restored into the structure of a template built by the same trainer; resuming therefore
+continues exactly (bit for bit on CPU) where the saved run stood.
+"""
 
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Dict, List, Optional
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
+
+FORMAT_VERSION = 1
+CHECKPOINT_DIR = "checkpoints"
 
 
 def save(path: str, tree: Any) -> str:
@@ -24,3 +51,143 @@ def load(path: str, like: Any) -> Any:
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
     with ocp.StandardCheckpointer() as ckptr:
         return ckptr.restore(path, abstract)
+
+
+def load_tree(path: str) -> Any:
+    """Reads the pytree at ``path`` as saved (nested dicts of arrays), with no template."""
+    path = os.path.abspath(path)
+    with ocp.StandardCheckpointer() as ckptr:
+        return ckptr.restore(path)
+
+
+def _is_key(x) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _leaf_names(n: int) -> List[str]:
+    return [f"{i:05d}" for i in range(n)]
+
+
+def flatten_state(tree: Any) -> tuple[Dict[str, np.ndarray], List[str]]:
+    """``({"00000": leaf, ...}, [key path of each leaf])`` with PRNG keys as their key data."""
+    with_paths = jax.tree_util.tree_flatten_with_path(tree)[0]
+    paths = [jax.tree_util.keystr(p) for p, _ in with_paths]
+    leaves = [np.asarray(jax.random.key_data(x) if _is_key(x) else x) for _, x in with_paths]
+    return dict(zip(_leaf_names(len(leaves)), leaves)), paths
+
+
+def _nonempty(flat: Dict[str, Any]) -> Dict[str, Any]:
+    """orbax refuses arrays of size 0 (MJX data has some); their shape and dtype say it all."""
+    return {k: v for k, v in flat.items() if int(np.prod(v.shape)) > 0}
+
+
+def key_impls(tree: Any) -> List[Optional[str]]:
+    """Per leaf: the PRNG implementation's name of a key array, None for other arrays."""
+    return [str(jax.random.key_impl(x)) if _is_key(x) else None for x in jax.tree_util.tree_leaves(tree)]
+
+
+def unflatten_state(flat: Dict[str, Any], like: Any, impls: List[Optional[str]]) -> Any:
+    """Inverse of :func:`flatten_state` into the structure of ``like`` (arrays or shape structs)."""
+    like_leaves, treedef = jax.tree_util.tree_flatten(like)
+    out = []
+    for name, ref, impl in zip(_leaf_names(len(like_leaves)), like_leaves, impls):
+        x = flat[name] if name in flat else np.zeros(ref.shape, ref.dtype)  # size 0: not stored
+        out.append(jax.random.wrap_key_data(x, impl=impl) if _is_key(ref) else jax.numpy.asarray(x))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _abstract_flat(like: Any) -> Dict[str, jax.ShapeDtypeStruct]:
+    leaves = jax.tree_util.tree_leaves(like)
+    specs = []
+    for x in leaves:
+        if _is_key(x):
+            x = jax.eval_shape(jax.random.key_data, x)
+        specs.append(jax.ShapeDtypeStruct(x.shape, x.dtype))
+    return dict(zip(_leaf_names(len(leaves)), specs))
+
+
+def find_checkpoint_dir(path: str) -> Optional[str]:
+    """``path`` itself or ``path/checkpoints`` if either holds run checkpoints, else None."""
+    for d in (os.path.join(path, CHECKPOINT_DIR), path):
+        if os.path.isdir(d) and any(n.isdigit() for n in os.listdir(d)):
+            return d
+    return None
+
+
+class RunCheckpoints:
+    """The train-state checkpoints of one run, in ``directory`` (``<run>/checkpoints``)."""
+
+    def __init__(self, directory: str, max_to_keep: int = 3, read_only: bool = False):
+        self.directory = os.path.abspath(directory)
+        # (orbax's own read_only mode logs warnings on every open: a reader here just never saves)
+        self.read_only = read_only
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=max_to_keep,
+            enable_async_checkpointing=False,  # a returned save is on disk: safe to exit or be killed
+            create=not read_only,
+            cleanup_tmp_directories=not read_only,  # leftovers of a write cut short by a kill
+        )
+        self._mngr = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "policy", "meta"))
+
+    def steps(self) -> List[int]:
+        return sorted(self._mngr.all_steps())
+
+    def latest_step(self) -> Optional[int]:
+        return self._mngr.latest_step()
+
+    def save(self, step: int, state: Any, policy: Any, meta: Dict[str, Any]) -> None:
+        """Writes the train ``state``, its deployable ``policy`` pytree and JSON ``meta`` as ``step``."""
+        if self.read_only:
+            raise ValueError(f"{self.directory} was opened read-only")
+        flat, paths = flatten_state(state)
+        meta = dict(meta, format_version=FORMAT_VERSION, step=int(step), leaf_paths=paths,
+                    leaf_shapes=[list(v.shape) for v in flat.values()],
+                    leaf_dtypes=[str(v.dtype) for v in flat.values()], key_impls=key_impls(state))
+        policy = jax.tree_util.tree_map(np.asarray, policy)
+        self._mngr.save(int(step), args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_nonempty(flat)),
+            policy=ocp.args.StandardSave(policy),
+            meta=ocp.args.JsonSave(meta),
+        ), force=True)
+        self._mngr.wait_until_finished()
+
+    def meta(self, step: Optional[int] = None) -> Dict[str, Any]:
+        step = self.latest_step() if step is None else step
+        return self._mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+
+    def policy(self, step: Optional[int] = None) -> Any:
+        """The ``policy`` item of ``step`` (default: the latest) as nested dicts of arrays."""
+        step = self.latest_step() if step is None else step
+        return self._mngr.restore(step, args=ocp.args.Composite(policy=ocp.args.StandardRestore()))["policy"]
+
+    def restore_state(self, step: int, like: Any) -> Any:
+        """The train state of ``step`` in the structure of ``like`` (a state or its ``eval_shape``).
+
+        Raises ``ValueError`` naming the first leaf whose shape or dtype differs.
+        """
+        meta = self.meta(step)
+        abstract = _abstract_flat(like)
+        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+        if len(abstract) != len(meta["leaf_shapes"]):
+            raise ValueError(
+                f"checkpoint {self.directory}/{step} holds a train state of {len(meta['leaf_shapes'])} arrays; "
+                f"this trainer's has {len(abstract)}"
+            )
+        for path, spec, shape, dtype in zip(paths, abstract.values(), meta["leaf_shapes"], meta["leaf_dtypes"]):
+            if list(spec.shape) != shape or str(spec.dtype) != dtype:
+                raise ValueError(
+                    f"checkpoint {self.directory}/{step}: train state leaf {path} is {dtype}{shape}; "
+                    f"this trainer expects {spec.dtype}{list(spec.shape)}"
+                )
+        flat = self._mngr.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(_nonempty(abstract))))["state"]
+        return unflatten_state(flat, like, meta["key_impls"])
+
+    def close(self) -> None:
+        self._mngr.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -14,16 +14,26 @@ import numpy as np
 class RunLogger:
     """Appends one row of scalars per iteration to ``metrics.jsonl``, ``metrics.csv`` and TensorBoard."""
 
-    def __init__(self, out_dir: str, tensorboard: bool = True):
+    def __init__(self, out_dir: str, tensorboard: bool = True, keep_rows: int | None = None,
+                 purge_step: int | None = None):
+        """``keep_rows`` continues a resumed run: the first ``keep_rows`` rows of an existing
+        ``metrics.jsonl`` are kept and any later ones (logged after the checkpoint the run
+        resumes from) are dropped; ``purge_step`` drops TensorBoard events from that step on."""
         os.makedirs(out_dir, exist_ok=True)
         self.out_dir = out_dir
         self.rows: List[Dict[str, float]] = []
-        self._jsonl = open(os.path.join(out_dir, "metrics.jsonl"), "w")
+        path = os.path.join(out_dir, "metrics.jsonl")
+        if keep_rows and os.path.isfile(path):
+            with open(path) as f:
+                self.rows = [json.loads(line) for line, _ in zip(f, range(keep_rows))]
+        self._jsonl = open(path, "w")
+        for row in self.rows:
+            self._jsonl.write(json.dumps(row) + "\n")
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
 
-            self._tb = SummaryWriter(os.path.join(out_dir, "tb"))
+            self._tb = SummaryWriter(os.path.join(out_dir, "tb"), purge_step=purge_step)
 
     def log_chunk(self, metrics: Dict[str, np.ndarray], extra: Dict[str, np.ndarray] | None = None) -> None:
         """``metrics`` holds arrays ``[n]`` stacked over the chunk's iterations."""

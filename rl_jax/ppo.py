@@ -37,7 +37,7 @@ from flax import struct
 from rl_jax import distributions, losses, networks, normalization
 from rl_jax.returns import gae
 from rl_jax.types import Transition
-from rl_jax.utils import as_float_arrays, strip_weak_types
+from rl_jax.utils import as_float_arrays, nonfinite_flags, strip_weak_types, validate_if_concrete
 from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
 
 LR_SCHEDULES = ("constant", "linear", "cosine")
@@ -396,6 +396,7 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
     learner = make_learner(config, env.observation_size, env.action_size)
 
     def init(key: jax.Array, hp: PPOHyperparams) -> TrainState:
+        validate_if_concrete(hp)  # eager calls: refused before anything is compiled
         k_learner, k_env, k_run = jax.random.split(key, 3)
         state = TrainState(
             learner=learner.init(k_learner, hp),
@@ -435,6 +436,8 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
         learner_state, metrics = learner.update(state.learner, batch, hp, k_update)
         metrics.update(episode_metrics(episodes))
         metrics["reward_mean"] = jnp.mean(batch.reward)
+        metrics.update(nonfinite_flags(metrics["loss"], metrics["grad_norm"],
+                                       (learner_state.params, learner_state.obs_stats)))
         env_steps = state.env_steps + config.batch_size
         metrics["env_steps"] = env_steps
         new_state = TrainState(learner_state, carry.env_state, carry.key, state.iteration + 1, env_steps)

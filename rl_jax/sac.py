@@ -41,7 +41,7 @@ from flax import struct
 
 from rl_jax import distributions, losses, networks, normalization
 from rl_jax.replay import Experience, ReplayBuffer, ReplayState, format_bytes
-from rl_jax.utils import as_float_arrays, strip_weak_types
+from rl_jax.utils import as_float_arrays, nonfinite_flags, strip_weak_types, validate_if_concrete
 from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
 
 
@@ -234,6 +234,7 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
             return losses.sac_critic_loss(q, target), q
 
         (critic_loss, q), g = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+        critic_grad_norm = optax.global_norm(g)
         upd, critic_opt = opt(hp.learning_rate).update(g, state.critic_opt)
         critic_params = optax.apply_updates(state.critic_params, upd)
 
@@ -244,6 +245,7 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
             return losses.sac_actor_loss(q_pi, logp, alpha), logp
 
         (actor_loss, logp), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
+        actor_grad_norm = optax.global_norm(g)
         upd, actor_opt = opt(hp.learning_rate).update(g, state.actor_opt)
         actor_params = optax.apply_updates(state.actor_params, upd)
 
@@ -266,6 +268,8 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
             "entropy": -jnp.mean(logp),
             "q_mean": jnp.mean(q),
             "target_mean": jnp.mean(target),
+            "critic_grad_norm": critic_grad_norm,
+            "actor_grad_norm": actor_grad_norm,
         }
         return new_state, metrics
 
@@ -333,6 +337,7 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
     learning_starts = max(config.batch_size, config.warmup_steps)
 
     def init(key: jax.Array, hp: SACHyperparams) -> TrainState:
+        validate_if_concrete(hp)  # eager calls: refused before anything is compiled
         k_learner, k_env, k_run = jax.random.split(key, 3)
         return strip_weak_types(TrainState(
             learner=learner.init(k_learner, hp),
@@ -394,6 +399,11 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
             env_steps=env_steps,
             replay_size=replay.size,
         )
+        ls = learner_state  # zeros in skipped updates (warm-up) count as finite
+        metrics.update(nonfinite_flags(
+            jnp.stack([metrics["critic_loss"], metrics["actor_loss"], metrics["alpha_loss"]]),
+            jnp.stack([metrics["critic_grad_norm"], metrics["actor_grad_norm"]]),
+            (ls.actor_params, ls.critic_params, ls.target_critic_params, ls.log_alpha, ls.obs_stats)))
         new_state = TrainState(learner_state, replay, carry.env_state, carry.key, state.iteration + 1, env_steps)
         return new_state, metrics
 

@@ -42,3 +42,39 @@ def batch_axes(tree):
     ``jax.vmap(f, in_axes=(batch_axes(hp),))(hp.replace(learning_rate=jnp.array([1e-4, 1e-3])))``.
     """
     return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) > 0 else None, tree)
+
+
+# The NaN guard: each compiled iteration reports these flags (1.0 where the quantity holds a NaN
+# or an infinity) in its metrics; the host checks them between chunks, before a checkpoint.
+NONFINITE_FLAGS = {"nonfinite_loss": "loss", "nonfinite_grad": "gradient", "nonfinite_params": "parameters"}
+
+
+def nonfinite_flags(losses, grad_norms, params) -> dict:
+    """``{"nonfinite_loss", "nonfinite_grad", "nonfinite_params"}``: float32 ``[]`` flags.
+
+    ``losses`` and ``grad_norms`` are arrays (any shape) of this iteration's losses and global
+    gradient norms (a NaN in any minibatch survives their mean); ``params`` is any pytree. The
+    cost is one reduction per parameter array.
+    """
+
+    def bad(x):
+        return jnp.logical_not(jnp.all(jnp.isfinite(x))).astype(jnp.float32)
+
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(params)]
+    params_ok = jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+    return {
+        "nonfinite_loss": bad(jnp.asarray(losses)),
+        "nonfinite_grad": bad(jnp.asarray(grad_norms)),
+        "nonfinite_params": jnp.logical_not(params_ok).astype(jnp.float32),
+    }
+
+
+def validate_if_concrete(hp):
+    """``hp.validate()`` unless ``hp`` is being traced (values are unknown inside ``jit``).
+
+    Lets ``trainer.init(key, hp)`` called eagerly refuse bad hyperparameters before anything is
+    compiled; the CLI validates them itself before tracing.
+    """
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(hp)):
+        hp.validate()
+    return hp
