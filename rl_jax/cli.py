@@ -656,7 +656,10 @@ def evaluate_run(run_dir: str, episodes: Optional[int] = None, seed: Optional[in
 def render_run(run_dir: str, out: str, width: int = 480, height: int = 360, max_steps: Optional[int] = None,
                seed: Optional[int] = None, step: Optional[int] = None, fps: Optional[float] = None,
                camera: Optional[str] = None) -> Dict[str, Any]:
-    """Writes a video (``.mp4``, ``.gif``) or a still (``.png``) of one deterministic episode."""
+    """Writes a video (``.mp4``, ``.gif``) or a still (``.png``) of one deterministic episode.
+
+    Returns what was written, the episode (steps, return, fps) and its frames (``images``).
+    """
     import jax
 
     from rl_jax import render
@@ -684,7 +687,7 @@ def render_run(run_dir: str, out: str, width: int = 480, height: int = 360, max_
         raise UserError(str(e)) from None
     print(f"wrote {out}: {written['frames']} frames of {width}×{height} at {written['fps']:g} fps "
           f"(an episode of {episode['steps']} steps, return {episode['return']:.1f})")
-    return dict(written, **episode, out=out)
+    return dict(written, **episode, out=out, images=frames)
 
 
 def _list() -> None:

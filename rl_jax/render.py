@@ -157,11 +157,11 @@ def render_episode(env, policy: Callable, params: Any, key: jax.Array, width: in
     """
     model = mujoco_model(env)
     max_steps = max_steps or env.episode_length or 1000
-    episode = rollout(env, policy, params, key, max_steps)
     dt = float(getattr(env, "dt", model.opt.timestep))
     stride = max(1, int(round((1.0 / dt) / MAX_FPS)))
-    renderer = Renderer(model, width, height, camera)
+    renderer = Renderer(model, width, height, camera)  # first: a missing GL or camera fails fast
     try:
+        episode = rollout(env, policy, params, key, max_steps)
         frames = np.stack([renderer.frame(q, v) for q, v in zip(episode["qpos"][::stride], episode["qvel"][::stride])])
     finally:
         renderer.close()

@@ -4,13 +4,27 @@ import jax
 import pytest
 
 import envs
-from rl_jax import ppo
+from rl_jax import ppo, sac
 from rl_jax.utils import as_float_arrays
 
 # A tiny PPO on cartpole: enough to exercise every stage, fast to compile and run.
 SMALL_CONFIG = ppo.PPOConfig(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4,
                              policy_hidden=(16, 16), value_hidden=(16, 16))
 SMALL_HP = ppo.PPOHyperparams(learning_rate=1e-3)
+
+
+# A tiny SAC on pendulum, shared by the SAC tests and the resume tests.
+SMALL_SAC_CONFIG = sac.SACConfig(num_envs=4, steps_per_iteration=2, updates_per_iteration=2, batch_size=16,
+                                 buffer_capacity=64, warmup_steps=16, actor_hidden=(16, 16), critic_hidden=(16, 16))
+SMALL_SAC_HP = sac.SACHyperparams(learning_rate=1e-3, alpha_learning_rate=1e-3, tau=0.1)
+
+
+@pytest.fixture(scope="session")
+def small_sac():
+    """``(trainer, hp, jit(init), jit(run of 3 iterations))``, compiled once for the session."""
+    trainer = sac.make_trainer(envs.make("pendulum"), SMALL_SAC_CONFIG)
+    hp = as_float_arrays(SMALL_SAC_HP)
+    return trainer, hp, jax.jit(trainer.init), jax.jit(lambda s, hp: trainer.run(s, hp, 3))
 
 
 @pytest.fixture(scope="session")

@@ -10,9 +10,7 @@ from rl_jax import losses, sac
 from rl_jax.replay import Experience
 from rl_jax.utils import as_float_arrays
 
-SMALL = sac.SACConfig(num_envs=4, steps_per_iteration=2, updates_per_iteration=2, batch_size=16,
-                      buffer_capacity=64, warmup_steps=16, actor_hidden=(16, 16), critic_hidden=(16, 16))
-HP = sac.SACHyperparams(learning_rate=1e-3, alpha_learning_rate=1e-3, tau=0.1)
+from tests.conftest import SMALL_SAC_CONFIG as SMALL, SMALL_SAC_HP as HP  # noqa: F401 (the small_sac fixture's)
 
 
 def test_critic_target_hand_computed():
@@ -89,13 +87,6 @@ def test_fixed_alpha_stays_fixed():
     s = learner.init(jax.random.key(0), hp)
     s, m = learner.update(s, _random_batch(jax.random.key(1), 16, 3, 1), hp, jax.random.key(2))
     np.testing.assert_allclose(m["alpha"], 0.3, rtol=1e-6)
-
-
-@pytest.fixture(scope="module")
-def small_sac():
-    trainer = sac.make_trainer(envs.make("pendulum"), SMALL)
-    hp = as_float_arrays(HP)
-    return trainer, hp, jax.jit(trainer.init), jax.jit(lambda s, hp: trainer.run(s, hp, 3))
 
 
 def test_determinism_and_no_recompile(small_sac):
