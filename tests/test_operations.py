@@ -4,6 +4,7 @@ The CLI runs here are subprocesses sharing one JAX persistent compilation cache,
 first compiles (about 20 s on the CI machine); the others load its executables.
 """
 
+import dataclasses
 import json
 import os
 import shutil
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rl_jax import checkpoint, cli, export
+from rl_jax import checkpoint, cli, export, ppo
 
 # 600 iterations of a tiny PPO on cartpole: 25 chunks of 24 iterations, a checkpoint at the end
 # of the first chunk past every 50 iterations (72, 144, ...), about 3 s of training.
@@ -245,6 +246,13 @@ def test_exact_resume_sac_with_its_replay_buffer(small_sac, tmp_path):
                                   np.asarray(jax.jit(trainer.mode)(final, obs)))
 
 
+def test_python_api_refuses_bad_hyperparameters_before_compiling(small_trainer, small_hp):
+    with pytest.raises(ValueError, match=r"ppo hyperparameter learning_rate must be > 0, got -1.0"):
+        small_trainer.init(jax.random.key(0), small_hp.replace(learning_rate=jnp.float32(-1.0)))
+    with pytest.raises(ValueError, match=r"ppo config: num_minibatches \(3\) must divide the batch"):
+        ppo.make_trainer(small_trainer.env.env, dataclasses.replace(small_trainer.config, num_minibatches=3))
+
+
 def test_nan_flags_name_the_first_bad_iteration(small_trainer, small_init, small_run, small_hp):
     state = small_init(jax.random.key(0), small_hp)
     _, metrics = small_run(state, small_hp)
@@ -279,6 +287,9 @@ BAD_OPERATIONS = [
     (["train", "--resume", "NOWHERE"], "--resume NOWHERE: no checkpoint there"),
     (["train", "--out", "REF", "--num-timesteps", "5000"],
      "already holds the checkpoints of a run (REF/checkpoints); continue it with --resume REF, or pass --overwrite"),
+    (["train", "--set", "gae_lambda=-0.1"], "ppo hyperparameter gae_lambda must be in [0, 1], got -0.1"),
+    (["train", "--algo", "sac", "--env", "pendulum", "--set", "buffer_capacity=2000000000"],
+     "replay buffer: capacity 2,000,000,000 needs 74.5 GiB (40 B per transition), more than 80% of the"),
     (["train", "--checkpoint-every", "0"], "--checkpoint-every must be an integer >= 1, got 0"),
     (["train", "--keep-checkpoints", "0"], "--keep-checkpoints must be an integer >= 1, got 0"),
     (["train", "--seed", "-1"], "--seed must be an integer in [0, 4294967296), got -1"),
