@@ -605,7 +605,7 @@ def run_plan(plan: RunPlan, progress: bool = True) -> Dict[str, Any]:
 
     env_steps = int(state.env_steps)
     assert env_steps == total_steps, (env_steps, total_steps)
-    params = export.policy_tree(trainer.policy_params(state))
+    params = jax.device_get(export.policy_tree(trainer.policy_params(state)))  # host arrays: orbax writes them from one process
     ev = _evaluate(env, policy_fn, params, eval_key, plan.eval_episodes)
     summary = {
         "algo": plan.algo,

@@ -58,6 +58,7 @@ def devices(out: str) -> None:
     from tests import probe_env
 
     assert jax.device_count() == 2, jax.devices()
+    cli._make_env = lambda name, updates: probe_env.make()  # the CLI's path, without building MJX models
     res, arrays = {}, {}
     mesh = distributed.make_mesh()
     assert mesh.size == 2
@@ -84,6 +85,16 @@ def devices(out: str) -> None:
     res["ppo_return_diff"] = _max_diff(m1b["episode_return"], m2b["episode_return"])
     res["ppo_episodes"] = float(np.sum(m1["episodes"]) + np.sum(m1b["episodes"]))
     arrays.update({f"ppo_{i}": x for i, x in enumerate(jax.tree_util.tree_leaves(jax.device_get(s2.learner.params)))})
+
+    # --- The CLI: 3 iterations on 2 devices with checkpoints, resumed with --devices 1 to 6.
+    cli_dir = os.path.join(os.path.dirname(out), "cli_run")
+    steps = PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]
+    a = cli.train("ppo", "point", "quick", 0, steps, overrides=dict(PPO_CONFIG, learning_rate=3e-3), out=cli_dir,
+                  eval_episodes=1, progress=False, devices=2)
+    b = cli.train(resume=cli_dir, num_timesteps=2 * steps, eval_episodes=1, progress=False, devices=1)
+    res["cli_resume"] = [a["env_steps"], b["env_steps"], b["resumed_from_iteration"]]
+    res["cli_resume_devices"] = sorted({str(d) for x in jax.tree_util.tree_leaves(b["state"]) for d in x.devices()})
+    res["cli_resume_diff"] = _max_diff(b["state"].learner.params, s2.learner.params)  # = 6 iterations on 2 devices
 
     # --- Checkpoint written on 2 devices, resumed on 1: continues as the 2-device run does.
     path = os.path.join(os.path.dirname(out), "ckpt")
@@ -135,7 +146,6 @@ def devices(out: str) -> None:
 
     # --- The CLI refuses an env batch that does not split over the devices, before compiling.
     errors = {}
-    cli._make_env = lambda name, updates: probe_env.make()  # the CLI's path, without building MJX models
     for name, kwargs in {"num_envs": dict(overrides={"num_envs": 3}), "devices": dict(devices=3),
                          "buffer": dict(algo="sac", overrides={"num_envs": 4, "buffer_capacity": 1002, "warmup_steps": 0})}.items():
         try:

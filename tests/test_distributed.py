@@ -79,6 +79,13 @@ def test_checkpoint_written_on_two_devices_resumes_on_one(two_devices):
     assert res["ckpt_resume2_diff"] == 0.0  # and placed back on 2 devices, the same program exactly
 
 
+def test_cli_run_on_two_devices_resumes_on_one(two_devices):
+    res, _ = two_devices
+    assert res["cli_resume"] == [3 * 64, 6 * 64, 3]
+    assert res["cli_resume_devices"] == ["cpu:0"]
+    assert res["cli_resume_diff"] < ATOL  # as 6 uninterrupted iterations on 2 devices
+
+
 def test_sweep_across_two_devices_equals_the_same_sweep_on_one(two_devices):
     res, _ = two_devices
     assert res["sweep_runs_per_device"] == [2, 2]  # 4 runs, 2 on each device
