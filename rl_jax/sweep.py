@@ -1,0 +1,886 @@
+"""Sweeps: many training runs of one algorithm on one task, in as few compiled programs as possible.
+
+A :class:`SweepSpec` names an algorithm, a task, a preset, base overrides, a grid and/or a random
+search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec, out)``:
+
+1. expands the spec into *configurations* (one per grid point × random sample) and *runs*
+   (configuration × seed), and checks every value before anything is compiled;
+2. groups the runs by their **static** values (fields of the algorithm's config, such as
+   ``num_epochs`` or ``objective``, and task fields ``env.<name>``): those change array shapes or
+   program structure, so each group is its own compiled program. Within a group every
+   **traced** hyperparameter (fields of ``PPOHyperparams`` / ``SACHyperparams``) and the seed are
+   batched: the runs of a group train side by side under one ``jax.vmap``;
+3. splits a group into chunks of at most ``chunk_size`` runs. The chunk size is computed from the
+   footprint of one run (its train state, from ``jax.eval_shape``, plus an estimate of one
+   iteration's temporaries) against a memory budget (a fraction of the device's free memory),
+   then checked against the compiled program's own ``memory_analysis()``: a program that would
+   not fit is compiled again with fewer runs. Every chunk of a group has the same size (the last
+   one is padded with copies whose results are dropped), so one compilation serves all chunks;
+   compiled programs are also kept in a process-wide cache, keyed by everything that shapes
+   them, and reused by later sweeps in the same process (all hyperparameters are batched
+   arguments, so two sweeps that vary different hyperparameters share a program);
+4. writes each finished run's metrics (``metrics.jsonl``, ``metrics.csv``, TensorBoard events in
+   ``tb/``) and then its ``result.json`` (written atomically: a run is finished exactly when that
+   file exists), and each finished configuration's ``result.json``; a sweep started again in the
+   same folder skips every finished run, so an interrupted sweep resumes where it stopped;
+5. writes the table ``results.csv`` / ``results.json`` (per configuration: mean, standard
+   deviation and interquartile mean across seeds), ``best.json`` and ``curves.png`` (mean
+   return against env steps with a band of ± one standard deviation across seeds).
+
+A run with seed ``s`` uses the keys ``rl-jax train --seed s`` uses, so it trains exactly as that
+single run would (up to float reassociation under ``vmap``).
+
+The score of a run is its mean evaluation return (deterministic policy, ``eval_episodes``
+episodes) when ``eval_episodes > 0``, else ``final_return``: the mean training episode return
+over the last 10 % of iterations. The best configuration is the one with the highest IQM of the
+score across seeds.
+"""
+
+from __future__ import annotations
+
+import ast
+import csv
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import shutil
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+ALGOS = ("ppo", "sac")
+DISTRIBUTIONS = ("uniform", "loguniform", "choice", "randint")
+FINAL_FRACTION = 0.1  # final_return averages the last 10 % of iterations
+
+
+class SweepError(ValueError):
+    """A problem with the sweep specification, found before anything is compiled."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Specification.
+
+
+@dataclasses.dataclass
+class SweepSpec:
+    """What to run. ``grid`` maps a field to a list of values; ``random`` maps a field to a
+    distribution (``"loguniform(1e-4, 1e-2)"``, ``"uniform(0.9, 1)"``, ``"choice(1, 5, 50)"``,
+    ``"randint(2, 8)"``) sampled ``num_samples`` times. Grid and random search combine as a
+    product. Fields are any ``--set`` key of ``rl-jax train``: a config field, a hyperparameter
+    or ``env.<task field>``."""
+
+    algo: str = "ppo"
+    env: str = "cartpole"
+    preset: str = "quick"
+    num_timesteps: int = 100_000
+    seeds: Tuple[int, ...] = (0,)
+    set: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    grid: Dict[str, List[Any]] = dataclasses.field(default_factory=dict)
+    random: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    num_samples: int = 0
+    search_seed: int = 0
+    eval_episodes: int = 0
+    segments: int = 10  # compiled calls per run: progress lines and the wall-clock resolution
+    chunk_size: Optional[int] = None  # runs per compiled program; None: from the memory budget
+    memory_budget: Optional[int] = None  # bytes; None: a fraction of the device's free memory
+    tensorboard: bool = True
+
+    @classmethod
+    def from_dict(cls, d: Dict[str, Any]) -> "SweepSpec":
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(names))
+        if unknown:
+            raise SweepError(f"unknown sweep field(s) {unknown}; allowed: {', '.join(names)}")
+        d = dict(d)
+        if "seeds" in d:
+            d["seeds"] = parse_seeds(d["seeds"])
+        if "memory_budget" in d and d["memory_budget"] is not None:
+            d["memory_budget"] = parse_bytes(d["memory_budget"])
+        for key in ("set", "grid", "random"):
+            if key in d and d[key] is None:
+                d[key] = {}
+            if key in d and not isinstance(d[key], dict):
+                raise SweepError(f"sweep field {key!r} must be a mapping of field -> value(s), got {d[key]!r}")
+        d["set"] = {k: literal(v) for k, v in d.get("set", {}).items()}
+        grid = {}
+        for k, v in d.get("grid", {}).items():
+            values = split_values(v) if isinstance(v, str) else list(v if isinstance(v, (list, tuple)) else [v])
+            grid[k] = [literal(x) for x in values]
+        d["grid"] = grid
+        return cls(**d).validate()
+
+    def validate(self) -> "SweepSpec":
+        if self.algo not in ALGOS:
+            raise SweepError(f"sweep algo must be one of {list(ALGOS)}, got {self.algo!r}")
+        for name in ("num_timesteps", "segments"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise SweepError(f"sweep {name} must be a positive integer, got {v!r}")
+        if not isinstance(self.eval_episodes, int) or self.eval_episodes < 0:
+            raise SweepError(f"sweep eval_episodes must be an integer >= 0, got {self.eval_episodes!r}")
+        if not self.seeds:
+            raise SweepError("sweep seeds must name at least one seed")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise SweepError(f"sweep seeds must be distinct, got {list(self.seeds)}")
+        if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size <= 0):
+            raise SweepError(f"sweep chunk_size must be a positive integer, got {self.chunk_size!r}")
+        for k, v in self.grid.items():
+            if not isinstance(v, list) or not v:
+                raise SweepError(f"sweep grid {k!r} must be a non-empty list of values, got {v!r}")
+        both = sorted(set(self.grid) & set(self.random))
+        if both:
+            raise SweepError(f"sweep fields {both} are in both grid and random; give each field one of them")
+        if self.random and (not isinstance(self.num_samples, int) or self.num_samples <= 0):
+            raise SweepError(f"a random search needs num_samples > 0, got {self.num_samples!r}")
+        for k, v in self.random.items():
+            _parse_distribution(k, v)
+        return self
+
+    def to_json(self) -> Dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self), default=_jsonable))
+
+
+def literal(raw: Any) -> Any:
+    """``"1e-3"`` -> 0.001, ``"(64,64)"`` -> (64, 64), ``"True"`` -> True, ``"inf"`` -> inf,
+    ``"clip"`` -> "clip"; non-strings pass through (lists become tuples)."""
+    if isinstance(raw, list):
+        return tuple(raw)
+    if not isinstance(raw, str):
+        return raw
+    try:
+        value = ast.literal_eval(raw.strip())
+    except (ValueError, SyntaxError):
+        try:
+            return float(raw)
+        except ValueError:
+            return raw.strip()
+    return tuple(value) if isinstance(value, list) else value
+
+
+def split_values(raw: str) -> List[str]:
+    """Splits ``"1e-3,3e-4"`` at top-level commas (``"(64,64),(32,32)"`` gives two tuples)."""
+    out, depth, cur = [], 0, ""
+    for ch in raw:
+        if ch in "([":
+            depth += 1
+        elif ch in ")]":
+            depth -= 1
+        if ch == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    out.append(cur)
+    return [x.strip() for x in out if x.strip()]
+
+
+def parse_seeds(raw: Any) -> Tuple[int, ...]:
+    """``4`` or ``"4"`` -> seeds 0..3; ``"0,5,7"`` or ``[0, 5, 7]`` -> those seeds."""
+    if isinstance(raw, str):
+        parts = split_values(raw)
+        raw = int(parts[0]) if len(parts) == 1 else [int(p) for p in parts]
+    if isinstance(raw, bool):
+        raise SweepError(f"seeds must be a count or a list of integers, got {raw!r}")
+    if isinstance(raw, int):
+        if raw <= 0:
+            raise SweepError(f"seeds must be a positive count or a list of integers, got {raw!r}")
+        return tuple(range(raw))
+    try:
+        seeds = tuple(int(s) for s in raw)
+    except (TypeError, ValueError):
+        raise SweepError(f"seeds must be a count or a list of integers, got {raw!r}") from None
+    return seeds
+
+
+def parse_bytes(raw: Any) -> int:
+    """``"2GB"``, ``"512MiB"``, ``1e9`` -> bytes."""
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        return int(raw)
+    s = str(raw).strip().upper().replace("IB", "B")
+    units = {"KB": 2**10, "MB": 2**20, "GB": 2**30, "TB": 2**40, "B": 1}
+    for unit, mult in units.items():
+        if s.endswith(unit):
+            try:
+                return int(float(s[: -len(unit)]) * mult)
+            except ValueError:
+                break
+    try:
+        return int(float(s))
+    except ValueError:
+        raise SweepError(f"memory_budget must be a size such as 2GB or 512MB, got {raw!r}") from None
+
+
+def _parse_distribution(field: str, raw: Any) -> Tuple[str, List[Any]]:
+    if isinstance(raw, dict) and len(raw) == 1:
+        (name, args), = raw.items()
+        args = list(args) if isinstance(args, (list, tuple)) else [args]
+    elif isinstance(raw, str) and "(" in raw and raw.strip().endswith(")"):
+        name, rest = raw.split("(", 1)
+        args = split_values(rest.strip()[:-1])
+    else:
+        raise SweepError(f"random {field!r}: expected one of {list(DISTRIBUTIONS)} such as "
+                         f"'loguniform(1e-4,1e-2)', got {raw!r}")
+    name = name.strip()
+    args = [literal(a) for a in args]
+    if name not in DISTRIBUTIONS:
+        raise SweepError(f"random {field!r}: distribution must be one of {list(DISTRIBUTIONS)}, got {name!r}")
+    if name == "choice":
+        if not args:
+            raise SweepError(f"random {field!r}: choice needs at least one value")
+    else:
+        if len(args) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args):
+            raise SweepError(f"random {field!r}: {name} needs two numbers (low, high), got {args}")
+        if args[0] > args[1]:
+            raise SweepError(f"random {field!r}: {name} needs low <= high, got {args}")
+        if name == "loguniform" and args[0] <= 0:
+            raise SweepError(f"random {field!r}: loguniform needs low > 0, got {args}")
+        if name == "randint" and not all(isinstance(a, int) for a in args):
+            raise SweepError(f"random {field!r}: randint needs integers, got {args}")
+    return name, args
+
+
+def _sample(rng: np.random.Generator, name: str, args: List[Any]) -> Any:
+    if name == "uniform":
+        return float(rng.uniform(args[0], args[1]))
+    if name == "loguniform":
+        return float(math.exp(rng.uniform(math.log(args[0]), math.log(args[1]))))
+    if name == "randint":
+        return int(rng.integers(args[0], args[1] + 1))
+    return args[int(rng.integers(len(args)))]
+
+
+def load_spec(path: str) -> Dict[str, Any]:
+    """A sweep spec from a YAML file (a mapping) or a Python file defining ``SPEC`` (a dict)."""
+    if not os.path.exists(path):
+        raise SweepError(f"spec file {path!r} does not exist")
+    if path.endswith((".yaml", ".yml")):
+        import yaml
+
+        with open(path) as f:
+            d = yaml.safe_load(f) or {}
+    elif path.endswith(".py"):
+        import runpy
+
+        d = runpy.run_path(path).get("SPEC")
+        if d is None:
+            raise SweepError(f"spec file {path!r} must define SPEC = dict(algo=..., env=..., grid=...)")
+        if isinstance(d, SweepSpec):
+            d = dataclasses.asdict(d)
+    else:
+        raise SweepError(f"spec file {path!r} must end in .yaml, .yml or .py")
+    if not isinstance(d, dict):
+        raise SweepError(f"spec file {path!r} must hold a mapping, got {type(d).__name__}")
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+# Expansion into configurations and runs.
+
+
+@dataclasses.dataclass
+class Configuration:
+    """One point of the sweep: the values that vary, and what they resolve to."""
+
+    config_id: str
+    params: Dict[str, Any]  # the grid/random values of this configuration
+    config: Any  # PPOConfig / SACConfig
+    hp: Any  # PPOHyperparams / SACHyperparams with plain floats
+    env_updates: Dict[str, Any]
+    num_iterations: int
+
+    @property
+    def static_key(self) -> str:
+        return json.dumps([dataclasses.asdict(self.config), self.env_updates], sort_keys=True, default=_jsonable)
+
+
+def _jsonable(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, tuple):
+        return list(x)
+    return str(x)
+
+
+def _module(algo: str):
+    from rl_jax import ppo, sac
+
+    return {"ppo": ppo, "sac": sac}[algo]
+
+
+def expand(spec: SweepSpec) -> List[Configuration]:
+    """Every configuration of ``spec``, resolved and validated (no compilation)."""
+    from rl_jax import presets
+    from rl_jax.cli import UserError, apply_overrides
+
+    spec.validate()
+    try:
+        base_config, base_hp = presets.get(spec.algo, spec.preset)
+    except ValueError as e:
+        raise SweepError(str(e)) from None
+    keys = list(spec.grid)
+    points = [dict(zip(keys, values)) for values in itertools.product(*(spec.grid[k] for k in keys))]
+    if spec.random:
+        rng = np.random.default_rng(spec.search_seed)
+        dists = {k: _parse_distribution(k, v) for k, v in spec.random.items()}
+        samples = [{k: _sample(rng, *d) for k, d in dists.items()} for _ in range(spec.num_samples)]
+        points = [dict(p, **s) for p in points for s in samples]
+    out, seen = [], set()
+    for params in points:
+        overrides = dict(spec.set, **params)
+        try:
+            config, hp, env_updates = apply_overrides(base_config, base_hp, overrides)
+            hp.validate()
+        except (UserError, ValueError) as e:
+            raise SweepError(f"configuration {params}: {e}") from None
+        per_iteration = config.env_steps_per_iteration if _valid_ints(config) else None
+        try:
+            if per_iteration is None:
+                config.validate()
+            num_iterations = spec.num_timesteps // per_iteration
+            if num_iterations == 0:
+                raise SweepError(f"configuration {params}: num_timesteps {spec.num_timesteps} is less than one "
+                                 f"iteration ({per_iteration} env steps)")
+            if getattr(config, "lr_schedule", "constant") != "constant" and config.schedule_iterations == 0:
+                config = dataclasses.replace(config, schedule_iterations=num_iterations)
+            config.validate()
+        except SweepError:
+            raise
+        except ValueError as e:
+            raise SweepError(f"configuration {params}: {e}") from None
+        if num_iterations * per_iteration >= 2**31:
+            raise SweepError(f"num_timesteps {spec.num_timesteps:,} is too large: env step counters are int32")
+        payload = {
+            "algo": spec.algo, "env": spec.env, "preset": spec.preset, "num_timesteps": spec.num_timesteps,
+            "eval_episodes": spec.eval_episodes, "config": dataclasses.asdict(config),
+            "hp": dataclasses.asdict(hp), "env_updates": env_updates,
+        }
+        digest = hashlib.sha1(json.dumps(payload, sort_keys=True, default=_jsonable).encode()).hexdigest()[:10]
+        if digest in seen:
+            continue  # a repeated point (e.g. the same random choice twice) is one configuration
+        seen.add(digest)
+        out.append(Configuration(digest, params, config, hp, env_updates, num_iterations))
+    return out
+
+
+def _valid_ints(config) -> bool:
+    try:
+        config.validate()
+        return True
+    except ValueError:
+        return False
+
+
+def classify_fields(spec: SweepSpec) -> Dict[str, List[str]]:
+    """Which varied fields are static (separate programs) and which are traced (vmapped)."""
+    from rl_jax import presets
+
+    _, hp = presets.get(spec.algo, spec.preset)
+    hp_names = {f.name for f in dataclasses.fields(hp)}
+    varied = list(spec.grid) + list(spec.random)
+    return {"traced": [k for k in varied if k in hp_names], "static": [k for k in varied if k not in hp_names]}
+
+
+# ---------------------------------------------------------------------------------------------
+# Memory footprint and chunking.
+
+
+def _tree_bytes(tree) -> int:
+    import jax
+
+    total = 0
+    for leaf in jax.tree_util.tree_leaves(tree):
+        dtype = leaf.dtype
+        if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+            itemsize = 8
+        else:
+            itemsize = np.dtype(dtype).itemsize
+        total += int(np.prod(leaf.shape, dtype=np.int64)) * itemsize
+    return total
+
+
+def estimate_run_bytes(algo: str, trainer, config, hp, segment_iterations: int) -> int:
+    """Bytes one run needs on the device: its train state twice (input and output of a call),
+    the metrics of one compiled call, and an estimate of one iteration's temporaries (PPO: the
+    rollout batch and its shuffled copies, and the network activations over it; SAC: the sampled
+    batch and the networks' activations over it)."""
+    import jax
+
+    key = jax.random.key(0)
+    state = jax.eval_shape(trainer.init, key, hp)
+    _, metrics = jax.eval_shape(lambda s: trainer.run(s, hp, segment_iterations), state)
+    obs, act = trainer.env.observation_size, trainer.env.action_size
+    if algo == "ppo":
+        n = config.batch_size
+        transitions = n * (2 * obs + 3 * act + 8) * 4
+        activations = n * (sum(config.policy_hidden) + sum(config.value_hidden)) * 4
+        temporaries = 4 * transitions + 3 * activations
+    else:
+        n = config.batch_size
+        transitions = n * (2 * obs + act + 4) * 4
+        activations = n * (sum(config.actor_hidden) + config.num_critics * sum(config.critic_hidden)) * 4
+        temporaries = 4 * transitions + 6 * activations
+    return 2 * _tree_bytes(state) + _tree_bytes(metrics) + temporaries
+
+
+def default_memory_budget(fraction_gpu: float = 0.8, fraction_host: float = 0.5) -> int:
+    """A fraction of the default device's free memory (host memory for the CPU backend)."""
+    import jax
+
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        return int((stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * fraction_gpu)
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(int(line.split()[1]) * 1024 * fraction_host)
+    except OSError:
+        pass
+    return 4 * 2**30
+
+
+def plan_chunk_size(num_runs: int, run_bytes: int, budget: int) -> int:
+    """As many runs as fit in ``budget`` (at least 1, at most ``num_runs``), spread evenly: the
+    chunks of a group are as equal as possible, so little padding is wasted."""
+    fit = max(1, int(budget // max(1, run_bytes)))
+    if fit >= num_runs:
+        return num_runs
+    num_chunks = math.ceil(num_runs / fit)
+    return math.ceil(num_runs / num_chunks)
+
+
+def _measured_bytes(compiled) -> Optional[int]:
+    try:
+        ma = compiled.memory_analysis()
+    except Exception:  # not every backend reports it
+        return None
+    if ma is None:
+        return None
+    return int(ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes - ma.alias_size_in_bytes)
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled programs, cached across sweeps in one process.
+
+
+@dataclasses.dataclass
+class Program:
+    trainer: Any
+    env: Any
+    chunk: int
+    segment_iterations: int
+    init: Callable
+    run: Callable
+    evaluate: Dict[int, Callable]  # by number of episodes
+    compile_seconds: float
+    measured_bytes: Optional[int]
+
+
+_PROGRAMS: Dict[Any, Program] = {}
+
+
+def clear_program_cache() -> None:
+    _PROGRAMS.clear()
+
+
+def _make_env(name: str, env_updates: Dict[str, Any]):
+    import envs
+
+    updates = dict(env_updates)
+    length = updates.pop("episode_length", None)
+    return envs.make(name, episode_length=length, **updates)
+
+
+def _batched_hp(algo: str, hps: Sequence[Any], action_size: int):
+    """Every hyperparameter as a float32 array with a leading run axis."""
+    import jax.numpy as jnp
+
+    if algo == "sac":
+        hps = [h.replace(target_entropy=-float(action_size)) if h.target_entropy is None else h for h in hps]
+    fields = [f.name for f in dataclasses.fields(hps[0])]
+    return hps[0].replace(**{k: jnp.asarray(np.array([float(getattr(h, k)) for h in hps], np.float32)) for k in fields})
+
+
+def _keys(seeds: Sequence[int], stream: int):
+    import jax
+    import jax.numpy as jnp
+
+    return jnp.stack([jax.random.fold_in(jax.random.key(int(s)), stream) for s in seeds])
+
+
+def _make_evaluate(env, trainer, episodes: int) -> Callable:
+    import jax
+
+    from rl_jax import evaluation
+
+    max_steps = env.episode_length or 1000
+    return jax.jit(jax.vmap(lambda s, k: evaluation.evaluate(env, lambda o: trainer.mode(s, o), k, episodes, max_steps)))
+
+
+def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, budget: int, log) -> Program:
+    import jax
+
+    while True:
+        cache_key = (spec.algo, spec.env, conf.static_key, chunk, seg)
+        if cache_key in _PROGRAMS:
+            program = _PROGRAMS[cache_key]
+            if spec.eval_episodes and spec.eval_episodes not in program.evaluate:
+                program.evaluate[spec.eval_episodes] = _make_evaluate(program.env, program.trainer, spec.eval_episodes)
+            return program
+        t0 = time.perf_counter()
+        env = _make_env(spec.env, conf.env_updates)
+        trainer = _module(spec.algo).make_trainer(env, conf.config)
+        hp = _batched_hp(spec.algo, [conf.hp] * chunk, env.action_size)
+        keys = _keys(range(chunk), 0)
+        # Runs are initialised one by one and stacked: jit(vmap(init)) of the PPO trainer hung
+        # (never finished, 0 % CPU) on jax 0.10.2 CPU for 3 runs × 16 cartpole envs.
+        init = jax.jit(trainer.init)
+        state_shape = jax.eval_shape(jax.vmap(trainer.init), keys, hp)
+        run = (jax.jit(jax.vmap(lambda s, h: trainer.run(s, h, seg)), donate_argnums=0)
+               .lower(state_shape, hp).compile())
+        measured = _measured_bytes(run)
+        if measured is not None and measured > budget and chunk > 1:
+            smaller = max(1, int(chunk * budget / measured))
+            log(f"  compiled program for {chunk} runs needs {measured / 2**20:.1f} MiB > budget "
+                f"{budget / 2**20:.1f} MiB; recompiling for {smaller} runs")
+            chunk = smaller
+            continue
+        evaluate = {}
+        if spec.eval_episodes:
+            evaluate[spec.eval_episodes] = _make_evaluate(env, trainer, spec.eval_episodes)
+        program = Program(trainer, env, chunk, seg, init, run, evaluate, time.perf_counter() - t0, measured)
+        _PROGRAMS[cache_key] = program
+        return program
+
+
+# ---------------------------------------------------------------------------------------------
+# Files.
+
+
+def atomic_write_json(path: str, obj: Any) -> None:
+    """Writes ``obj`` to ``path`` so that a reader sees the old file or the whole new one."""
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, default=_jsonable)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _read_json(path: str) -> Optional[Any]:
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def config_dir(out: str, config_id: str) -> str:
+    return os.path.join(out, "runs", config_id)
+
+
+def run_dir(out: str, config_id: str, seed: int) -> str:
+    return os.path.join(config_dir(out, config_id), f"seed{seed}")
+
+
+def load_run_metrics(path: str) -> Dict[str, np.ndarray]:
+    """A finished run's ``metrics.csv`` as ``{column: [iterations]}``."""
+    with open(os.path.join(path, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def forward_fill(x: np.ndarray) -> np.ndarray:
+    """NaNs (iterations where no episode ended) take the last finite value before them."""
+    x = np.array(x, dtype=np.float64)
+    last = np.nan
+    for i in range(len(x)):
+        if np.isfinite(x[i]):
+            last = x[i]
+        else:
+            x[i] = last
+    return x
+
+
+def final_return(episode_return: np.ndarray, fraction: float = FINAL_FRACTION) -> float:
+    """Mean training episode return over the last ``fraction`` of iterations (NaN-aware)."""
+    r = np.asarray(episode_return, np.float64)
+    k = max(1, int(math.ceil(len(r) * fraction)))
+    tail = r[-k:]
+    if np.isfinite(tail).any():
+        return float(np.nanmean(tail))
+    filled = forward_fill(r)
+    return float(filled[-1])
+
+
+def iqm(x: Sequence[float]) -> float:
+    """Interquartile mean: the mean of the middle 50 % (``floor(n/4)`` dropped at each end)."""
+    x = np.sort(np.asarray(x, np.float64))
+    k = int(len(x) * 0.25)
+    return float(np.mean(x[k: len(x) - k]))
+
+
+def aggregate(values: Sequence[float]) -> Dict[str, float]:
+    v = np.asarray(values, np.float64)
+    return {"mean": float(np.mean(v)), "std": float(np.std(v)), "iqm": iqm(v),
+            "min": float(np.min(v)), "max": float(np.max(v))}
+
+
+# ---------------------------------------------------------------------------------------------
+# The sweep.
+
+
+@dataclasses.dataclass
+class SweepResult:
+    out: str
+    rows: List[Dict[str, Any]]  # one per configuration, in spec order
+    best: Optional[Dict[str, Any]]
+    ran: List[Tuple[str, int]]  # (config_id, seed) trained by this call
+    skipped: List[Tuple[str, int]]  # already finished before this call
+    programs: List[Dict[str, Any]]
+    configurations: List[Configuration]
+
+
+def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
+              max_chunks: Optional[int] = None) -> SweepResult:
+    """Runs (or resumes) ``spec`` into the folder ``out``; see the module docstring.
+
+    ``max_chunks`` stops after that many compiled chunks (a budgeted job resumes later)."""
+    import jax
+
+    from rl_jax.logging import RunLogger
+
+    spec.validate()
+    configs = expand(spec)
+    os.makedirs(out, exist_ok=True)
+    atomic_write_json(os.path.join(out, "sweep.json"), spec.to_json())
+    kinds = classify_fields(spec)
+    runs = [(c, s) for c in configs for s in spec.seeds]
+    pending = [(c, s) for c, s in runs if not os.path.exists(os.path.join(run_dir(out, c.config_id, s), "result.json"))]
+    skipped = [(c.config_id, s) for c, s in runs if (c, s) not in pending]
+    groups: Dict[str, List[Tuple[Configuration, int]]] = {}
+    for c, s in pending:
+        groups.setdefault(c.static_key, []).append((c, s))
+    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}), {len(configs)} configurations × "
+        f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {kinds['static'] or 'none'}, "
+        f"traced (vmapped): {kinds['traced'] or 'none'} and the seed")
+    if skipped:
+        log(f"resuming in {out}: {len(skipped)} runs already finished, {len(pending)} to run")
+    for c in configs:
+        os.makedirs(config_dir(out, c.config_id), exist_ok=True)
+        if not os.path.exists(os.path.join(config_dir(out, c.config_id), "config.json")):
+            atomic_write_json(os.path.join(config_dir(out, c.config_id), "config.json"), {
+                "config_id": c.config_id, "params": c.params, "algo": spec.algo, "env": spec.env,
+                "preset": spec.preset, "num_timesteps": spec.num_timesteps,
+                "env_steps": c.num_iterations * c.config.env_steps_per_iteration,
+                "config": dataclasses.asdict(c.config), "hyperparams": dataclasses.asdict(c.hp),
+                "env_overrides": c.env_updates,
+            })
+    budget = spec.memory_budget or default_memory_budget()
+    ran: List[Tuple[str, int]] = []
+    programs: List[Dict[str, Any]] = []
+    chunks_done = 0
+    stop = False
+    for gi, members in enumerate(groups.values()):
+        if stop:
+            break
+        conf0 = members[0][0]
+        num_it = conf0.num_iterations
+        seg = _segment_length(num_it, spec.segments)
+        if spec.chunk_size:
+            chunk = spec.chunk_size  # fixed: the same program serves sweeps of any size (padded)
+        else:
+            env = _make_env(spec.env, conf0.env_updates)
+            trainer = _module(spec.algo).make_trainer(env, conf0.config)
+            hp1 = _batched_hp(spec.algo, [conf0.hp], env.action_size)
+            hp1 = jax.tree_util.tree_map(lambda x: x[0], hp1)
+            run_bytes = estimate_run_bytes(spec.algo, trainer, conf0.config, hp1, seg)
+            chunk = plan_chunk_size(len(members), run_bytes, budget)
+            log(f"group {gi + 1}/{len(groups)}: one run needs about {run_bytes / 2**20:.2f} MiB; budget "
+                f"{budget / 2**20:.0f} MiB -> chunks of {chunk} runs")
+        program = _get_program(spec, conf0, chunk, seg, budget, log)
+        chunk = program.chunk
+        programs.append({"static": {k: conf0.params[k] for k in kinds["static"] if k in conf0.params},
+                         "runs": len(members), "chunk": chunk, "compile_seconds": program.compile_seconds,
+                         "measured_bytes": program.measured_bytes})
+        log(f"group {gi + 1}/{len(groups)} {programs[-1]['static'] or ''}: {len(members)} runs in "
+            f"{math.ceil(len(members) / chunk)} chunks of {chunk}; {num_it} iterations in {num_it // seg} calls "
+            f"of {seg}; program ready in {program.compile_seconds:.1f} s")
+        for start in range(0, len(members), chunk):
+            if max_chunks is not None and chunks_done >= max_chunks:
+                stop = True
+                log(f"stopping after {chunks_done} chunks (max_chunks); run again to resume")
+                break
+            part = members[start:start + chunk]
+            _run_chunk(spec, out, program, part, num_it, log, RunLogger)
+            ran.extend((c.config_id, s) for c, s in part)
+            chunks_done += 1
+            for c in {c.config_id: c for c, _ in part}.values():
+                _write_config_result(spec, out, c)
+    rows, best = write_tables(spec, out, configs)
+    return SweepResult(out, rows, best, ran, skipped, programs, configs)
+
+
+def _segment_length(num_iterations: int, segments: int) -> int:
+    from rl_jax.utils import divisor_at_most
+
+    return divisor_at_most(num_iterations, max(1, num_iterations // max(1, segments)))
+
+
+def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger) -> None:
+    import jax
+
+    chunk = program.chunk
+    padded = list(part) + [part[-1]] * (chunk - len(part))
+    hp = _batched_hp(spec.algo, [c.hp for c, _ in padded], program.env.action_size)
+    seeds = [s for _, s in padded]
+    t0 = time.perf_counter()
+    keys = _keys(seeds, 0)
+    states = [program.init(keys[i], jax.tree_util.tree_map(lambda x: x[i], hp)) for i in range(chunk)]
+    state = jax.tree_util.tree_map(lambda *xs: jax.numpy.stack(xs), *states)
+    jax.block_until_ready(state)
+    init_s = time.perf_counter() - t0
+    seg = program.segment_iterations
+    pieces, times = [], []
+    t_train = time.perf_counter()
+    for j in range(num_iterations // seg):
+        state, metrics = program.run(state, hp)
+        metrics = jax.device_get(metrics)
+        times.append(time.perf_counter() - t_train)
+        pieces.append(metrics)
+        done = np.asarray(metrics["episodes"])[: len(part)] > 0
+        rets = np.where(done, np.asarray(metrics["episode_return"])[: len(part)], np.nan)
+        last = np.nanmean(rets[:, -1]) if np.isfinite(rets[:, -1]).any() else float("nan")
+        log(f"  [{len(part)} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
+            f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: mean return {last:.1f} ({times[-1]:.1f} s)")
+    train_s = times[-1]
+    metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
+    # wall-clock seconds at the end of each iteration, interpolated within each compiled call
+    wall = np.concatenate([np.linspace(t_prev, t, seg + 1)[1:] for t_prev, t in zip([0.0] + times[:-1], times)])
+    ev = None
+    if spec.eval_episodes:
+        ev = jax.device_get(program.evaluate[spec.eval_episodes](state, _keys(seeds, 1)))
+    for i, (c, s) in enumerate(part):
+        d = run_dir(out, c.config_id, s)
+        if os.path.exists(d):
+            shutil.rmtree(d)  # a partial run from an interrupted sweep
+        logger = RunLogger(d, tensorboard=spec.tensorboard)
+        logger.log_chunk({k: v[i] for k, v in metrics.items()}, extra={"wall_seconds": wall})
+        rows = logger.rows
+        if ev is not None:
+            logger.log_scalars("eval", {"return_mean": float(np.mean(ev["return"][i]))}, int(rows[-1]["env_steps"]))
+        logger.close()
+        returns = np.array([r["episode_return"] for r in rows])
+        result = {
+            "config_id": c.config_id, "seed": s, "params": c.params,
+            "env_steps": int(rows[-1]["env_steps"]), "iterations": len(rows),
+            "final_return": final_return(returns),
+            "max_return": float(np.nanmax(returns)) if np.isfinite(returns).any() else float("nan"),
+            "train_seconds_chunk": train_s, "init_seconds_chunk": init_s, "runs_in_chunk": len(part),
+            "chunk_size": chunk,
+        }
+        if ev is not None:
+            result["eval_return"] = float(np.mean(ev["return"][i]))
+            result["eval_return_std"] = float(np.std(ev["return"][i]))
+            result["eval_length_mean"] = float(np.mean(ev["length"][i]))
+        result["score"] = result.get("eval_return", result["final_return"])
+        atomic_write_json(os.path.join(d, "result.json"), result)
+
+
+def _write_config_result(spec: SweepSpec, out: str, c: Configuration) -> Optional[Dict[str, Any]]:
+    results = [_read_json(os.path.join(run_dir(out, c.config_id, s), "result.json")) for s in spec.seeds]
+    if any(r is None for r in results):
+        return None
+    row: Dict[str, Any] = {"config_id": c.config_id, **{k: v for k, v in c.params.items()},
+                           "seeds": len(results), "env_steps": results[0]["env_steps"]}
+    keys = ["score", "final_return", "max_return"] + (["eval_return"] if "eval_return" in results[0] else [])
+    for key in keys:
+        stats = aggregate([r[key] for r in results])
+        for stat, v in stats.items():
+            row[f"{key}_{stat}"] = v
+    row["per_seed_score"] = [r["score"] for r in results]
+    atomic_write_json(os.path.join(config_dir(out, c.config_id), "result.json"), row)
+    return row
+
+
+def write_tables(spec: SweepSpec, out: str, configs: List[Configuration]):
+    """``results.csv``/``results.json``, ``best.json`` and ``curves.png`` from the finished configurations."""
+    rows = []
+    for c in configs:
+        row = _read_json(os.path.join(config_dir(out, c.config_id), "result.json"))
+        if row is None:
+            row = _write_config_result(spec, out, c)
+        if row is not None:
+            rows.append(row)
+    finished = len(rows) == len(configs)
+    best = max(rows, key=lambda r: (np.nan_to_num(r["score_iqm"], nan=-np.inf), r["score_mean"])) if rows else None
+    summary = {"finished_configurations": len(rows), "configurations": len(configs), "complete": finished,
+               "score": "eval_return" if spec.eval_episodes else "final_return",
+               "best_by": "score_iqm", "rows": rows}
+    atomic_write_json(os.path.join(out, "results.json"), summary)
+    if rows:
+        columns = []
+        for r in rows:
+            for k in r:
+                if k not in columns and k != "per_seed_score":
+                    columns.append(k)
+        tmp = os.path.join(out, "results.csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: (json.dumps(v) if isinstance(v, (list, tuple)) else v) for k, v in r.items()})
+        os.replace(tmp, os.path.join(out, "results.csv"))
+        atomic_write_json(os.path.join(out, "best.json"), {**best, "complete": finished})
+        curves = []
+        for c in configs:
+            if not any(r["config_id"] == c.config_id for r in rows):
+                continue
+            ms = [load_run_metrics(run_dir(out, c.config_id, s)) for s in spec.seeds]
+            label = ", ".join(f"{k}={_fmt(v)}" for k, v in c.params.items()) or c.config_id
+            curves.append((label, ms[0]["env_steps"], np.stack([forward_fill(m["episode_return"]) for m in ms])))
+        plot_curves(curves, os.path.join(out, "curves.png"), "env steps", "episode return (training)",
+                    f"{spec.algo} on {spec.env}: mean ± std over {len(spec.seeds)} seeds")
+    return rows, best
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def plot_curves(curves, path: str, xlabel: str, ylabel: str, title: str, logx: bool = False,
+                max_curves: int = 12, ax=None) -> str:
+    """``curves``: ``[(label, x [T], y [seeds, T])]``; draws the mean with a ± std band per curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+    if len(curves) > max_curves:  # keep the best ones readable
+        curves = sorted(curves, key=lambda c: -np.nanmean(c[2][:, -max(1, c[2].shape[1] // 10):]))[:max_curves]
+    for label, x, y in curves:
+        y = np.asarray(y, np.float64)
+        with np.errstate(invalid="ignore"):
+            mean = np.nanmean(y, axis=0) if np.isfinite(y).any() else y[0]
+            std = np.nanstd(y, axis=0) if np.isfinite(y).any() else np.zeros_like(mean)
+        (line,) = ax.plot(x, mean, lw=1.5, label=label)
+        ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+    if logx:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    if own:
+        fig.tight_layout()
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+    return path

@@ -1,0 +1,234 @@
+"""The sweep launcher: vmapped runs equal separate runs, result files, resume, specs and errors.
+
+One sweep of 2 learning rates × 2 seeds (the conftest's tiny PPO on cartpole, 4 iterations in 2
+compiled calls) is run once for the module; the other tests read its folder or resume copies of it
+(the sweep's compiled program is cached in the process, so resuming compiles nothing new).
+"""
+
+import csv
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import sweep as sweep_cli
+from rl_jax import sweep as sw
+from rl_jax.utils import as_float_arrays
+from tests.conftest import SMALL_CONFIG
+
+TINY_SET = dict(num_envs=SMALL_CONFIG.num_envs, rollout_length=SMALL_CONFIG.rollout_length,
+                num_epochs=SMALL_CONFIG.num_epochs, num_minibatches=SMALL_CONFIG.num_minibatches,
+                policy_hidden=SMALL_CONFIG.policy_hidden, value_hidden=SMALL_CONFIG.value_hidden)
+LRS = [1e-3, 3e-3]
+SEEDS = [0, 1]
+ITERATIONS = 4
+
+
+def tiny_spec(**kw):
+    d = dict(algo="ppo", env="cartpole", preset="quick", num_timesteps=ITERATIONS * SMALL_CONFIG.batch_size,
+             seeds=SEEDS, set=TINY_SET, grid={"learning_rate": LRS}, segments=2, chunk_size=4, eval_episodes=2)
+    d.update(kw)
+    return sw.SweepSpec.from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("sweep"))
+    lines = []
+    result = sw.run_sweep(tiny_spec(), out, log=lines.append)
+    return out, result, lines
+
+
+def test_sweep_equals_separate_runs(swept, small_trainer, small_init, small_run, small_hp):
+    out, result, lines = swept
+    assert len(result.ran) == 4 and not result.skipped
+    # one program for all four runs: learning rate and seed are both vmapped
+    assert len(result.programs) == 1 and result.programs[0]["chunk"] == 4
+    assert result.configurations[0].config == SMALL_CONFIG
+    finals = {}
+    for lr in LRS:
+        conf = next(c for c in result.configurations if c.params["learning_rate"] == lr)
+        hp = as_float_arrays(conf.hp)
+        assert float(hp.learning_rate) == np.float32(lr)
+        for seed in SEEDS:
+            # the run as `rl-jax train --seed s` starts it, run alone: 2 compiled calls of 2 iterations
+            state = small_init(jax.random.fold_in(jax.random.key(seed), 0), hp)
+            parts = []
+            for _ in range(ITERATIONS // 2):
+                state, m = small_run(state, hp)
+                parts.append(jax.device_get(m))
+            alone = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            swept_m = sw.load_run_metrics(sw.run_dir(out, conf.config_id, seed))
+            assert len(swept_m["env_steps"]) == ITERATIONS
+            np.testing.assert_array_equal(swept_m["env_steps"], alone["env_steps"])
+            for key in ("policy_loss", "value_loss", "policy_kl", "reward_mean", "advantage_std", "entropy"):
+                np.testing.assert_allclose(swept_m[key], alone[key], rtol=2e-3, atol=1e-5, err_msg=key)
+            np.testing.assert_allclose(swept_m["episodes"], alone["episodes"])
+            finals[(lr, seed)] = alone["policy_kl"]
+    # the four runs really differ: by learning rate and by seed
+    assert not np.allclose(finals[(LRS[0], 0)], finals[(LRS[1], 0)])
+    assert not np.allclose(finals[(LRS[0], 0)], finals[(LRS[0], 1)])
+
+
+def test_result_files_complete_and_well_formed(swept):
+    out, result, _ = swept
+    for name in ("sweep.json", "results.json", "results.csv", "best.json", "curves.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    with open(os.path.join(out, "curves.png"), "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    with open(os.path.join(out, "results.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(LRS)
+    summary = json.load(open(os.path.join(out, "results.json")))
+    assert summary["complete"] and summary["finished_configurations"] == 2 and summary["score"] == "eval_return"
+    for row, jrow in zip(rows, summary["rows"]):
+        cid = row["config_id"]
+        runs = [json.load(open(os.path.join(sw.run_dir(out, cid, s), "result.json"))) for s in SEEDS]
+        scores = np.array([r["score"] for r in runs])
+        # score is the evaluation return; the table's statistics are across seeds
+        assert all(r["score"] == r["eval_return"] for r in runs)
+        assert float(row["score_mean"]) == pytest.approx(scores.mean())
+        assert float(row["score_std"]) == pytest.approx(scores.std())
+        assert float(row["score_iqm"]) == pytest.approx(jrow["score_iqm"])
+        assert jrow["per_seed_score"] == pytest.approx(list(scores))
+        for key in ("final_return_mean", "final_return_iqm", "eval_return_mean", "max_return_mean"):
+            assert np.isfinite(float(row[key])), key
+        for s in SEEDS:
+            d = sw.run_dir(out, cid, s)
+            m = sw.load_run_metrics(d)
+            assert len(m["env_steps"]) == ITERATIONS and np.all(np.diff(m["wall_seconds"]) >= 0)
+            assert sum(1 for _ in open(os.path.join(d, "metrics.jsonl"))) == ITERATIONS
+            tb = os.listdir(os.path.join(d, "tb"))
+            assert any(f.startswith("events.out.tfevents") for f in tb)
+            assert os.path.getsize(os.path.join(d, "tb", tb[0])) > 100
+        config = json.load(open(os.path.join(sw.config_dir(out, cid), "config.json")))
+        assert config["hyperparams"]["learning_rate"] == float(row["learning_rate"])
+        assert config["config"]["num_envs"] == SMALL_CONFIG.num_envs
+    best = json.load(open(os.path.join(out, "best.json")))
+    assert best["score_iqm"] == max(r["score_iqm"] for r in summary["rows"])
+    assert not [f for f in _all_files(out) if ".tmp" in f]  # every atomic write was completed
+
+
+def _all_files(root):
+    return [os.path.join(d, f) for d, _, fs in os.walk(root) for f in fs]
+
+
+def test_iqm_and_final_return():
+    assert sw.iqm([1, 2, 3, 4]) == 2.5  # drops one at each end
+    assert sw.iqm([0, 1, 2, 3, 4, 5, 6, 100]) == pytest.approx(3.5)
+    assert sw.iqm([5.0]) == 5.0
+    r = np.array([1.0, np.nan, 3.0, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan, 7.0])
+    assert sw.final_return(r) == 7.0  # the last 10 %
+    assert sw.final_return(np.array([1.0, 2.0, np.nan])) == 2.0  # nothing ended at the end: last value
+    np.testing.assert_array_equal(sw.forward_fill([np.nan, 1, np.nan, 2]), [np.nan, 1, 1, 2])
+
+
+def test_resume_skips_finished_configurations(swept, tmp_path):
+    out, result, _ = swept
+    resumed = str(tmp_path / "resumed")
+    shutil.copytree(out, resumed)
+    done_conf, todo_conf = result.configurations
+    # the sweep "stopped" before the second configuration finished: one seed has no result, the
+    # other never started; a half-written file from the interruption is left behind
+    os.remove(os.path.join(sw.run_dir(resumed, todo_conf.config_id, 0), "result.json"))
+    shutil.rmtree(sw.run_dir(resumed, todo_conf.config_id, 1))
+    os.remove(os.path.join(sw.config_dir(resumed, todo_conf.config_id), "result.json"))
+    with open(os.path.join(sw.run_dir(resumed, todo_conf.config_id, 0), "result.json.tmp.123"), "w") as f:
+        f.write('{"trunc')
+    kept = os.path.join(sw.run_dir(resumed, done_conf.config_id, 0), "metrics.csv")
+    before = os.stat(kept).st_mtime_ns
+    lines = []
+    again = sw.run_sweep(tiny_spec(), resumed, log=lines.append)
+    assert sorted(again.skipped) == [(done_conf.config_id, s) for s in SEEDS]
+    assert sorted(again.ran) == [(todo_conf.config_id, s) for s in SEEDS]
+    assert any("2 runs already finished, 2 to run" in ln for ln in lines)
+    assert os.stat(kept).st_mtime_ns == before  # finished runs untouched
+    # the redone configuration is the same as in the uninterrupted sweep
+    for s in SEEDS:
+        a = sw.load_run_metrics(sw.run_dir(out, todo_conf.config_id, s))
+        b = sw.load_run_metrics(sw.run_dir(resumed, todo_conf.config_id, s))
+        np.testing.assert_allclose(a["policy_loss"], b["policy_loss"], rtol=1e-6)
+    assert json.load(open(os.path.join(resumed, "results.json")))["complete"]
+    assert not os.path.exists(os.path.join(sw.run_dir(resumed, todo_conf.config_id, 0), "result.json.tmp.123"))
+    # a third call finds everything done and runs nothing
+    third = sw.run_sweep(tiny_spec(), resumed, log=lambda _: None)
+    assert not third.ran and len(third.skipped) == 4
+
+
+def test_cli_flags_and_yaml_spec_give_the_same_sweep(swept, tmp_path, capsys):
+    out, result, _ = swept
+    yaml_path = tmp_path / "spec.yaml"
+    yaml_path.write_text(
+        "algo: ppo\nenv: cartpole\npreset: quick\nnum_timesteps: 512\nseeds: [0, 1]\nsegments: 2\n"
+        "chunk_size: 4\neval_episodes: 2\n"
+        "set: {num_envs: 8, rollout_length: 16, num_epochs: 2, num_minibatches: 4,\n"
+        "      policy_hidden: [16, 16], value_hidden: [16, 16]}\n"
+        "grid:\n  learning_rate: [1e-3, 3e-3]\n"  # YAML reads 1e-3 as a string: the spec parses it
+    )
+    py_path = tmp_path / "spec.py"
+    py_path.write_text(f"SPEC = {tiny_spec().to_json()!r}\n".replace("null", "None").replace("true", "True"))
+    flags = ["--algo", "ppo", "--env", "cartpole", "--preset", "quick", "--num-timesteps", "512", "--seeds", "0,1",
+             "--segments", "2", "--chunk-size", "4", "--eval-episodes", "2", "--grid", "learning_rate=1e-3,3e-3"]
+    flags += [a for k, v in TINY_SET.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
+    ids = {c.config_id for c in result.configurations}
+    for argv in (flags, ["--spec", str(yaml_path)], ["--spec", str(py_path)]):
+        spec = sweep_cli.spec_from_args(sweep_cli.build_parser().parse_args(argv))
+        assert {c.config_id for c in sw.expand(spec)} == ids, argv
+    # the launcher end to end, resuming into a copy of the finished sweep: nothing to run
+    copy = str(tmp_path / "copy")
+    shutil.copytree(out, copy)
+    assert sweep_cli.main(flags + ["--out", copy]) == 0
+    printed = capsys.readouterr().out
+    assert "4 runs already finished, 0 to run" in printed and "best configuration" in printed
+
+
+def test_random_search_and_field_kinds():
+    spec = sw.SweepSpec.from_dict(dict(
+        algo="ppo", env="cartpole", preset="quick", num_timesteps=4096, seeds=2,
+        random={"learning_rate": "loguniform(1e-4, 1e-2)", "num_epochs": "choice(1, 5)", "gae_lambda": {"uniform": [0.8, 1.0]}},
+        num_samples=6, search_seed=3, grid={"clip_eps": "0.1,0.3"}))
+    confs = sw.expand(spec)
+    assert len(confs) <= 12 and len({c.config_id for c in confs}) == len(confs)
+    for c in confs:
+        assert 1e-4 <= c.params["learning_rate"] <= 1e-2 and 0.8 <= c.params["gae_lambda"] <= 1.0
+        assert c.params["num_epochs"] in (1, 5) and c.config.num_epochs == c.params["num_epochs"]
+        assert c.hp.learning_rate == c.params["learning_rate"]
+    assert [c.config_id for c in sw.expand(spec)] == [c.config_id for c in confs]  # seeded: reproducible
+    kinds = sw.classify_fields(spec)
+    assert set(kinds["traced"]) == {"learning_rate", "gae_lambda", "clip_eps"} and kinds["static"] == ["num_epochs"]
+    # static values form the programs: at most two here (num_epochs 1 and 5)
+    assert len({c.static_key for c in confs}) <= 2
+
+
+def test_chunk_size_from_the_footprint(small_trainer):
+    batched = sw._batched_hp("ppo", [sw.expand(tiny_spec())[0].hp], small_trainer.env.action_size)
+    hp = jax.tree_util.tree_map(lambda x: x[0], batched)
+    per_run = sw.estimate_run_bytes("ppo", small_trainer, SMALL_CONFIG, hp, 2)
+    state = jax.eval_shape(small_trainer.init, jax.random.key(0), hp)
+    assert per_run > 2 * sw._tree_bytes(state) > 0
+    assert sw.plan_chunk_size(10, per_run, 100 * per_run) == 10  # everything fits: one chunk
+    assert sw.plan_chunk_size(10, per_run, 3 * per_run) == 3  # 3 fit: 4 chunks of at most 3 (3+3+3+1 -> 3)
+    assert sw.plan_chunk_size(10, per_run, 4.5 * per_run) == 4  # 4 fit: 3 chunks, as even as possible
+    assert sw.plan_chunk_size(10, per_run, per_run / 2) == 1  # never less than one run
+    assert sw.parse_bytes("2GB") == 2 * 2**30 and sw.parse_bytes("512MiB") == 512 * 2**20
+
+
+@pytest.mark.parametrize("spec, message", [
+    (dict(algo="dqn"), "algo must be one of"),
+    (dict(grid={"learning_rat": [1e-3]}), "unknown --set key 'learning_rat'"),
+    (dict(grid={"learning_rate": [-1.0]}), "learning_rate must be > 0"),
+    (dict(grid={"objective": ["clipped"]}), "objective must be one of"),
+    (dict(random={"learning_rate": "gauss(0, 1)"}, num_samples=2), "distribution must be one of"),
+    (dict(random={"learning_rate": "loguniform(0, 1)"}, num_samples=2), "loguniform needs low > 0"),
+    (dict(random={"learning_rate": "uniform(0.1, 0.2)"}), "needs num_samples > 0"),
+    (dict(num_timesteps=10), "less than one iteration"),
+    (dict(seeds=[1, 1]), "seeds must be distinct"),
+    (dict(chunks=3), "unknown sweep field"),
+])
+def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
+    with pytest.raises(sw.SweepError, match=message):
+        sw.run_sweep(sw.SweepSpec.from_dict(dict(dict(env="cartpole", num_timesteps=4096), **spec)), str(tmp_path))
+    assert not os.path.exists(tmp_path / "runs")  # nothing was started
