@@ -1,0 +1,236 @@
+"""What the lecture scripts share: sizes, running their sweeps, reading curves, writing reports.
+
+Every script has three sizes: ``--tiny`` (seconds of training, for the tests), ``--quick`` (CPU,
+minutes; the default) and ``--full`` (a GPU). Raw sweep data goes to ``runs/experiments/<name>-<size>/``
+(resumable: run the command again after an interruption), the report (``report.md``, figures,
+``numbers.json``) to ``experiments/reports/<name>/`` for ``--quick`` and
+``experiments/reports/<name>-full/`` for ``--full``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+from typing import Any, Callable, Dict, List, Sequence
+
+import numpy as np
+
+from rl_jax import sweep as sweeplib
+
+# The tiny size of every script uses this PPO shape, so the tests compile each program once and
+# the scripts share it (the sweep program cache is keyed by static config, chunk and call length).
+TINY_PPO = dict(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4,
+                policy_hidden=(16, 16), value_hidden=(16, 16))
+TINY_TIMESTEPS = 512  # 4 iterations of TINY_PPO
+TINY_COMMON = dict(seeds=2, segments=2, chunk_size=4, tensorboard=False)
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--quick", dest="size", action="store_const", const="quick", help="CPU, minutes (default)")
+    size.add_argument("--full", dest="size", action="store_const", const="full", help="full size, for a GPU")
+    size.add_argument("--tiny", dest="size", action="store_const", const="tiny", help="seconds; for the tests")
+    p.set_defaults(size="quick")
+    p.add_argument("--out", help="report folder (default experiments/reports/<name>[-full])")
+    p.add_argument("--data", help="sweep data folder (default runs/experiments/<name>-<size>)")
+    p.add_argument("--seeds", type=int, help="override the size's number of seeds")
+    return p
+
+
+def folders(name: str, args) -> tuple[str, str]:
+    if args.out:
+        out = args.out
+    elif args.size == "tiny":
+        out = os.path.join("runs", "experiments", f"{name}-tiny", "report")
+    else:
+        out = os.path.join("experiments", "reports", name if args.size == "quick" else f"{name}-full")
+    data = args.data or os.path.join("runs", "experiments", f"{name}-{args.size}")
+    os.makedirs(out, exist_ok=True)
+    args.command = f"python -m experiments.{name} " + " ".join(args.argv)
+    return out, data
+
+
+class Log:
+    """Prints and keeps the lines (the report quotes the program layout from them)."""
+
+    def __init__(self, quiet: bool = False):
+        self.lines: List[str] = []
+        self.quiet = quiet
+
+    def __call__(self, line: str) -> None:
+        self.lines.append(line)
+        if not self.quiet:
+            print(line, flush=True)
+
+
+def run(spec: Dict[str, Any], data: str, log: Callable[[str], None]) -> sweeplib.SweepResult:
+    return sweeplib.run_sweep(sweeplib.SweepSpec.from_dict(spec), data, log=log)
+
+
+def find(result: sweeplib.SweepResult, **params) -> sweeplib.Configuration:
+    for c in result.configurations:
+        if all(_same(c.params.get(k), v) for k, v in params.items()):
+            return c
+    raise KeyError(f"no configuration with {params} in {[c.params for c in result.configurations]}")
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        return a is not None and b is not None and abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(b)))
+    return a == b
+
+
+def metrics(result: sweeplib.SweepResult, conf: sweeplib.Configuration) -> List[Dict[str, np.ndarray]]:
+    """Per seed, the run's metrics ``{name: [iterations]}``."""
+    seeds = json.load(open(os.path.join(result.out, "sweep.json")))["seeds"]
+    return [sweeplib.load_run_metrics(sweeplib.run_dir(result.out, conf.config_id, s)) for s in seeds]
+
+
+def stacked(ms: List[Dict[str, np.ndarray]], key: str, fill: bool = False) -> np.ndarray:
+    y = np.stack([m[key] for m in ms])
+    return np.stack([sweeplib.forward_fill(r) for r in y]) if fill else y
+
+
+def smooth(y: np.ndarray, frac: float = 0.05) -> np.ndarray:
+    """Moving average over ``frac`` of the iterations along the last axis (edges: shorter windows)."""
+    y = np.asarray(y, np.float64)
+    w = max(1, int(round(y.shape[-1] * frac)))
+    if w == 1:
+        return y
+    kernel = np.ones(w)
+    pad = np.isfinite(y)
+    num = np.apply_along_axis(lambda r: np.convolve(np.nan_to_num(r), kernel, "same"), -1, y)
+    den = np.apply_along_axis(lambda r: np.convolve(r.astype(float), kernel, "same"), -1, pad)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return num / den
+
+
+def returns_summary(ms: List[Dict[str, np.ndarray]]) -> Dict[str, float]:
+    """Per-seed initial (first 10 %), peak (smoothed) and final (last 10 %) returns, aggregated."""
+    r = stacked(ms, "episode_return", fill=True)
+    k = max(1, r.shape[1] // 10)
+    # the first 10 % of the episodes that ended (an iteration may end none: NaN until one does)
+    initial = np.array([np.mean(row[np.isfinite(row)][: max(1, int(np.isfinite(row).sum()) // 10)])
+                        if np.isfinite(row).any() else np.nan for row in r])
+    final = np.array([sweeplib.final_return(m["episode_return"]) for m in ms])
+    peak = np.nanmax(smooth(r), axis=1)
+    gain = np.maximum(peak - initial, 1e-9)
+    drop = (peak - final) / gain  # 0: ended at its peak; 1: fell back to where it started
+    return {
+        "initial": float(np.mean(initial)), "peak": float(np.mean(peak)),
+        "final_mean": float(np.mean(final)), "final_std": float(np.std(final)), "final_iqm": sweeplib.iqm(final),
+        "drop_mean": float(np.mean(drop)), "drop_max": float(np.max(drop)),
+        "auc": float(np.nanmean(r)),  # mean return over training: higher = learned sooner
+    }
+
+
+def machine() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    cpu = platform.processor() or platform.machine()
+    return (f"jax {jax.__version__} on {jax.default_backend()} ({d.device_kind}), {os.cpu_count()} CPU cores "
+            f"({cpu}), Python {platform.python_version()}")
+
+
+def fmt(x: float, digits: int = 1) -> str:
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    if abs(x) >= 1e4 or (0 < abs(x) < 1e-2):
+        return f"{x:.2e}"
+    return f"{x:.{digits}f}"
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def check(claim: str, ok: bool, evidence: str) -> Dict[str, Any]:
+    return {"claim": claim, "matches": bool(ok), "evidence": evidence}
+
+
+def checks_markdown(checks: List[Dict[str, Any]]) -> str:
+    lines = []
+    for c in checks:
+        verdict = "**matches**" if c["matches"] else "**does not match**"
+        lines.append(f"- {c['claim']}: {verdict}. {c['evidence']}")
+    n_ok = sum(c["matches"] for c in checks)
+    lines.append(f"\n{n_ok} of {len(checks)} of the lecture's expectations held in this run.")
+    return "\n".join(lines)
+
+
+def write_report(out: str, title: str, args, started: float, body: str, numbers: Dict[str, Any],
+                 log: Log) -> str:
+    size = args.size
+    elapsed = time.time() - started
+    layout = [ln.strip() for ln in log.lines if ln.startswith("sweep:") or ln.startswith("group ")]
+    header = (
+        f"# {title}\n\n"
+        f"- size: `{size}`; command: `{args.command}`\n"
+        f"- machine: {machine()}\n"
+        f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; the whole script took {elapsed / 60:.1f} min "
+        f"(compilation included)\n\n"
+    )
+    footer = ("\n\n## How it ran\n\nCompiled programs (static values differ between programs; traced "
+              "hyperparameters and seeds are vmapped inside one):\n\n```\n" + "\n".join(layout) + "\n```\n")
+    path = os.path.join(out, "report.md")
+    with open(path, "w") as f:
+        f.write(header + body + footer)
+    numbers = dict(numbers, size=size, seconds=elapsed)
+    with open(os.path.join(out, "numbers.json"), "w") as f:
+        json.dump(numbers, f, indent=2, default=float)
+    return path
+
+
+def figure(ncols: int, nrows: int = 1, width: float = 5.5, height: float = 4.0):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, height * nrows), squeeze=False)
+    return fig, axes
+
+
+def save(fig, out: str, name: str) -> str:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, name), dpi=90)
+    plt.close(fig)
+    return name
+
+
+def parse(p: argparse.ArgumentParser, argv):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = p.parse_args(argv)
+    args.argv = argv
+    return args
+
+
+def band(ax, x, y, label: str, logy: bool = False) -> None:
+    """Mean across seeds with a ± std band (for a log axis: the geometric mean and its ± 1 std)."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message="Mean of empty slice")
+    warnings.filterwarnings("ignore", message="Degrees of freedom")
+    y = np.asarray(y, np.float64)
+    if logy:
+        ly = np.log10(np.maximum(y, 1e-12))
+        mean, std = np.nanmean(ly, 0), np.nanstd(ly, 0)
+        (line,) = ax.plot(x, 10 ** mean, lw=1.4, label=label)
+        ax.fill_between(x, 10 ** (mean - std), 10 ** (mean + std), color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_yscale("log")
+    else:
+        mean, std = np.nanmean(y, 0), np.nanstd(y, 0)
+        (line,) = ax.plot(x, mean, lw=1.4, label=label)
+        ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+    ax.grid(alpha=0.3)

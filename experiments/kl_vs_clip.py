@@ -1,0 +1,139 @@
+"""KL penalty against clipping (lecture 4.3.1-4.3.2).
+
+PPO with the KL-penalty surrogate -E[ρ A] + β KL(π_old || π) at fixed β values
+(``objective=kl_fixed``; β is traced, so all β values and seeds run in one vmapped program),
+with adaptive β (``objective=kl_adaptive``: β doubled when the KL of an update exceeds 1.5 ×
+target, halved below target / 1.5), and the clipped surrogate with ε = 0.2. Same batches,
+epochs and learning rate for all.
+
+The lecture: the penalty works but needs β tuned; clipping (ε = 0.2) is simpler and the usual
+choice, and keeps the policy close to the old one without an explicit KL term.
+
+    python -m experiments.kl_vs_clip --quick     # CPU, minutes
+    python -m experiments.kl_vs_clip --full      # GPU
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from experiments import common
+
+NAME = "kl_vs_clip"
+
+SIZES = {
+    "tiny": dict(env="cartpole", preset="quick", betas=(0.1, 10.0), kl_target=0.01,
+                 num_timesteps=common.TINY_TIMESTEPS, set=dict(common.TINY_PPO), **common.TINY_COMMON),
+    "quick": dict(env="cartpole", preset="quick", betas=(0.1, 1.0, 10.0), kl_target=0.01, num_timesteps=204_800,
+                  seeds=3, segments=10,
+                  set=dict(num_envs=16, rollout_length=128, num_epochs=10, num_minibatches=4, learning_rate=1e-3)),
+    "full": dict(env="halfcheetah", preset="classic", betas=(0.1, 0.3, 1.0, 3.0, 10.0), kl_target=0.01,
+                 num_timesteps=2_000_000, seeds=10, segments=20,
+                 set=dict(num_envs=32, rollout_length=64, learning_rate=3e-4)),
+}
+
+
+def specs(size: str, seeds: int | None = None) -> dict:
+    s = dict(SIZES[size])
+    betas, target = s.pop("betas"), s.pop("kl_target")
+    if seeds:
+        s["seeds"] = seeds
+    base = dict(s, set=dict(s["set"], kl_target=target))
+    return {
+        "kl_fixed": dict(base, set=dict(base["set"], objective="kl_fixed"), grid={"kl_beta": list(betas)}),
+        "kl_adaptive": dict(base, set=dict(base["set"], objective="kl_adaptive", kl_beta=1.0)),
+        "clip": dict(base, set=dict(base["set"], objective="clip", clip_eps=0.2)),
+    }
+
+
+def main(argv=None) -> str:
+    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
+    started = time.time()
+    out, data = common.folders(NAME, args)
+    log = common.Log()
+    sp = specs(args.size, args.seeds)
+    target = sp["kl_adaptive"]["set"]["kl_target"]
+    results = {name: common.run(s, f"{data}/{name}", log) for name, s in sp.items()}
+
+    variants = []  # (label, metrics per seed)
+    for c in results["kl_fixed"].configurations:
+        variants.append((f"KL penalty, β = {c.params['kl_beta']:g}", common.metrics(results["kl_fixed"], c)))
+    variants.append((f"adaptive β (target KL {target:g})",
+                     common.metrics(results["kl_adaptive"], results["kl_adaptive"].configurations[0])))
+    variants.append(("clipped, ε = 0.2", common.metrics(results["clip"], results["clip"].configurations[0])))
+
+    fig, axes = common.figure(3)
+    summary = {}
+    for label, ms in variants:
+        x = ms[0]["env_steps"]
+        common.band(axes[0, 0], x, common.stacked(ms, "episode_return", fill=True), label)
+        common.band(axes[0, 1], x, common.stacked(ms, "policy_kl"), label, logy=True)
+        kl = common.stacked(ms, "policy_kl")
+        summary[label] = dict(common.returns_summary(ms), kl_median=float(np.median(kl)),
+                              kl_p90=float(np.percentile(kl, 90)), clip_fraction=float(np.mean(common.stacked(ms, "clip_fraction"))))
+    ad = variants[-2][1]
+    common.band(axes[0, 2], ad[0]["env_steps"], common.stacked(ad, "kl_beta"), "β after each update", logy=True)
+    axes[0, 1].axhline(target, color="k", ls=":", lw=1, label="adaptive target")
+    axes[0, 0].set_title("training return (mean ± std over seeds)", fontsize=9)
+    axes[0, 1].set_title("KL(π_old ‖ π_new) per update", fontsize=9)
+    axes[0, 2].set_title("adaptive β", fontsize=9)
+    for a in axes[0]:
+        a.set_xlabel("env steps")
+        a.legend(fontsize=7)
+    fig_name = common.save(fig, out, "kl_vs_clip.png")
+
+    rows = [[label, f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["final_iqm"]),
+             common.fmt(s["auc"]), common.fmt(s["drop_mean"], 2), common.fmt(s["kl_median"], 4),
+             common.fmt(s["kl_p90"], 4)] for label, s in summary.items()]
+    tbl = common.table(["variant", "final return ± std", "final IQM", "mean over training", "drop from peak",
+                        "median KL", "90th pct KL"], rows)
+
+    fixed = [(c.params["kl_beta"], summary[f"KL penalty, β = {c.params['kl_beta']:g}"])
+             for c in results["kl_fixed"].configurations]
+    fixed.sort(key=lambda t: t[0])
+    s_ad = summary[variants[-2][0]]
+    s_clip = summary[variants[-1][0]]
+    best_beta, best = max(fixed, key=lambda t: t[1]["final_mean"])
+    worst_beta, worst = min(fixed, key=lambda t: t[1]["final_mean"])
+    noise = max(s["final_std"] for _, s in fixed)
+    checks = [
+        common.check("a larger fixed β keeps consecutive policies closer (smaller KL per update)",
+                     all(a[1]["kl_median"] > b[1]["kl_median"] for a, b in zip(fixed, fixed[1:])),
+                     "median KL " + ", ".join(f"β {b:g}: {common.fmt(s['kl_median'], 4)}" for b, s in fixed) + "."),
+        common.check("the fixed penalty needs β tuned (the final return depends on β by more than the spread across seeds)",
+                     best["final_mean"] - worst["final_mean"] > noise,
+                     f"best β {best_beta:g}: {common.fmt(best['final_mean'])}, worst β {worst_beta:g}: "
+                     f"{common.fmt(worst['final_mean'])}; largest std across seeds {common.fmt(noise)}."),
+        common.check("adaptive β holds the KL per update near its target (median within a factor 3)",
+                     target / 3 <= s_ad["kl_median"] <= 3 * target,
+                     f"median KL {common.fmt(s_ad['kl_median'], 4)} for target {target:g}."),
+        common.check("clipping with ε = 0.2, untuned, does about as well as the best fixed β "
+                     "(final return within one std of it, or better)",
+                     s_clip["final_mean"] >= best["final_mean"] - max(best["final_std"], s_clip["final_std"]),
+                     f"clip {common.fmt(s_clip['final_mean'])} ± {common.fmt(s_clip['final_std'])}, best β "
+                     f"{common.fmt(best['final_mean'])} ± {common.fmt(best['final_std'])}."),
+        common.check("clipping keeps the policy close without a KL term (median KL per update below 0.05)",
+                     s_clip["kl_median"] < 0.05, f"median KL {common.fmt(s_clip['kl_median'], 4)}; "
+                     f"fraction of clipped ratios {common.fmt(s_clip['clip_fraction'], 3)}."),
+    ]
+    c0 = results["clip"].configurations[0].config
+    body = (
+        f"Task `{sp['clip']['env']}`, preset `{sp['clip']['preset']}` with {c0.num_envs} envs × {c0.rollout_length} "
+        f"steps = {c0.batch_size} env steps per batch, {c0.num_epochs} epochs × {c0.num_minibatches} minibatches, "
+        f"learning rate {sp['clip']['set'].get('learning_rate', 'of the preset')}, "
+        f"{results['clip'].rows[0]['env_steps']:,} env steps per run, {len(results['clip'].rows[0]['per_seed_score'])} seeds. "
+        "The fixed-β runs are one vmapped program (β is a traced hyperparameter); the adaptive and the clipped "
+        "objectives are programs of their own.\n\n"
+        f"![return, KL and beta]({fig_name})\n\n{tbl}\n\n"
+        "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
+    )
+    path = common.write_report(out, "KL penalty against clipping", args, started, body,
+                               {"summary": summary, "checks": checks}, log)
+    print(f"wrote {path}")
+    return path
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,153 @@
+"""PPO against SAC (lecture 4.5): data efficiency and wall-clock time on the same machine.
+
+Both algorithms on each task, several seeds each, return against env steps (data efficiency)
+and against wall-clock seconds of training (compilation excluded and reported apart). The seeds
+of one algorithm on one task train side by side in one vmapped program, so a wall-clock second
+is a second of training all of them together, for both algorithms alike.
+
+The lecture: SAC, with its replay buffer, is far more data-efficient than PPO; PPO is the more
+stable of the two and the choice where simulated data is cheap.
+
+    python -m experiments.ppo_vs_sac --quick     # CPU, minutes
+    python -m experiments.ppo_vs_sac --full      # GPU
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from experiments import common
+
+NAME = "ppo_vs_sac"
+
+TINY_SAC = dict(num_envs=2, updates_per_iteration=1, batch_size=32, buffer_capacity=2048, warmup_steps=64,
+                actor_hidden=(16, 16), critic_hidden=(16, 16))
+# PPO on pendulum as the README's command runs it (the quick preset's lr 1e-3, γ 0.95, λ 0.9, ...)
+PPO_PENDULUM = dict(num_envs=64, num_epochs=10, num_minibatches=8, gamma=0.95, gae_lambda=0.9)
+
+SIZES = {
+    "tiny": {"cartpole": dict(ppo=dict(preset="quick", num_timesteps=common.TINY_TIMESTEPS, set=dict(common.TINY_PPO)),
+                              sac=dict(preset="quick", num_timesteps=common.TINY_TIMESTEPS, set=dict(TINY_SAC))),
+             "_common": dict(common.TINY_COMMON)},
+    "quick": {"pendulum": dict(ppo=dict(preset="quick", num_timesteps=589_824, set=PPO_PENDULUM),
+                               sac=dict(preset="quick", num_timesteps=16_000, set={})),
+              "cartpole": dict(ppo=dict(preset="quick", num_timesteps=204_800, set={}),
+                               sac=dict(preset="quick", num_timesteps=16_000, set={})),
+              "_common": dict(seeds=5, segments=20)},
+    "full": {"halfcheetah": dict(ppo=dict(preset="parallel", num_timesteps=20_000_000, set={}),
+                                 sac=dict(preset="parallel", num_timesteps=1_000_000, set={})),
+             "hopper": dict(ppo=dict(preset="parallel", num_timesteps=20_000_000, set={}),
+                            sac=dict(preset="parallel", num_timesteps=1_000_000, set={})),
+             "_common": dict(seeds=5, segments=40)},
+}
+
+
+def specs(size: str, seeds: int | None = None) -> dict:
+    table = dict(SIZES[size])
+    shared = dict(table.pop("_common"))
+    if seeds:
+        shared["seeds"] = seeds
+    return {(task, algo): dict(shared, algo=algo, env=task, **s)
+            for task, algos in table.items() for algo, s in algos.items()}
+
+
+def reach(x: np.ndarray, y: np.ndarray, level: float) -> float:
+    """First x at which the (smoothed) mean curve ``y`` reaches ``level``; inf if never."""
+    hit = np.nonzero(y >= level)[0]
+    return float(x[hit[0]]) if len(hit) else float("inf")
+
+
+def main(argv=None) -> str:
+    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
+    started = time.time()
+    out, data = common.folders(NAME, args)
+    log = common.Log()
+    sp = specs(args.size, args.seeds)
+    results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log) for key, s in sp.items()}
+    compile_s = {key: sum(p["compile_seconds"] for p in r.programs) for key, r in results.items()}
+    tasks = list(dict.fromkeys(t for t, _ in sp))
+
+    fig, axes = common.figure(2, len(tasks))
+    summary, checks, rows = {}, [], []
+    for row, task in enumerate(tasks):
+        curves = {}
+        for algo in ("ppo", "sac"):
+            r = results[(task, algo)]
+            ms = common.metrics(r, r.configurations[0])
+            y = common.stacked(ms, "episode_return", fill=True)
+            x_steps, x_wall = ms[0]["env_steps"], np.mean(common.stacked(ms, "wall_seconds"), axis=0)
+            common.band(axes[row, 0], x_steps, y, algo.upper())
+            common.band(axes[row, 1], x_wall, y, algo.upper())
+            curves[algo] = (x_steps, x_wall, np.nanmean(common.smooth(y), axis=0))
+            s = common.returns_summary(ms)
+            s.update(env_steps=int(x_steps[-1]), train_seconds=float(x_wall[-1]),
+                     compile_seconds=compile_s.get((task, algo)) or 0.0,
+                     steps_per_second=float(x_steps[-1] / x_wall[-1]))
+            summary[f"{task}/{algo}"] = s
+        axes[row, 0].set_xscale("log")
+        axes[row, 0].set_xlabel("env steps (log scale)")
+        axes[row, 1].set_xlabel("wall-clock seconds of training (all seeds together)")
+        for a in axes[row]:
+            a.set_ylabel(f"{task}: training episode return")
+            a.legend(fontsize=8)
+        axes[row, 0].set_title(f"{task}: data efficiency", fontsize=9)
+        axes[row, 1].set_title(f"{task}: wall-clock", fontsize=9)
+
+        p, s = summary[f"{task}/ppo"], summary[f"{task}/sac"]
+        start = min(p["initial"], s["initial"])
+        best = max(p["final_mean"], s["final_mean"])
+        level = start + 0.8 * (best - start)  # 80 % of the way from the start to the better final return
+        for algo, v in (("ppo", p), ("sac", s)):
+            xs, xw, ym = curves[algo]
+            v["level"] = level
+            v["steps_to_level"] = reach(xs, ym, level)
+            v["seconds_to_level"] = reach(xw, ym, level)
+        for algo, v in (("PPO", p), ("SAC", s)):
+            rows.append([task, algo, f"{v['env_steps']:,}", f"{common.fmt(v['final_mean'])} ± {common.fmt(v['final_std'])}",
+                         common.fmt(level), common.fmt(v["steps_to_level"], 0), common.fmt(v["seconds_to_level"], 1),
+                         common.fmt(v["train_seconds"], 1), common.fmt(v["compile_seconds"], 1),
+                         f"{v['steps_per_second']:,.0f}", common.fmt(v["drop_mean"], 2)])
+        checks.append(common.check(
+            f"{task}: SAC is the more data-efficient (reaches the level in fewer env steps)",
+            s["steps_to_level"] < p["steps_to_level"],
+            f"level {common.fmt(level)}: SAC at {common.fmt(s['steps_to_level'], 0)} env steps, PPO at "
+            f"{common.fmt(p['steps_to_level'], 0)}" + (f" ({p['steps_to_level'] / s['steps_to_level']:.0f}× as many)"
+                                                       if np.isfinite(p["steps_to_level"]) and np.isfinite(s["steps_to_level"]) else "") + "."))
+        checks.append(common.check(
+            f"{task}: with cheap simulated data PPO is competitive in wall-clock time (reaches the level no later than SAC)",
+            p["seconds_to_level"] <= s["seconds_to_level"],
+            f"PPO {common.fmt(p['seconds_to_level'], 1)} s, SAC {common.fmt(s['seconds_to_level'], 1)} s of training; "
+            f"PPO ran {p['steps_per_second']:,.0f} env steps/s, SAC {s['steps_per_second']:,.0f}."))
+        checks.append(common.check(
+            f"{task}: PPO is the more stable (smaller drop from its peak, averaged over seeds)",
+            p["drop_mean"] <= s["drop_mean"],
+            f"drop from peak: PPO {common.fmt(p['drop_mean'], 2)}, SAC {common.fmt(s['drop_mean'], 2)}."))
+    fig_name = common.save(fig, out, "ppo_vs_sac.png")
+    tbl = common.table(["task", "algo", "env steps", "final return ± std", "level", "env steps to level",
+                        "seconds to level", "training s", "compile s", "env steps/s", "drop from peak"], rows)
+    cfgs = []
+    for (task, algo), r in results.items():
+        c = r.configurations[0]
+        cfgs.append(f"- `{task}` {algo.upper()}: preset `{sp[(task, algo)]['preset']}`"
+                    + (f" with {sp[(task, algo)]['set']}" if sp[(task, algo)]["set"] else "")
+                    + f"; {c.config.env_steps_per_iteration} env steps per iteration")
+    nseeds = len(next(iter(results.values())).rows[0]["per_seed_score"])
+    body = (
+        f"{nseeds} seeds per algorithm and task.\n\n" + "\n".join(cfgs) + "\n\n"
+        f"![return against env steps and seconds]({fig_name})\n\n{tbl}\n\n"
+        "*level*: 80 % of the way from the initial return to the better of the two final returns; *to level*: "
+        "where the seed-averaged (smoothed) curve first reaches it (n/a: never). Wall-clock seconds are of "
+        "training alone, with all seeds of one algorithm running together in one program, measured on the "
+        "machine above" + (" while other jobs shared its 2 CPU cores" if args.size != "full" else "") + ".\n\n"
+        "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
+    )
+    path = common.write_report(out, "PPO against SAC: data efficiency and wall-clock", args, started, body,
+                               {"summary": summary, "checks": checks}, log)
+    print(f"wrote {path}")
+    return path
+
+
+if __name__ == "__main__":
+    main()

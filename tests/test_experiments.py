@@ -1,0 +1,45 @@
+"""Each lecture script runs end to end at its tiny size and writes a complete report.
+
+The tiny sizes share one PPO shape (experiments.common.TINY_PPO, the conftest's SMALL_CONFIG), so
+the sweep program cache compiles it once for all four scripts and for tests/test_sweep.py.
+"""
+
+import json
+import os
+import re
+
+import pytest
+
+from experiments import common, gae_lambda, is_collapse, kl_vs_clip, ppo_vs_sac
+from tests.conftest import SMALL_CONFIG
+
+SCRIPTS = {"is_collapse": is_collapse, "kl_vs_clip": kl_vs_clip, "gae_lambda": gae_lambda, "ppo_vs_sac": ppo_vs_sac}
+
+
+def test_tiny_shape_is_the_shared_one():
+    assert all(getattr(SMALL_CONFIG, k) == v for k, v in common.TINY_PPO.items())
+
+
+@pytest.mark.parametrize("name", list(SCRIPTS))
+def test_script_runs_end_to_end(name, tmp_path):
+    out, data = tmp_path / "report", tmp_path / "data"
+    path = SCRIPTS[name].main(["--tiny", "--out", str(out), "--data", str(data)])
+    assert path == str(out / "report.md")
+    text = open(path).read()
+    # every figure the report links exists and is a PNG
+    figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert figures
+    for fig in figures:
+        with open(out / fig, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n", fig
+    # the report states a verdict for each of the lecture's expectations, from the numbers
+    numbers = json.load(open(out / "numbers.json"))
+    checks = numbers["checks"]
+    assert checks and all(set(c) == {"claim", "matches", "evidence"} for c in checks)
+    assert text.count("**matches**") + text.count("**does not match**") == len(checks)
+    assert f"{sum(c['matches'] for c in checks)} of {len(checks)} of the lecture's expectations held" in text
+    assert numbers["size"] == "tiny" and "## How it ran" in text
+    assert f"command: `python -m experiments.{name} --tiny --out" in text
+    # its sweeps wrote complete result folders
+    results = [os.path.join(d, "results.json") for d, _, fs in os.walk(data) if "results.json" in fs]
+    assert results and all(json.load(open(r))["complete"] for r in results)
