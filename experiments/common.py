@@ -62,6 +62,8 @@ class Log:
     def __init__(self, quiet: bool = False):
         self.lines: List[str] = []
         self.quiet = quiet
+        self.resumed = 0  # runs found finished in the data folder
+        self.earlier: List[str] = []  # layout lines of the invocations that trained them
 
     def __call__(self, line: str) -> None:
         self.lines.append(line)
@@ -69,8 +71,23 @@ class Log:
             print(line, flush=True)
 
 
-def run(spec: Dict[str, Any], data: str, log: Callable[[str], None]) -> sweeplib.SweepResult:
-    return sweeplib.run_sweep(sweeplib.SweepSpec.from_dict(spec), data, log=log)
+def run(spec: Dict[str, Any], data: str, log: Log) -> sweeplib.SweepResult:
+    """Runs (or resumes) one sweep. The program layout lines of the invocation that trained are
+    kept in ``<data>/layout.log``, so a report written from resumed data still shows them."""
+    start = len(log.lines)
+    t0 = time.time()
+    result = sweeplib.run_sweep(sweeplib.SweepSpec.from_dict(spec), data, log=log)
+    layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
+    path = os.path.join(data, "layout.log")
+    if result.ran:
+        mode = "a" if result.skipped and os.path.exists(path) else "w"
+        with open(path, mode) as f:
+            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.0f} s)"]) + "\n")
+    if result.skipped:
+        log.resumed += len(result.skipped)
+        if os.path.exists(path):
+            log.earlier.extend(open(path).read().splitlines())
+    return result
 
 
 def find(result: sweeplib.SweepResult, **params) -> sweeplib.Configuration:
@@ -127,6 +144,8 @@ def returns_summary(ms: List[Dict[str, np.ndarray]]) -> Dict[str, float]:
         "final_mean": float(np.mean(final)), "final_std": float(np.std(final)), "final_iqm": sweeplib.iqm(final),
         "drop_mean": float(np.mean(drop)), "drop_max": float(np.max(drop)),
         "auc": float(np.nanmean(r)),  # mean return over training: higher = learned sooner
+        "auc_std": float(np.std(np.nanmean(r, axis=1))),
+        "ceiling": bool(np.all(final == np.nanmax(r))),  # every seed ended at the best return seen
     }
 
 
@@ -171,13 +190,15 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
                  log: Log) -> str:
     size = args.size
     elapsed = time.time() - started
-    layout = [ln.strip() for ln in log.lines if ln.startswith("sweep:") or ln.startswith("group ")]
+    layout = log.earlier + [ln.strip() for ln in log.lines if ln.startswith(("sweep:", "group "))]
+    resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
+               "(resumed from its data folder; their layout is quoted at the end)." if log.resumed else "")
     header = (
         f"# {title}\n\n"
         f"- size: `{size}`; command: `{args.command}`\n"
         f"- machine: {machine()}\n"
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; the whole script took {elapsed / 60:.1f} min "
-        f"(compilation included)\n\n"
+        f"(compilation included).{resumed}\n\n"
     )
     footer = ("\n\n## How it ran\n\nCompiled programs (static values differ between programs; traced "
               "hyperparameters and seeds are vmapped inside one):\n\n```\n" + "\n".join(layout) + "\n```\n")
@@ -203,6 +224,11 @@ def figure(ncols: int, nrows: int = 1, width: float = 5.5, height: float = 4.0):
 def save(fig, out: str, name: str) -> str:
     import matplotlib.pyplot as plt
 
+    for ax in fig.axes:
+        try:
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        except AttributeError:  # a log or categorical axis
+            pass
     fig.tight_layout()
     fig.savefig(os.path.join(out, name), dpi=90)
     plt.close(fig)

@@ -48,6 +48,15 @@ def specs(size: str, seeds: int | None = None) -> dict:
     }
 
 
+def ceiling_note(summary: dict) -> str:
+    at_ceiling = [label for label, s in summary.items() if s["ceiling"]]
+    if not at_ceiling:
+        return ""
+    return (f"Every seed of {', '.join(at_ceiling)} ended at the best return any iteration reached: the task's "
+            "ceiling, where the final return cannot separate variants; the mean over training (learning speed) "
+            "still can.\n\n")
+
+
 def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
@@ -106,6 +115,11 @@ def main(argv=None) -> str:
                      best["final_mean"] - worst["final_mean"] > noise,
                      f"best β {best_beta:g}: {common.fmt(best['final_mean'])}, worst β {worst_beta:g}: "
                      f"{common.fmt(worst['final_mean'])}; largest std across seeds {common.fmt(noise)}."),
+        common.check("... or, where the final returns cannot tell, β changes how fast it learns (the spread of the "
+                     "mean return over training across β exceeds its spread across seeds)",
+                     max(s["auc"] for _, s in fixed) - min(s["auc"] for _, s in fixed) > max(s["auc_std"] for _, s in fixed),
+                     "mean return over training " + ", ".join(f"β {b:g}: {common.fmt(s['auc'])} ± {common.fmt(s['auc_std'])}"
+                                                              for b, s in fixed) + "."),
         common.check("adaptive β holds the KL per update near its target (median within a factor 3)",
                      target / 3 <= s_ad["kl_median"] <= 3 * target,
                      f"median KL {common.fmt(s_ad['kl_median'], 4)} for target {target:g}."),
@@ -127,6 +141,7 @@ def main(argv=None) -> str:
         "The fixed-β runs are one vmapped program (β is a traced hyperparameter); the adaptive and the clipped "
         "objectives are programs of their own.\n\n"
         f"![return, KL and beta]({fig_name})\n\n{tbl}\n\n"
+        + ceiling_note(summary) +
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
     path = common.write_report(out, "KL penalty against clipping", args, started, body,

@@ -485,6 +485,7 @@ _PROGRAMS: Dict[Any, Program] = {}
 
 def clear_program_cache() -> None:
     _PROGRAMS.clear()
+    _INITS.clear()
 
 
 def _make_env(name: str, env_updates: Dict[str, Any]):
@@ -510,6 +511,24 @@ def _keys(seeds: Sequence[int], stream: int):
     import jax.numpy as jnp
 
     return jnp.stack([jax.random.fold_in(jax.random.key(int(s)), stream) for s in seeds])
+
+
+# Fields of the PPO config that shape the update but not the initial train state: programs that
+# differ only in these share one compiled init (is_collapse's six programs, for example).
+_PPO_UPDATE_ONLY = ("num_epochs", "num_minibatches", "objective", "clip_value", "normalize_advantages")
+_INITS: Dict[Any, Callable] = {}
+
+
+def _init_function(spec: SweepSpec, conf: Configuration, trainer) -> Callable:
+    import jax
+
+    fields = dataclasses.asdict(conf.config)
+    if spec.algo == "ppo":
+        fields = {k: v for k, v in fields.items() if k not in _PPO_UPDATE_ONLY}
+    key = (spec.algo, spec.env, json.dumps([fields, conf.env_updates], sort_keys=True, default=_jsonable))
+    if key not in _INITS:
+        _INITS[key] = jax.jit(trainer.init)
+    return _INITS[key]
 
 
 def _make_evaluate(env, trainer, episodes: int) -> Callable:
@@ -538,7 +557,7 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
         keys = _keys(range(chunk), 0)
         # Runs are initialised one by one and stacked: jit(vmap(init)) of the PPO trainer hung
         # (never finished, 0 % CPU) on jax 0.10.2 CPU for 3 runs × 16 cartpole envs.
-        init = jax.jit(trainer.init)
+        init = _init_function(spec, conf, trainer)
         state_shape = jax.eval_shape(jax.vmap(trainer.init), keys, hp)
         run = (jax.jit(jax.vmap(lambda s, h: trainer.run(s, h, seg)), donate_argnums=0)
                .lower(state_shape, hp).compile())
@@ -811,9 +830,7 @@ def write_tables(spec: SweepSpec, out: str, configs: List[Configuration]):
     """``results.csv``/``results.json``, ``best.json`` and ``curves.png`` from the finished configurations."""
     rows = []
     for c in configs:
-        row = _read_json(os.path.join(config_dir(out, c.config_id), "result.json"))
-        if row is None:
-            row = _write_config_result(spec, out, c)
+        row = _write_config_result(spec, out, c)  # from the run files: the seeds may have changed
         if row is not None:
             rows.append(row)
     finished = len(rows) == len(configs)

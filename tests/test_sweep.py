@@ -156,6 +156,10 @@ def test_resume_skips_finished_configurations(swept, tmp_path):
     # a third call finds everything done and runs nothing
     third = sw.run_sweep(tiny_spec(), resumed, log=lambda _: None)
     assert not third.ran and len(third.skipped) == 4
+    # more seeds later: only the new seed's runs train, and the table counts all three seeds
+    more = sw.run_sweep(tiny_spec(seeds=SEEDS + [2]), resumed, log=lambda _: None)
+    assert sorted(more.ran) == sorted((c.config_id, 2) for c in result.configurations) and len(more.skipped) == 4
+    assert all(r["seeds"] == 3 and len(r["per_seed_score"]) == 3 for r in more.rows)
 
 
 def test_cli_flags_and_yaml_spec_give_the_same_sweep(swept, tmp_path, capsys):
@@ -169,7 +173,7 @@ def test_cli_flags_and_yaml_spec_give_the_same_sweep(swept, tmp_path, capsys):
         "grid:\n  learning_rate: [1e-3, 3e-3]\n"  # YAML reads 1e-3 as a string: the spec parses it
     )
     py_path = tmp_path / "spec.py"
-    py_path.write_text(f"SPEC = {tiny_spec().to_json()!r}\n".replace("null", "None").replace("true", "True"))
+    py_path.write_text(f"SPEC = {tiny_spec().to_json()!r}\n")
     flags = ["--algo", "ppo", "--env", "cartpole", "--preset", "quick", "--num-timesteps", "512", "--seeds", "0,1",
              "--segments", "2", "--chunk-size", "4", "--eval-episodes", "2", "--grid", "learning_rate=1e-3,3e-3"]
     flags += [a for k, v in TINY_SET.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
