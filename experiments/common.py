@@ -190,7 +190,8 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
                  log: Log) -> str:
     size = args.size
     elapsed = time.time() - started
-    layout = log.earlier + [ln.strip() for ln in log.lines if ln.startswith(("sweep:", "group "))]
+    now = [ln.strip() for ln in log.lines if ln.startswith(("sweep:", "group ", "resuming"))]
+    layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
                "(resumed from its data folder; their layout is quoted at the end)." if log.resumed else "")
     header = (

@@ -92,6 +92,11 @@ def main(argv=None) -> str:
                      summary[best_mid]["final_mean"] >= max(summary[0.0]["final_mean"], summary[1.0]["final_mean"]),
                      f"best intermediate λ {best_mid:g}: {common.fmt(summary[best_mid]['final_mean'])}; λ 0: "
                      f"{common.fmt(summary[0.0]['final_mean'])}; λ 1: {common.fmt(summary[1.0]['final_mean'])}."),
+        common.check("λ = 1 (Monte Carlo advantages) pays for its variance: it learns more slowly than the best "
+                     "intermediate λ (mean return over training)",
+                     summary[1.0]["auc"] < max(summary[lam]["auc"] for lam in mids),
+                     f"λ 1: {common.fmt(summary[1.0]['auc'])}; intermediate: "
+                     + ", ".join(f"λ {lam:g}: {common.fmt(summary[lam]['auc'])}" for lam in mids) + "."),
         common.check("λ = 0.95 (the common default) is within one std of the best λ",
                      summary[0.95]["final_mean"] >= max(s["final_mean"] for s in summary.values()) - max(
                          summary[0.95]["final_std"], max(summary.values(), key=lambda s: s["final_mean"])["final_std"]),

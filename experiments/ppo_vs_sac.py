@@ -115,6 +115,15 @@ def main(argv=None) -> str:
             f"level {common.fmt(level)}: SAC at {common.fmt(s['steps_to_level'], 0)} env steps, PPO at "
             f"{common.fmt(p['steps_to_level'], 0)}" + (f" ({p['steps_to_level'] / s['steps_to_level']:.0f}× as many)"
                                                        if np.isfinite(p["steps_to_level"]) and np.isfinite(s["steps_to_level"]) else "") + "."))
+        budget = min(p["env_steps"], s["env_steps"])
+        at_budget = {algo: float(np.interp(budget, curves[algo][0], curves[algo][2])) for algo in curves}
+        p["return_at_equal_steps"], s["return_at_equal_steps"] = at_budget["ppo"], at_budget["sac"]
+        checks.append(common.check(
+            f"{task}: at the same number of env steps ({budget:,}, the smaller budget) SAC's return is higher",
+            at_budget["sac"] > at_budget["ppo"],
+            f"smoothed mean return at {budget:,} env steps: SAC {common.fmt(at_budget['sac'])}, "
+            f"PPO {common.fmt(at_budget['ppo'])}" + (" (PPO's first iteration ends later: its first value)"
+                                                     if curves['ppo'][0][0] > budget else "") + "."))
         checks.append(common.check(
             f"{task}: with cheap simulated data PPO is competitive in wall-clock time (reaches the level no later than SAC)",
             p["seconds_to_level"] <= s["seconds_to_level"],
