@@ -48,6 +48,7 @@ import math
 import os
 import shutil
 import time
+import warnings
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -884,7 +885,8 @@ def plot_curves(curves, path: str, xlabel: str, ylabel: str, title: str, logx: b
         curves = sorted(curves, key=lambda c: -np.nanmean(c[2][:, -max(1, c[2].shape[1] // 10):]))[:max_curves]
     for label, x, y in curves:
         y = np.asarray(y, np.float64)
-        with np.errstate(invalid="ignore"):
+        with warnings.catch_warnings():  # iterations before any episode ended are NaN for every seed
+            warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(y, axis=0) if np.isfinite(y).any() else y[0]
             std = np.nanstd(y, axis=0) if np.isfinite(y).any() else np.zeros_like(mean)
         (line,) = ax.plot(x, mean, lw=1.5, label=label)
