@@ -1,6 +1,8 @@
 """Tasks registered by name.
 
-    env = envs.make("cartpole")                       # our own task, MJX physics
+    env = envs.make("cartpole")                       # our own task; native physics on CPU, MJX elsewhere
+    env = envs.make("cartpole", backend="mjx")        # MJX physics on any device
+    env = envs.make("hopper", backend="native", num_threads=2)  # MuJoCo's C engine (envs/native.py)
     env = envs.make("hopper", episode_length=500)     # any task field can be overridden
     env = envs.make("brax:ant")                       # a brax env on its MJX backend
     env = envs.make("playground:CartpoleBalance")     # a MuJoCo Playground env (optional package)
@@ -14,10 +16,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Dict
 
-from envs.base import Env, EnvState, MjxEnv, Task, TimeLimit, Wrapper
+from envs.base import Env, EnvState, MjxEnv, Task, TaskEnv, TimeLimit, Wrapper
 
 _REGISTRY: Dict[str, Callable[..., Task]] = {}
-BACKENDS = ("mjx",)
+BACKENDS = ("auto", "mjx", "native")
 
 
 def register(name: str, task_cls: Callable[..., Task]) -> None:
@@ -45,17 +47,51 @@ def _lookup(name: str):
     return _REGISTRY[name]
 
 
-def make(name: str, backend: str = "mjx", episode_length: int | None = None, **overrides) -> Env:
+def resolve_backend(backend: str = "auto") -> str:
+    """The physics backend ``backend`` stands for: ``"auto"`` is ``"native"`` when JAX's default
+    device is the CPU (MuJoCo's C engine is many times faster there) and ``"mjx"`` otherwise."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; allowed: {list(BACKENDS)}")
+    if backend == "auto":
+        import jax
+
+        return "native" if jax.default_backend() == "cpu" else "mjx"
+    return backend
+
+
+def describe_backend(env: Env) -> str:
+    """One line naming the physics that steps ``env``, e.g. ``native (MuJoCo 3.3 C engine, 2 threads)``."""
+    inner = env.unwrapped
+    describe = getattr(inner, "describe", None)
+    return describe() if callable(describe) else str(getattr(inner, "backend", type(inner).__name__))
+
+
+def make(name: str, backend: str = "auto", episode_length: int | None = None,
+         num_threads: int | None = None, **overrides) -> Env:
     """Builds the env ``name`` with its time limit.
 
     Args:
       name: a registered task (see :func:`names`), ``brax:<env>`` or ``playground:<env>``.
-      backend: physics backend; ``"mjx"``.
+      backend: physics backend of our own tasks: ``"native"`` (MuJoCo's C engine called from
+        inside the compiled program, CPU; see :mod:`envs.native`), ``"mjx"`` (any JAX device),
+        or ``"auto"`` (native on CPU, MJX on an accelerator). brax and Playground envs always
+        run on their own MJX pipelines (``"auto"`` or ``"mjx"``).
       episode_length: time limit in env steps (default: the task's own).
+      num_threads: threads of the native backend (default: the cores available); results do
+        not depend on it. Refused for ``backend="mjx"``.
       **overrides: task fields to change (see :func:`task_fields`).
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; allowed: {list(BACKENDS)}")
+    requested = backend
+    backend = resolve_backend(backend)
+    if num_threads is not None and requested == "mjx":
+        raise ValueError("num_threads applies to the native backend only; got backend='mjx'")
+    if name.startswith(("brax:", "playground:")):
+        if requested == "native":
+            raise ValueError(
+                f"{name}: brax and Playground envs run on their own MJX pipelines; backend 'native' "
+                f"runs our own tasks {names()}; use backend='mjx' or 'auto'"
+            )
+        backend = "mjx"
     if name.startswith("brax:"):
         from envs import adapters
 
@@ -73,7 +109,12 @@ def make(name: str, backend: str = "mjx", episode_length: int | None = None, **o
                 f"unknown option(s) {unknown} for env {name!r}; allowed: {sorted(allowed)}"
             )
         task = cls(**overrides)
-        env = MjxEnv(task)
+        if backend == "native":
+            from envs.native import NativeEnv
+
+            env = NativeEnv(task, num_threads=num_threads)
+        else:
+            env = MjxEnv(task)
         default_length = task.episode_length
     length = default_length if episode_length is None else episode_length
     if not isinstance(length, int) or isinstance(length, bool) or length <= 0:
@@ -86,4 +127,5 @@ from envs import classic as _classic  # noqa: E402,F401
 
 from envs import locomotion as _locomotion  # noqa: E402,F401
 
-__all__ = ["Env", "EnvState", "MjxEnv", "Task", "TimeLimit", "Wrapper", "make", "names", "register", "task_fields"]
+__all__ = ["BACKENDS", "Env", "EnvState", "MjxEnv", "Task", "TaskEnv", "TimeLimit", "Wrapper", "describe_backend",
+           "make", "names", "register", "resolve_backend", "task_fields"]

@@ -1,4 +1,4 @@
-"""The env contract and the MJX physics backend.
+"""The env contract, the task/backend split and the MJX physics backend.
 
 Every env here follows one contract (the one brax and MuJoCo Playground envs follow too):
 
@@ -14,7 +14,9 @@ Our own tasks are split in two parts:
   reward and termination follow from the physics. It may read only ``qpos``, ``qvel``,
   ``act``, ``time``, ``ctrl`` and ``sensordata`` of the physics state, so that any physics
   backend can run it;
-* a backend (:class:`MjxEnv` here) steps the physics.
+* a backend steps the physics: :class:`MjxEnv` here (MJX, any JAX device) or
+  :class:`envs.native.NativeEnv` (MuJoCo's C engine on the host, called from inside the
+  compiled program); both are :class:`TaskEnv` subclasses sharing everything but the physics.
 
 Actions are always in ``[-1, 1]^action_size`` and are mapped linearly onto each actuator's
 ``ctrlrange``; rewards that cost control use the resulting ``ctrl``.
@@ -179,45 +181,54 @@ def ctrl_from_action(model: mujoco.MjModel, action: jax.Array) -> jax.Array:
     return jnp.where(limited, scaled, action)
 
 
-class MjxEnv(Env):
-    """Runs a :class:`Task` on MuJoCo MJX (any JAX device)."""
+class TaskEnv(Env):
+    """Runs a :class:`Task` on some physics backend; subclasses step the physics.
 
-    backend = "mjx"
+    A subclass sets ``backend`` and implements ``_physics_reset(qpos, qvel)`` (a physics state at
+    rest time 0 with ``ctrl`` = 0 and sensors evaluated) and ``_physics_step(prev, ctrl)`` (the
+    state after ``frame_skip`` physics steps with ``ctrl`` held). Observation, reward and
+    termination come from the task alone, identically on every backend.
+    """
+
+    backend = ""
 
     def __init__(self, task: Task):
         if int(task.frame_skip) <= 0:
             raise ValueError(f"frame_skip must be a positive integer, got {task.frame_skip!r}")
         self.task = task
         self.mj_model = task.model()
-        self.sys = mjx.put_model(self.mj_model)
         self.frame_skip = int(task.frame_skip)
         self.dt = float(self.mj_model.opt.timestep) * self.frame_skip
         self.action_size = int(self.mj_model.nu)
+        self._setup()
         # Observation size from one abstract evaluation: no compilation, no physics run.
-        obs = jax.eval_shape(lambda k: self._reset(k).obs, jax.random.key(0))
+        obs = jax.eval_shape(lambda k: self.reset(k).obs, jax.random.key(0))
         if len(obs.shape) != 1:
             raise ValueError(f"{type(task).__name__}.observation must return a vector, got {obs.shape}")
         self.observation_size = int(obs.shape[0])
 
-    def _reset(self, key):
+    def _setup(self) -> None:
+        """Backend-specific preparation, run before the first (abstract) reset."""
+
+    def _physics_reset(self, qpos: jax.Array, qvel: jax.Array):
+        raise NotImplementedError
+
+    def _physics_step(self, prev, ctrl: jax.Array):
+        raise NotImplementedError
+
+    def reset(self, key):
         qpos, qvel = self.task.initial_state(key, self.mj_model)
-        data = mjx.make_data(self.sys)
-        data = data.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
-        data = mjx.forward(self.sys, data)
+        data = self._physics_reset(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
         obs = self.task.observation(data)
         zero = jnp.zeros((), jnp.float32)
         _, _, metrics = self.task.reward(data, data, self.dt)
         metrics = {k: jnp.zeros_like(v, jnp.float32) for k, v in metrics.items()}
         return EnvState(physics=data, obs=obs, reward=zero, done=zero, metrics=metrics, info={})
 
-    def reset(self, key):
-        return self._reset(key)
-
     def step(self, state, action):
         prev = state.physics
         ctrl = ctrl_from_action(self.mj_model, action)
-        data = prev.replace(ctrl=ctrl)
-        data = jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.sys, d), data)
+        data = self._physics_step(prev, ctrl)
         reward, terminated, metrics = self.task.reward(prev, data, self.dt)
         obs = self.task.observation(data)
         return state.replace(
@@ -227,3 +238,20 @@ class MjxEnv(Env):
             done=jnp.asarray(terminated, jnp.float32),
             metrics={k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()},
         )
+
+
+class MjxEnv(TaskEnv):
+    """Runs a :class:`Task` on MuJoCo MJX (any JAX device, float32); ``physics`` is an ``mjx.Data``."""
+
+    backend = "mjx"
+
+    def _setup(self):
+        self.sys = mjx.put_model(self.mj_model)
+
+    def _physics_reset(self, qpos, qvel):
+        data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel)
+        return mjx.forward(self.sys, data)
+
+    def _physics_step(self, prev, ctrl):
+        data = prev.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.sys, d), data)
