@@ -174,9 +174,13 @@ class _Planar(Task):
     _velocity_clip = None  # Gymnasium clips the observed qvel of hopper and walker2d to ±10
 
     def model(self) -> mujoco.MjModel:
-        spec = mujoco.MjSpec.from_file(brax_asset(self._xml))
+        spec = self._spec()
         self._edit(spec)
         return _compile(spec)
+
+    def _spec(self) -> mujoco.MjSpec:
+        """The MJCF to edit: brax's asset (tests/test_gymnasium.py loads Gymnasium's instead)."""
+        return mujoco.MjSpec.from_file(brax_asset(self._xml))
 
     def _edit(self, spec: mujoco.MjSpec) -> None:
         pass
@@ -307,7 +311,7 @@ class _FreeBody(Task):
     _sensor_name = "torso_position"
 
     def model(self) -> mujoco.MjModel:
-        spec = mujoco.MjSpec.from_file(brax_asset(self._xml))
+        spec = self._spec()
         spec.add_sensor(
             name=self._sensor_name,
             type=self._sensor_type,
@@ -315,6 +319,10 @@ class _FreeBody(Task):
             objname="torso",
         )
         return _compile(spec)
+
+    def _spec(self) -> mujoco.MjSpec:
+        """The MJCF to edit: brax's asset (tests/test_gymnasium.py loads Gymnasium's instead)."""
+        return mujoco.MjSpec.from_file(brax_asset(self._xml))
 
     @functools.cached_property
     def _position_adr(self) -> int:

@@ -115,6 +115,7 @@ class _Engine:
         self.nstate = mujoco.mj_stateSize(model, _FULL)
         self.layout = _state_layout(model)
         self.nsensordata = int(model.nsensordata)
+        self.packed_size = model.nq + model.nv + model.na + 1 + self.nsensordata
         # A copy that evaluates the sensors of a state without moving it (reset).
         self.probe_model = copy.deepcopy(model)
         self.probe_model.opt.timestep = 0.0
@@ -183,25 +184,37 @@ class _Engine:
         bits = state.view(np.uint32)
         return bits.reshape(batch + bits.shape[1:]), sensordata.reshape(batch + sensordata.shape[1:])
 
-    def step(self, bits, qpos, qvel, act, ctrl):
-        """One env step of every env in the batch; see :meth:`NativeEnv._physics_step`."""
-        batch = qpos.shape[:-1]
+    def step(self, bits, packed):
+        """One env step of every env in the batch; see :meth:`NativeEnv._physics_step`.
+
+        ``bits`` [..., 2 nstate] uint32; ``packed`` [..., nq + nv + na + nu] float32, the task's
+        view of qpos, qvel, act and the new ctrl (one argument each way: every argument of a
+        callback costs about 15 µs). Returns bits and [..., nq + nv + na + 1 + nsensordata]
+        float32: qpos, qvel, act, time, sensordata after the step.
+        """
+        batch = bits.shape[:-1]
         m = self.model
         state = np.ascontiguousarray(bits).reshape(-1, 2 * self.nstate).view(np.float64)
         n = state.shape[0]
-        for name, values, size in (("qpos", qpos, m.nq), ("qvel", qvel, m.nv), ("act", act, m.na)):
-            state = self._put(state, name, np.asarray(values).reshape(n, size), edited_only=True)
-        control = np.repeat(np.asarray(ctrl, np.float64).reshape(n, 1, m.nu), self.frame_skip, axis=1)
+        packed = np.asarray(packed).reshape(n, -1)
+        start = 0
+        for name, size in (("qpos", m.nq), ("qvel", m.nv), ("act", m.na)):
+            state = self._put(state, name, packed[:, start : start + size], edited_only=True)
+            start += size
+        ctrl = packed[:, start:].astype(np.float64)
+        control = np.repeat(ctrl.reshape(n, 1, m.nu), self.frame_skip, axis=1)
         states, sensordata = self._run(0, state, self.frame_skip, _CTRL, control)
         last = np.ascontiguousarray(states[:, -1])
-        f32 = last.astype(np.float32)
-        out = [last.view(np.uint32)]
-        for name in ("qpos", "qvel", "act"):
+        out = np.empty((n, self.packed_size), np.float32)
+        start = 0
+        for name in ("qpos", "qvel", "act", "time"):
             off, size = self.layout[name]
-            out.append(f32[:, off : off + size])
-        out.append(f32[:, 0])  # time
-        out.append(sensordata[:, -1].astype(np.float32) if self.nsensordata else np.zeros((n, 0), np.float32))
-        return tuple(x.reshape(batch + x.shape[1:]) for x in out)
+            out[:, start : start + size] = last[:, off : off + size]
+            start += size
+        if self.nsensordata:
+            out[:, start:] = sensordata[:, -1]
+        bits = last.view(np.uint32)
+        return bits.reshape(batch + bits.shape[1:]), out.reshape(batch + out.shape[1:])
 
 
 class NativeEnv(TaskEnv):
@@ -257,16 +270,14 @@ class NativeEnv(TaskEnv):
     def _physics_step(self, prev: NativePhysics, ctrl):
         """``frame_skip`` MuJoCo steps with ``ctrl`` held, for the whole batch in one callback."""
         nq, nv, na, nu, nsens, nstate = self._sizes
-        f32 = jnp.float32
-        shapes = (
-            jax.ShapeDtypeStruct((2 * nstate,), jnp.uint32), jax.ShapeDtypeStruct((nq,), f32),
-            jax.ShapeDtypeStruct((nv,), f32), jax.ShapeDtypeStruct((na,), f32),
-            jax.ShapeDtypeStruct((), f32), jax.ShapeDtypeStruct((nsens,), f32),
+        ctrl = jnp.asarray(ctrl, jnp.float32)
+        packed = jnp.concatenate([prev.qpos, prev.qvel, prev.act, ctrl])
+        shapes = (jax.ShapeDtypeStruct((2 * nstate,), jnp.uint32),
+                  jax.ShapeDtypeStruct((nq + nv + na + 1 + nsens,), jnp.float32))
+        bits, out = jax.pure_callback(
+            lambda b, p: self.engine.step(b, p), shapes, prev.full_state, packed, vmap_method="broadcast_all"
         )
-        ctrl = jnp.asarray(ctrl, f32)
-        bits, qpos, qvel, act, time, sensordata = jax.pure_callback(
-            lambda *a: self.engine.step(*a), shapes,
-            prev.full_state, prev.qpos, prev.qvel, prev.act, ctrl, vmap_method="broadcast_all",
-        )
+        qpos, qvel, act = out[:nq], out[nq : nq + nv], out[nq + nv : nq + nv + na]
+        time, sensordata = out[nq + nv + na], out[nq + nv + na + 1 :]
         return NativePhysics(qpos=qpos, qvel=qvel, act=act, time=time, ctrl=ctrl,
                              sensordata=sensordata, full_state=bits)
