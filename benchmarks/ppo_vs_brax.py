@@ -19,7 +19,14 @@ with a learned state-independent scale; brax computes GAE per 5-step unroll, our
 rollout; brax's auto-reset replays each env's first start state, ours resets from the start
 distribution.
 
+With ``--backend native`` (or ``mjx``) our side trains our own ``inverted_pendulum`` task
+(brax's definition on brax's MJCF, ``envs/classic.py``) on that physics backend instead of
+brax's env through the adapter: on a CPU, ``native`` is MuJoCo's C engine inside our compiled
+loop, against brax's PPO on MJX. (``--env ant --backend native`` trains our ``ant``, which is
+Gymnasium's Ant-v5 definition on brax's MJCF, not brax's ant: then only the speeds compare.)
+
     python benchmarks/ppo_vs_brax.py        # writes benchmarks/results/ppo_vs_brax_inverted_pendulum_cpu.json
+    python benchmarks/ppo_vs_brax.py --backend native   # ..._inverted_pendulum_native_cpu.json
     python benchmarks/ppo_vs_brax.py --env ant --timesteps 10000000     # brax's Ant config (for a GPU)
 """
 
@@ -104,8 +111,14 @@ def run_brax(env_name, timesteps, num_epochs, c):
             "compile_s_estimate": compile_s}
 
 
+OUR_BACKEND = "brax"  # set by --backend: "brax" (the brax:<env> adapter), "native" or "mjx"
+
+
 def run_ours(env_name, timesteps, num_epochs, c):
-    env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
+    if OUR_BACKEND == "brax":
+        env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
+    else:  # our own task of that name on the chosen physics backend
+        env = envs.make(env_name, backend=OUR_BACKEND, episode_length=c["episode_length"])
     config, hp = ours_config(c)
     trainer = ppo.make_trainer(env, config)
     hp = as_float_arrays(hp)
@@ -135,12 +148,22 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--config", default=None, help=f"one of {sorted(CONFIGS)} (default: --env's)")
-    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/ppo_vs_brax_<env>_<cpu|gpu>.json)")
+    p.add_argument("--backend", default="brax", choices=["brax", "native", "mjx"],
+                   help="our side: brax's env through the adapter (default), or our own task of the same "
+                        "name on the native or mjx physics backend")
+    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/ppo_vs_brax_<env>[_<backend>]_<cpu|gpu>.json)")
     args = p.parse_args()
+    global OUR_BACKEND
+    OUR_BACKEND = args.backend
+    if args.backend != "brax" and args.env not in envs.names():
+        p.error(f"--backend {args.backend} needs our own task named {args.env!r}; ours are {envs.names()}")
+    if args.backend != "brax" and args.env != "inverted_pendulum":
+        print(f"note: our {args.env!r} is not brax's definition of it; compare speeds only", flush=True)
     c = dict(CONFIGS[args.config or args.env])
     if args.out is None:
         args.out = os.path.join(os.path.dirname(__file__), "results",
-                                f"ppo_vs_brax_{args.env}_{jax.default_backend()}.json")
+                                f"ppo_vs_brax_{args.env}{'' if args.backend == 'brax' else '_' + args.backend}"
+                                f"_{jax.default_backend()}.json")
     if args.num_envs:
         c["num_envs"] = args.num_envs
     brax_compat.compare("PPO", args.env, c, args.timesteps, args.epochs, args.rounds, args.out, run_brax, run_ours)

@@ -23,6 +23,15 @@
     Same cart-pole, the pole starting hanging down (θ = π + U(-0.05, 0.05)).
     reward = (1 + cos θ)/2 - 0.01 x² - 0.001 u²; terminates only when |x| > 2.4 m;
     1000 steps.
+
+``inverted_pendulum``
+    brax's ``inverted_pendulum`` task definition on brax's own MJCF (``envs/assets/
+    inverted_pendulum.xml`` of the installed brax package: cart on a ±1 m rail, motor gear 100,
+    ctrlrange ±3, damping 1, timestep 0.02 s), so that our trainers on either physics backend
+    can be compared with brax's trainers on the same task (``benchmarks/ppo_vs_brax.py
+    --backend native``). obs = [x, θ, ẋ, θ̇]; action u ∈ [-1, 1] → ctrl 3u; reward 1 on every
+    step (the failing one included, as brax); terminates when |θ| > 0.2 rad; start: qpos0 and
+    zero velocities plus U(-0.01, 0.01) noise; dt = 0.04 s (2 × 0.02 s); 1000 steps.
 """
 
 from __future__ import annotations
@@ -155,6 +164,35 @@ class CartpoleSwingup(Cartpole):
     swingup: bool = True
 
 
+@dataclasses.dataclass(frozen=True)
+class InvertedPendulum(Task):
+    """brax's inverted_pendulum definition on brax's MJCF (see module docstring)."""
+
+    frame_skip: int = 2
+    episode_length: int = 1000
+    reset_noise_scale: float = 0.01
+
+    def model(self):
+        from envs.locomotion import brax_asset
+
+        return mujoco.MjModel.from_xml_path(brax_asset("inverted_pendulum.xml"))
+
+    def initial_state(self, key, model):
+        k1, k2 = jax.random.split(key)
+        s = self.reset_noise_scale
+        qpos = jnp.asarray(model.qpos0, jnp.float32) + jax.random.uniform(k1, (model.nq,), minval=-s, maxval=s)
+        qvel = jax.random.uniform(k2, (model.nv,), minval=-s, maxval=s)
+        return qpos, qvel
+
+    def observation(self, phys):
+        return jnp.concatenate([phys.qpos, phys.qvel])
+
+    def reward(self, prev, phys, dt):
+        terminated = (jnp.abs(phys.qpos[1]) > 0.2).astype(jnp.float32)
+        return jnp.ones(()), terminated, {}
+
+
 register("pendulum", Pendulum)
+register("inverted_pendulum", InvertedPendulum)
 register("cartpole", Cartpole)
 register("cartpole_swingup", CartpoleSwingup)

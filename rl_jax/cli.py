@@ -93,12 +93,12 @@ def _iteration_words(config) -> str:
     return f"num_envs × steps_per_iteration = {config.num_envs} × {config.steps_per_iteration}"
 
 
-def _make_env(name: str, env_updates: Dict[str, Any]):
+def _make_env(name: str, env_updates: Dict[str, Any], backend: str = "auto"):
     import envs
 
     updates = dict(env_updates)
     length = updates.pop("episode_length", None)
-    return envs.make(name, episode_length=length, **updates)
+    return envs.make(name, backend=backend, episode_length=length, **updates)
 
 
 def train(
@@ -111,8 +111,13 @@ def train(
     out: str | None = None,
     eval_episodes: int = 16,
     progress: bool = True,
+    backend: str = "auto",
 ) -> Dict[str, Any]:
-    """Runs one training from start to end; returns a summary (also written to ``out``)."""
+    """Runs one training from start to end; returns a summary (also written to ``out``).
+
+    ``backend`` is the physics backend of our own tasks (``envs.make``): ``auto`` (native
+    MuJoCo on CPU, MJX on an accelerator), ``native`` or ``mjx``.
+    """
     import jax
 
     from rl_jax import checkpoint, evaluation, ppo, presets, sac
@@ -152,7 +157,7 @@ def train(
                 f"(at most {2**31 - 1:,}); split the run and resume it"
             )
         config.validate()
-        env = _make_env(env_name, env_updates)
+        env = _make_env(env_name, env_updates, backend)
         trainer = module.make_trainer(env, config)
     except UserError:
         raise
@@ -164,8 +169,11 @@ def train(
     train_key, eval_key = jax.random.fold_in(root, 0), jax.random.fold_in(root, 1)
     chunk = divisor_at_most(num_iterations, max(1, num_iterations // 25))
     log = print  # the bar is optional (--no-progress); what was run and how it ended is not
+    import envs
+
     log(
-        f"rl_jax: {algo} on {env_name} (preset {preset}, seed {seed}), backend mjx on {jax.default_backend()}; "
+        f"rl_jax: {algo} on {env_name} (preset {preset}, seed {seed}), physics {envs.describe_backend(env)}, "
+        f"jax on {jax.default_backend()}; "
         f"{total_steps:,} env steps = {num_iterations} iterations × {per_iteration:,}"
         + (f" (asked for {num_timesteps:,})" if total_steps != num_timesteps else "")
     )
@@ -279,6 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default=None, help="output folder (default runs/<algo>-<env>-s<seed>)")
     t.add_argument("--eval-episodes", type=int, default=16)
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--backend", default="auto",
+                   help="physics of our own tasks: auto (native on CPU, mjx on GPU/TPU), native, mjx")
     sub.add_parser("list", help="list tasks and presets")
     return p
 
@@ -291,7 +301,7 @@ def main(argv: List[str] | None = None) -> int:
             return 0
         out = args.out or os.path.join("runs", f"{args.algo}-{args.env.replace(':', '_')}-s{args.seed}")
         train(args.algo, args.env, args.preset, args.seed, args.num_timesteps, parse_set(args.set), out,
-              args.eval_episodes, progress=not args.no_progress)
+              args.eval_episodes, progress=not args.no_progress, backend=args.backend)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

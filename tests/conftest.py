@@ -39,20 +39,22 @@ def small_run(small_trainer):
     return jax.jit(lambda s, hp: small_trainer.run(s, hp, 2))
 
 
-# Per task: (env with a 3-step time limit, jit(vmap(reset)), jit(vmap(step))), compiled once for
-# the session: the contract tests and the locomotion tests share them (an MJX step of a
-# locomotion task takes 15-35 s to compile here).
+# Per task and physics backend: (env with a 3-step time limit, jit(vmap(reset)),
+# jit(vmap(step))), compiled once for the session: the contract, locomotion and cross-backend
+# tests share them (an MJX step of a locomotion task takes 15-35 s to compile here; a native
+# one about a second).
 CONTRACT_EPISODE_LENGTH = 3
+BACKENDS = ("mjx", "native")
 
 
 @pytest.fixture(scope="session")
 def compiled_env():
     cache = {}
 
-    def get(name):
-        if name not in cache:
-            env = envs.make(name, episode_length=CONTRACT_EPISODE_LENGTH)
-            cache[name] = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
-        return cache[name]
+    def get(name, backend):
+        if (name, backend) not in cache:
+            env = envs.make(name, backend=backend, episode_length=CONTRACT_EPISODE_LENGTH)
+            cache[name, backend] = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
+        return cache[name, backend]
 
     return get

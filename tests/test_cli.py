@@ -44,6 +44,7 @@ def test_train_writes_every_output(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     # 5000 // (8 × 16) = 39 iterations = 4992 steps, stated up front and in the summary
     assert "4,992 env steps = 39 iterations × 128 (asked for 5,000)" in r.stdout
+    assert "physics native (MuJoCo" in r.stdout  # backend auto on a CPU, printed at the start
     assert "evaluation (3 episodes, deterministic policy)" in r.stdout
     for name in ("metrics.jsonl", "metrics.csv", "curve.png", "config.json", "summary.json"):
         assert (out / name).stat().st_size > 0, name
@@ -95,6 +96,7 @@ def test_set_parses_inf_and_none():
     (["--algo", "sac", "--set", "tau=2.0"], "tau must be in (0, 1]"),
     (["--algo", "sac", "--set", "rollout_length=5"], "unknown --set key 'rollout_length'"),
     (["--set", "noequals"], "--set expects key=value"),
+    (["--backend", "warp"], "unknown backend 'warp'; allowed: ['auto', 'mjx', 'native']"),
     (["--set", "max_grad_norm=-inf"], "max_grad_norm must be > 0"),
     (["--num-timesteps", "3000000000"], "env step counters are int32"),
     (["--algo", "sac", "--set", "buffer_capacity=500"], "more than buffer_capacity (500) can hold"),

@@ -1,5 +1,6 @@
-"""The env contract, checked for every registered task (compiled functions shared with
-tests/test_locomotion.py through conftest), and auto-reset through BatchedEnv."""
+"""The env contract, checked for every registered task on both physics backends (compiled
+functions shared with tests/test_locomotion.py and tests/test_native.py through conftest), and
+auto-reset through BatchedEnv."""
 
 import jax
 import jax.numpy as jnp
@@ -9,23 +10,27 @@ import pytest
 import envs
 from rl_jax.wrappers import BatchedEnv
 
+from tests.conftest import BACKENDS
 from tests.conftest import CONTRACT_EPISODE_LENGTH as EPISODE_LENGTH
 
 NUM_ENVS = 2
 NEVER_TERMINATE = ("pendulum", "halfcheetah")
 
 
-@pytest.fixture(scope="module", params=envs.names())
+@pytest.fixture(scope="module", params=[(n, b) for n in envs.names() for b in BACKENDS], ids=lambda p: "-".join(p))
 def stepped(request, compiled_env):
-    """Every registered task: reset 2 envs, then step them to the time limit with random actions."""
-    env, reset, step = compiled_env(request.param)
+    """Every registered task on each backend: reset 2 envs, then step them to the time limit
+    with random actions."""
+    name, backend = request.param
+    env, reset, step = compiled_env(name, backend)
+    assert env.unwrapped.backend == backend
     s = reset(jax.random.split(jax.random.key(0), NUM_ENVS))
     states = [s]
     for k in jax.random.split(jax.random.key(1), EPISODE_LENGTH):
         a = jax.random.uniform(k, (NUM_ENVS, env.action_size), minval=-1.0, maxval=1.0)
         s = step(s, a)
         states.append(s)
-    return request.param, env, states
+    return name, env, states
 
 
 def test_shapes_and_finite_values(stepped):
@@ -64,9 +69,10 @@ AUTO_RESET_TASKS = ["cartpole", "pendulum"]  # the wrapper is task-independent; 
 STEPS = 7
 
 
-@pytest.fixture(scope="module", params=AUTO_RESET_TASKS)
+@pytest.fixture(scope="module", params=[(n, b) for n in AUTO_RESET_TASKS for b in BACKENDS], ids=lambda p: "-".join(p))
 def rollout(request):
-    env = envs.make(request.param, episode_length=EPISODE_LENGTH)
+    name, backend = request.param
+    env = envs.make(name, backend=backend, episode_length=EPISODE_LENGTH)
     benv = BatchedEnv(env, NUM_ENVS)
 
     @jax.jit
@@ -115,7 +121,7 @@ def test_unknown_task_and_option():
         envs.make("cartpole", frameskip=3)
     with pytest.raises(ValueError, match="episode_length must be a positive integer"):
         envs.make("cartpole", episode_length=0)
-    with pytest.raises(ValueError, match="unknown backend 'warp'"):
+    with pytest.raises(ValueError, match=r"unknown backend 'warp'; allowed: \['auto', 'mjx', 'native'\]"):
         envs.make("cartpole", backend="warp")
 
 
@@ -125,3 +131,27 @@ def test_action_is_mapped_onto_ctrlrange():
     env = envs.make("pendulum").unwrapped
     np.testing.assert_allclose(ctrl_from_action(env.mj_model, jnp.array([-1.0])), [-1.0])
     np.testing.assert_allclose(ctrl_from_action(env.mj_model, jnp.array([3.0])), [1.0])  # clipped
+
+
+def test_inverted_pendulum_is_braxs_definition():
+    """Our inverted_pendulum (native physics) against brax's own env (MJX) from the same state
+    with the same actions: observations to float32 tolerance, reward 1 and the same
+    termination step (|θ| > 0.2), so benchmarks/ppo_vs_brax.py --backend native trains the same task."""
+    from brax import envs as brax_envs
+
+    b = brax_envs.get_environment("inverted_pendulum", backend="mjx")
+    ours = envs.make("inverted_pendulum", backend="native").unwrapped
+    assert (ours.observation_size, ours.action_size, ours.dt) == (4, 1, pytest.approx(b.dt))
+    bs = jax.jit(b.reset)(jax.random.key(0))
+    s = ours.reset(jax.random.key(0))
+    s = s.replace(physics=s.physics.replace(qpos=bs.pipeline_state.qpos, qvel=bs.pipeline_state.qvel))
+    b_step, o_step = jax.jit(b.step), jax.jit(ours.step)
+    for t in range(40):
+        a = jnp.array([0.8 * np.sin(t / 4.0)], jnp.float32)
+        bs, s = b_step(bs, a), o_step(s, a)
+        np.testing.assert_allclose(np.asarray(s.obs), np.asarray(bs.obs), rtol=1e-4, atol=1e-5)
+        assert float(s.reward) == float(bs.reward) == 1.0
+        assert float(s.done) == float(bs.done), t
+        if float(bs.done):
+            break
+    assert float(bs.done) == 1.0  # the termination rule was reached and agreed on

@@ -254,9 +254,10 @@ NOISE = {"hopper": ("u", "u", 5e-3), "walker2d": ("u", "u", 5e-3), "halfcheetah"
          "ant": ("u", "n", 0.1), "humanoid": ("u", "u", 1e-2)}
 
 
+@pytest.mark.parametrize("backend", ["mjx", "native"])
 @pytest.mark.parametrize("name", TASKS)
-def test_simulated_step(name, compiled):
-    env, reset, step = compiled(name)
+def test_simulated_step(name, backend, compiled):
+    env, reset, step = compiled(name, backend)
     inner = env.unwrapped
     task, model = inner.task, inner.mj_model
     dt, nu = inner.dt, model.nu

@@ -137,10 +137,13 @@ def test_ppo_solves_cartpole():
 
     Balancing for the whole 500-step episode scores 500; a random policy scores about 20.
     With this seed the policy first reaches 500 near 160k steps; the threshold leaves margin.
+    On the native backend (what ``auto`` picks on CPU; MJX is covered by tests/test_native.py
+    and the env contract tests, and passed this test before the native backend existed).
     """
     from rl_jax import cli
 
-    summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=300_000, progress=False)
+    summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=300_000, progress=False,
+                        backend="native")
     assert summary["env_steps"] == 299_008  # 146 iterations × 2048: never more than asked
     assert summary["eval_return_mean"] >= 400.0, summary
 

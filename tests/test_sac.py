@@ -123,16 +123,17 @@ def test_buffer_too_large_is_refused_before_compiling():
 def test_sac_solves_pendulum_with_fewer_env_steps_than_ppo():
     """The lecture's data-efficiency claim, checked: at 12k env steps (60 episodes) SAC swings
     the pendulum up and holds it (a good policy scores about -150 to -200, a random one about
-    -1200), while PPO at the same number of env steps is still far from it."""
+    -1200), while PPO at the same number of env steps is still far from it. Both on the native
+    backend (``auto`` on CPU)."""
     from rl_jax import cli
 
     threshold = -400.0
     steps = 12_000
-    s = cli.train("sac", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False)
+    s = cli.train("sac", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False, backend="native")
     assert s["env_steps"] == steps
     assert s["eval_return_mean"] >= threshold, s
     p = cli.train("ppo", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False,
-                  overrides={"gamma": 0.95, "gae_lambda": 0.9})
+                  overrides={"gamma": 0.95, "gae_lambda": 0.9}, backend="native")
     assert p["eval_return_mean"] < threshold, p
 
 

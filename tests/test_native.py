@@ -1,0 +1,167 @@
+"""The native physics backend (envs/native.py): it is MuJoCo, step for step; thread count does
+not change results; edits of the float32 fields reach the physics; and it agrees with MJX on the
+same task and actions within float32 tolerance."""
+
+from __future__ import annotations
+
+import pickle
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs.native import NativeEnv, available_cores
+from rl_jax.wrappers import BatchedEnv
+
+
+def _f64(physics):
+    return np.asarray(physics.full_state).view(np.float64)
+
+
+def test_native_is_mujoco_step_for_step():
+    """ant (free joint, contacts, a position sensor): the float64 state after each env step is
+    bit for bit what mj_step gives from the same state and ctrl, with the solver started cold
+    at each env step (qacc_warmstart = 0) as mujoco.rollout does."""
+    env = envs.make("ant", backend="native", num_threads=1).unwrapped
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    m = env.mj_model
+    s = reset(jax.random.key(0))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = np.asarray(s.physics.qpos), np.asarray(s.physics.qvel)
+    mujoco.mj_forward(m, d)
+    np.testing.assert_array_equal(np.asarray(s.physics.sensordata), d.sensordata.astype(np.float32))
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    expected = np.empty(mujoco.mj_stateSize(m, full))
+    rng = np.random.default_rng(0)
+    contacts = 0
+    for t in range(20):
+        s = step(s, jnp.asarray(rng.uniform(-1, 1, env.action_size), jnp.float32))
+        d.ctrl[:] = np.asarray(s.physics.ctrl)
+        d.qacc_warmstart[:] = 0.0
+        mujoco.mj_step(m, d, nstep=env.frame_skip)
+        mujoco.mj_getState(m, d, expected, full)
+        np.testing.assert_array_equal(_f64(s.physics), expected, err_msg=f"step {t}")
+        np.testing.assert_array_equal(np.asarray(s.physics.qpos), d.qpos.astype(np.float32))
+        np.testing.assert_array_equal(np.asarray(s.physics.sensordata), d.sensordata.astype(np.float32))
+        assert float(s.physics.time) == pytest.approx(d.time, rel=1e-6)
+        contacts = max(contacts, d.ncon)
+    assert contacts > 0  # the feet touched the floor: contacts were part of it
+
+
+@pytest.mark.parametrize("name", ["hopper", "ant"])
+def test_results_do_not_depend_on_the_thread_count(name):
+    """Batched steps with auto-resets (episodes of 4 steps) on 1 thread (the calling thread) and on a pool of 3: every leaf
+    of the final state and of every step's observations and rewards is bitwise equal."""
+    num_envs, steps = 6, 10
+
+    def run(threads):
+        env = envs.make(name, backend="native", num_threads=threads, episode_length=4)
+        benv = BatchedEnv(env, num_envs)
+
+        @jax.jit
+        def go(key):
+            def body(s, k):
+                a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+                s = benv.step(s, a)
+                return s, (s.obs, s.reward, s.done)
+
+            return jax.lax.scan(body, benv.reset(key), jax.random.split(jax.random.key(1), steps))
+
+        state, traj = go(jax.random.key(0))
+        state = state.replace(info={k: v for k, v in state.info.items() if k != "reset_key"})
+        return jax.device_get((state, traj))
+
+    runs = [run(t) for t in (1, 3)]
+    assert np.asarray(runs[0][1][2]).sum() >= num_envs  # episodes did end and reset
+    for other in runs[1:]:
+        for a, b in zip(jax.tree_util.tree_leaves(runs[0]), jax.tree_util.tree_leaves(other)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_edited_float32_fields_reach_the_physics():
+    """physics.replace(qpos=..., qvel=...) wins over the exact state it came with."""
+    env = envs.make("pendulum", backend="native").unwrapped
+    s = env.reset(jax.random.key(0))
+    s = s.replace(physics=s.physics.replace(qpos=jnp.array([0.3], jnp.float32), qvel=jnp.array([-0.5], jnp.float32)))
+    s = jax.jit(env.step)(s, jnp.array([0.25], jnp.float32))
+    d = mujoco.MjData(env.mj_model)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = np.float32(0.3), np.float32(-0.5), np.float32(0.25)
+    mujoco.mj_step(env.mj_model, d, nstep=env.frame_skip)
+    np.testing.assert_array_equal(_f64(s.physics)[1:3], np.r_[d.qpos, d.qvel])
+
+
+# Short-horizon agreement of the two backends: MJX computes in float32 and carries the solver's
+# warm start, native in float64 starting the solver cold each env step. Over 20 steps from the
+# same reset with the same actions, observations and rewards agree within 1e-4 (seen: pendulum
+# 3e-6, cartpole 3e-7, hopper 5e-6 including its ground contacts) and terminations exactly.
+# Contact-rich 3-D tasks drift faster (ant: 1e-2 by step 20), so hopper stands for locomotion.
+CROSS_STEPS = 20
+
+
+@pytest.mark.parametrize("name", ["pendulum", "cartpole", "hopper"])
+def test_native_and_mjx_trajectories_match(name, compiled_env):
+    num = 2  # the contract tests' compiled batch functions (3-step time limit; physics runs on)
+    runs = {}
+    for backend in ("mjx", "native"):
+        env, reset, step = compiled_env(name, backend)
+        s = reset(jax.random.split(jax.random.key(5), num))
+        keys = jax.random.split(jax.random.key(6), CROSS_STEPS)
+        traj = []
+        for k in keys:
+            s = step(s, jax.random.uniform(k, (num, env.action_size), minval=-1.0, maxval=1.0))
+            term = np.asarray(s.done) * (1 - np.asarray(s.info["truncation"]))
+            traj.append((np.asarray(s.obs), np.asarray(s.reward), term))
+        runs[backend] = traj
+    for t, (a, b) in enumerate(zip(runs["mjx"], runs["native"])):
+        np.testing.assert_allclose(a[0], b[0], rtol=1e-4, atol=1e-4, err_msg=f"{name} obs, step {t}")
+        np.testing.assert_allclose(a[1], b[1], rtol=1e-4, atol=1e-4, err_msg=f"{name} reward, step {t}")
+        np.testing.assert_array_equal(a[2], b[2], err_msg=f"{name} termination, step {t}")
+    if name == "hopper":  # the comparison went through a fall, not only free flight
+        assert max(np.abs(x[0][:, 6:]).max() for x in runs["native"]) > 0.5
+
+
+def test_backend_choice_and_errors():
+    assert envs.resolve_backend("auto") == ("native" if jax.default_backend() == "cpu" else "mjx")
+    assert envs.make("cartpole", backend="mjx").unwrapped.backend == "mjx"
+    env = envs.make("cartpole", backend="native", num_threads=3)
+    assert env.unwrapped.num_threads == 3
+    assert envs.describe_backend(env).startswith("native (MuJoCo ") and "3 threads" in envs.describe_backend(env)
+    assert envs.make("cartpole", backend="native").unwrapped.num_threads == available_cores()
+    with pytest.raises(ValueError, match="num_threads must be a positive integer, got 0"):
+        envs.make("cartpole", backend="native", num_threads=0)
+    with pytest.raises(ValueError, match="num_threads applies to the native backend only"):
+        envs.make("cartpole", backend="mjx", num_threads=2)
+    with pytest.raises(ValueError, match="brax:ant: brax and Playground envs run on their own MJX pipelines"):
+        envs.make("brax:ant", backend="native")
+
+
+def test_native_env_pickles_without_its_thread_pool():
+    env = envs.make("pendulum", backend="native")
+    s = jax.jit(env.step)(env.reset(jax.random.key(0)), jnp.ones((1,)))
+    clone = pickle.loads(pickle.dumps(env))
+    assert isinstance(clone.unwrapped, NativeEnv) and clone.unwrapped._engine is None
+    s2 = jax.jit(clone.step)(clone.reset(jax.random.key(0)), jnp.ones((1,)))
+    np.testing.assert_array_equal(np.asarray(s.physics.full_state), np.asarray(s2.physics.full_state))
+
+
+def test_ppo_runs_unchanged_on_both_backends():
+    """The same small PPO (2 iterations, 8 cartpole envs with auto-resets) from the same seed on
+    MJX and on native: the physics agree to float32 rounding, so the trained parameters do too."""
+    from rl_jax import ppo
+    from rl_jax.utils import as_float_arrays
+    from tests.conftest import SMALL_CONFIG, SMALL_HP
+
+    hp = as_float_arrays(SMALL_HP)
+    finals = {}
+    for backend in ("mjx", "native"):
+        trainer = ppo.make_trainer(envs.make("cartpole", backend=backend), SMALL_CONFIG)
+        state, metrics = jax.jit(lambda k: trainer.run(trainer.init(k, hp), hp, 2))(jax.random.key(0))
+        assert int(state.env_steps) == 2 * SMALL_CONFIG.batch_size
+        finals[backend] = (state.learner.params, metrics)
+    for a, b in zip(jax.tree_util.tree_leaves(finals["mjx"][0]), jax.tree_util.tree_leaves(finals["native"][0])):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5)
+    np.testing.assert_allclose(finals["mjx"][1]["policy_loss"], finals["native"][1]["policy_loss"], rtol=1e-3, atol=1e-5)
+    assert float(finals["native"][1]["episodes"].sum()) > 0  # episodes ended and were reset
