@@ -5,8 +5,10 @@ For every task and batch size, three figures, each the best of ``--repeats`` tim
 a warm-up call (so no compilation and no weak-type recompilation is timed):
 
 * ``rollout``: ``mujoco.rollout.Rollout(nthread=N).rollout`` called from Python in a loop,
-  ``--steps`` env steps of ``frame_skip`` substeps each, state fed back, fixed random controls,
-  outputs preallocated: what MuJoCo alone does, the ceiling;
+  ``--steps`` env steps of ``frame_skip`` substeps each, state fed back, outputs preallocated,
+  from the very start states and with the very controls the scan uses (so both do the same
+  physics work; the script checks that their final float64 states are equal): what MuJoCo
+  alone does, the ceiling;
 * ``native``: ``jax.lax.scan`` over ``--steps`` of ``jax.vmap(env.step)`` on the native
   backend with random actions drawn inside the scan (observations, rewards and terminations
   included, no auto-reset), one compiled call;
@@ -47,24 +49,25 @@ def _best(fn, repeats):
     return best
 
 
-def raw_rollout_sps(env, num_envs, steps, threads, repeats):
+def raw_rollout_sps(env, state, ctrl, threads, repeats):
+    """``mujoco.rollout`` alone from the same start states with the same controls as the scan.
+
+    Returns the throughput and the final float64 states (which must equal the scan's).
+    """
     inner = env.unwrapped
     m = inner.mj_model
+    num_envs = state.obs.shape[0]
+    steps = ctrl.shape[0]
     nthread = threads if threads > 1 else 0
     pool = mj_rollout.Rollout(nthread=nthread)
     datas = [mujoco.MjData(m) for _ in range(max(1, nthread))]
     models = [m] * num_envs
-    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    nstate = mujoco.mj_stateSize(m, full)
-    d = mujoco.MjData(m)
-    state0 = np.empty(nstate)
-    mujoco.mj_getState(m, d, state0, full)
-    rng = np.random.default_rng(0)
-    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
-    control = rng.uniform(lo, hi, size=(steps, num_envs, inner.frame_skip, m.nu))
+    nstate = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    control = np.repeat(np.asarray(ctrl, np.float64)[:, :, None, :], inner.frame_skip, axis=2)  # [steps, envs, substeps, nu]
     out_state = np.empty((num_envs, inner.frame_skip, nstate))
     out_sens = np.empty((num_envs, inner.frame_skip, m.nsensordata)) if m.nsensordata else None
-    start = np.tile(state0, (num_envs, 1))
+    start = np.ascontiguousarray(np.asarray(state.physics.full_state)).view(np.float64)
+    final = {}
 
     def run():
         s = start
@@ -72,31 +75,33 @@ def raw_rollout_sps(env, num_envs, steps, threads, repeats):
             pool.rollout(models, datas, s, control[t], control_spec=mujoco.mjtState.mjSTATE_CTRL,
                          skip_checks=True, nstep=inner.frame_skip, state=out_state, sensordata=out_sens)
             s = np.ascontiguousarray(out_state[:, -1])
+        final["state"] = s
 
     sps = num_envs * steps / _best(run, repeats)
     pool.close()
-    return sps
+    return sps, final["state"]
 
 
-def scan_sps(env, num_envs, steps, repeats):
+def scan_sps(env, state, key, steps, repeats):
+    num_envs = state.obs.shape[0]
     step = jax.vmap(env.step)
 
     @jax.jit
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            return step(s, a), None
+            s = step(s, a)
+            return s, s.physics.ctrl  # the applied controls, for the raw rollout to replay
 
-        return jax.lax.scan(body, state, jax.random.split(key, steps))[0].obs
+        final, ctrl = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return final.physics, ctrl
 
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
-    key = jax.random.key(1)
     t = time.perf_counter()
-    jax.block_until_ready(run(state, key))
+    final = jax.block_until_ready(run(state, key))
     compile_s = time.perf_counter() - t
     best = _best(lambda: jax.block_until_ready(run(state, key)), repeats)
     assert run._cache_size() == 1, "recompiled: the timing would include compilation"
-    return num_envs * steps / best, compile_s
+    return num_envs * steps / best, compile_s, final
 
 
 def main():
@@ -119,14 +124,20 @@ def main():
             native = envs.make(name, backend="native", num_threads=threads)
             row = {"env": name, "num_envs": n, "threads": threads, "steps": args.steps,
                    "frame_skip": native.unwrapped.frame_skip}
-            row["rollout_sps"] = raw_rollout_sps(native, n, args.steps, threads, args.repeats)
-            row["native_sps"], row["native_compile_s"] = scan_sps(native, n, args.steps, args.repeats)
+            state = jax.jit(jax.vmap(native.reset))(jax.random.split(jax.random.key(0), n))
+            key = jax.random.key(1)
+            row["native_sps"], row["native_compile_s"], (final, ctrl) = scan_sps(native, state, key, args.steps,
+                                                                                 args.repeats)
+            row["rollout_sps"], raw_final = raw_rollout_sps(native, state, ctrl, threads, args.repeats)
+            # the same computation: the scan's float64 states equal the raw rollout's
+            np.testing.assert_array_equal(np.asarray(final.full_state).view(np.float64), raw_final)
             row["native_over_rollout"] = row["native_sps"] / row["rollout_sps"]
             line = (f"{name:17s} {n:5d} envs: rollout {row['rollout_sps']:>11,.0f}  native in scan "
                     f"{row['native_sps']:>11,.0f} ({100 * row['native_over_rollout']:5.1f} %)")
             if args.mjx:
-                row["mjx_sps"], row["mjx_compile_s"] = scan_sps(envs.make(name, backend="mjx"), n, args.steps,
-                                                                args.repeats)
+                mjx = envs.make(name, backend="mjx")
+                mjx_state = jax.jit(jax.vmap(mjx.reset))(jax.random.split(jax.random.key(0), n))
+                row["mjx_sps"], row["mjx_compile_s"], _ = scan_sps(mjx, mjx_state, key, args.steps, args.repeats)
                 line += f"  mjx {row['mjx_sps']:>10,.0f}"
             print(line + " env steps/s", flush=True)
             rows.append(row)

@@ -5,6 +5,7 @@ Two figures per task and batch size: ``raw`` (``jax.vmap(env.step)``, no resets)
 bookkeeping), so a trainer's throughput can be read against what the physics alone allows.
 
     python benchmarks/physics_ceiling.py --env brax:ant --num-envs 4096 --steps 100
+    python benchmarks/physics_ceiling.py --env hopper --backend mjx   # our task on MJX (default: auto)
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ import envs
 from rl_jax.wrappers import BatchedEnv
 
 
-def measure(name: str, num_envs: int, steps: int, repeats: int = 3) -> dict:
-    env = envs.make(name)
+def measure(name: str, num_envs: int, steps: int, repeats: int = 3, backend: str = "auto") -> dict:
+    env = envs.make(name, backend=backend)
     benv = BatchedEnv(env, num_envs)
     own = ("reset_key", "final_obs", "episode_return", "episode_length", "final_return", "final_length")
 
@@ -38,7 +39,7 @@ def measure(name: str, num_envs: int, steps: int, repeats: int = 3) -> dict:
         return jax.lax.scan(lambda s, k: (benv.step(s, actions(k)), None), state, jax.random.split(key, steps))[0].obs
 
     state = jax.jit(benv.reset)(jax.random.key(0))
-    out = {"env": name, "num_envs": num_envs, "steps": steps}
+    out = {"env": name, "num_envs": num_envs, "steps": steps, "physics": envs.describe_backend(env)}
     for label, fn in (("raw", raw), ("batched", batched)):
         t = time.perf_counter()
         jax.block_until_ready(fn(state, jax.random.key(1)))
@@ -57,14 +58,15 @@ def main():
     p.add_argument("--env", action="append", default=None)
     p.add_argument("--num-envs", type=int, action="append", default=None)
     p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--backend", default="auto", help="physics of our own tasks: auto, native or mjx")
     p.add_argument("--out", default=None)
     args = p.parse_args()
     rows = []
     for name in args.env or ["cartpole"]:
         for n in args.num_envs or [256]:
-            r = measure(name, n, args.steps)
+            r = measure(name, n, args.steps, backend=args.backend)
             rows.append(r)
-            print(f"{name:22s} {n:6d} envs: raw {r['raw_sps']:>12,.0f} env steps/s, with auto-reset "
+            print(f"{name:22s} {n:6d} envs ({r['physics']}): raw {r['raw_sps']:>12,.0f} env steps/s, with auto-reset "
                   f"{r['batched_sps']:>12,.0f}", flush=True)
     if args.out:
         with open(args.out, "w") as f:

@@ -60,6 +60,13 @@ GYM = {
 METRICS = ("reward_forward", "reward_ctrl", "reward_survive", "x_velocity")
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp_path(tmp_path, monkeypatch):
+    # MuJoCo writes MUJOCO_LOG.TXT into the working directory when Gymnasium compiles its
+    # half_cheetah.xml (a deprecated compiler attribute): keep it out of the checkout
+    monkeypatch.chdir(tmp_path)
+
+
 EULER = ("ant", "humanoid")  # see the module docstring
 
 

@@ -147,21 +147,21 @@ def test_native_env_pickles_without_its_thread_pool():
     np.testing.assert_array_equal(np.asarray(s.physics.full_state), np.asarray(s2.physics.full_state))
 
 
-def test_ppo_runs_unchanged_on_both_backends():
+def test_ppo_runs_unchanged_on_both_backends(small_trainer, small_init, small_run, small_hp):
     """The same small PPO (2 iterations, 8 cartpole envs with auto-resets) from the same seed on
-    MJX and on native: the physics agree to float32 rounding, so the trained parameters do too."""
+    MJX and on native (conftest's trainer, on ``auto``: native on CPU): the physics agree to
+    float32 rounding, so the trained parameters do too."""
     from rl_jax import ppo
-    from rl_jax.utils import as_float_arrays
-    from tests.conftest import SMALL_CONFIG, SMALL_HP
+    from tests.conftest import SMALL_CONFIG
 
-    hp = as_float_arrays(SMALL_HP)
-    finals = {}
-    for backend in ("mjx", "native"):
-        trainer = ppo.make_trainer(envs.make("cartpole", backend=backend), SMALL_CONFIG)
-        state, metrics = jax.jit(lambda k: trainer.run(trainer.init(k, hp), hp, 2))(jax.random.key(0))
-        assert int(state.env_steps) == 2 * SMALL_CONFIG.batch_size
-        finals[backend] = (state.learner.params, metrics)
-    for a, b in zip(jax.tree_util.tree_leaves(finals["mjx"][0]), jax.tree_util.tree_leaves(finals["native"][0])):
+    assert small_trainer.env.env.unwrapped.backend == envs.resolve_backend("auto")
+    other = "mjx" if small_trainer.env.env.unwrapped.backend == "native" else "native"
+    trainer = ppo.make_trainer(envs.make("cartpole", backend=other), SMALL_CONFIG)
+    key = jax.random.key(0)
+    s_other, m_other = jax.jit(lambda k: trainer.run(trainer.init(k, small_hp), small_hp, 2))(key)
+    s_auto, m_auto = small_run(small_init(key, small_hp), small_hp)
+    assert int(s_other.env_steps) == int(s_auto.env_steps) == 2 * SMALL_CONFIG.batch_size
+    for a, b in zip(jax.tree_util.tree_leaves(s_other.learner.params), jax.tree_util.tree_leaves(s_auto.learner.params)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5)
-    np.testing.assert_allclose(finals["mjx"][1]["policy_loss"], finals["native"][1]["policy_loss"], rtol=1e-3, atol=1e-5)
-    assert float(finals["native"][1]["episodes"].sum()) > 0  # episodes ended and were reset
+    np.testing.assert_allclose(m_other["policy_loss"], m_auto["policy_loss"], rtol=1e-3, atol=1e-5)
+    assert float(m_auto["episodes"].sum()) > 0  # episodes ended and were reset
