@@ -148,20 +148,29 @@ class _Engine:
             )
         return state, sensordata
 
-    def _put(self, state, name, values, edited_only=False):
+    def _put(self, state, name, values):
         off, size = self.layout[name]
-        if size == 0:
-            return state
-        if not edited_only:
+        if size:
             state[:, off : off + size] = values
-            return state
-        current = state[:, off : off + size]
-        with np.errstate(over="ignore", invalid="ignore"):
-            edited = current.astype(np.float32) != values
-        if edited.any():
-            state = state.copy() if not state.flags.writeable else state
-            current = state[:, off : off + size]
-            current[edited] = values[edited]
+        return state
+
+    def _merge_edits(self, state, packed):
+        """``state`` with the float32 qpos/qvel/act of ``packed`` wherever they are not the
+        rounding of ``state`` (a field changed in JAX); a copy if anything changed, never the
+        callback's input buffer itself."""
+        m = self.model
+        start, copied = 0, False
+        for name, size in (("qpos", m.nq), ("qvel", m.nv), ("act", m.na)):
+            off = self.layout[name][0]
+            values = packed[:, start : start + size]
+            start += size
+            with np.errstate(over="ignore", invalid="ignore"):
+                edited = state[:, off : off + size].astype(np.float32) != values
+            if edited.any():
+                if not copied:
+                    state, copied = state.copy(), True
+                block = state[:, off : off + size]
+                block[edited] = values[edited]
         return state
 
     def reset(self, qpos, qvel):
@@ -197,11 +206,8 @@ class _Engine:
         state = np.ascontiguousarray(bits).reshape(-1, 2 * self.nstate).view(np.float64)
         n = state.shape[0]
         packed = np.asarray(packed).reshape(n, -1)
-        start = 0
-        for name, size in (("qpos", m.nq), ("qvel", m.nv), ("act", m.na)):
-            state = self._put(state, name, packed[:, start : start + size], edited_only=True)
-            start += size
-        ctrl = packed[:, start:].astype(np.float64)
+        state = self._merge_edits(state, packed)
+        ctrl = packed[:, m.nq + m.nv + m.na :].astype(np.float64)
         control = np.repeat(ctrl.reshape(n, 1, m.nu), self.frame_skip, axis=1)
         states, sensordata = self._run(0, state, self.frame_skip, _CTRL, control)
         last = np.ascontiguousarray(states[:, -1])

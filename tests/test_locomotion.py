@@ -4,8 +4,8 @@ Two kinds of test:
 
 * rule tests call a task's ``observation``/``reward`` on hand-made physics states (plain arrays,
   no simulation), so every threshold and weight is checked exactly and costs no compilation;
-* one simulated step per task (one jitted reset and one jitted step, two envs in a batch, shared
-  through a module fixture): the reward is recomputed by hand from the physics the env returns,
+* one simulated step per task on each physics backend (MJX and native; one jitted reset and one
+  jitted step, two envs in a batch, shared through a session fixture): the reward is recomputed by hand from the physics the env returns,
   the termination of a state made unhealthy on purpose is checked, and the physics is compared
   with native MuJoCo stepping the same model from the same state, which also checks the sensors
   against the quantities Gymnasium reads (body ``xpos``, ``mass_center``, ``qfrc_actuator``).
