@@ -58,3 +58,14 @@ def compiled_env():
         return cache[name, backend]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def brax_inverted_pendulum():
+    """brax's own inverted_pendulum env (MJX) and its jitted reset and step, compiled once:
+    tests/test_locomotion.py (the adapter) and tests/test_envs.py (our copy of its definition)
+    both compare with it."""
+    from brax import envs as brax_envs
+
+    env = brax_envs.get_environment("inverted_pendulum", backend="mjx")
+    return env, jax.jit(env.reset), jax.jit(env.step)

@@ -133,19 +133,17 @@ def test_action_is_mapped_onto_ctrlrange():
     np.testing.assert_allclose(ctrl_from_action(env.mj_model, jnp.array([3.0])), [1.0])  # clipped
 
 
-def test_inverted_pendulum_is_braxs_definition():
+def test_inverted_pendulum_is_braxs_definition(brax_inverted_pendulum):
     """Our inverted_pendulum (native physics) against brax's own env (MJX) from the same state
     with the same actions: observations to float32 tolerance, reward 1 and the same
     termination step (|θ| > 0.2), so benchmarks/ppo_vs_brax.py --backend native trains the same task."""
-    from brax import envs as brax_envs
-
-    b = brax_envs.get_environment("inverted_pendulum", backend="mjx")
+    b, b_reset, b_step = brax_inverted_pendulum
     ours = envs.make("inverted_pendulum", backend="native").unwrapped
     assert (ours.observation_size, ours.action_size, ours.dt) == (4, 1, pytest.approx(b.dt))
-    bs = jax.jit(b.reset)(jax.random.key(0))
+    bs = b_reset(jax.random.key(0))
     s = ours.reset(jax.random.key(0))
     s = s.replace(physics=s.physics.replace(qpos=bs.pipeline_state.qpos, qvel=bs.pipeline_state.qvel))
-    b_step, o_step = jax.jit(b.step), jax.jit(ours.step)
+    o_step = jax.jit(ours.step)
     for t in range(40):
         a = jnp.array([0.8 * np.sin(t / 4.0)], jnp.float32)
         bs, s = b_step(bs, a), o_step(s, a)

@@ -348,7 +348,7 @@ def test_simulated_step(name, backend, compiled):
 # --------------------------------------------------------------------------- adapters
 
 
-def test_brax_env_through_make():
+def test_brax_env_through_make(brax_inverted_pendulum):
     env = envs.make("brax:inverted_pendulum")
     brax_env = env.unwrapped.brax_env
     assert env.observation_size == 4 and env.action_size == brax_env.action_size == 1  # obs = q, qd
@@ -363,7 +363,8 @@ def test_brax_env_through_make():
     # the action reaches brax unchanged and brax maps it itself: [-1, 1] -> ctrlrange [-3, 3]
     assert float(s.physics.ctrl[0]) == pytest.approx(0.9, rel=1e-5)
     # the same as brax's own env stepped directly
-    b = jax.jit(brax_env.step)(jax.jit(brax_env.reset)(jax.random.key(0)), jnp.full((1,), 0.3))
+    _, brax_reset, brax_step = brax_inverted_pendulum  # brax's own env, jitted once per session
+    b = brax_step(brax_reset(jax.random.key(0)), jnp.full((1,), 0.3))
     np.testing.assert_allclose(np.asarray(s.obs), np.asarray(b.obs), rtol=1e-6, atol=1e-7)
     assert float(s.reward) == float(b.reward) and float(s.done) == float(b.done)
     assert not np.allclose(np.asarray(s.obs), np.asarray(reset(jax.random.key(0)).obs))
