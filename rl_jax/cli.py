@@ -122,12 +122,17 @@ def _iteration_words(config) -> str:
     return f"num_envs × steps_per_iteration = {config.num_envs} × {config.steps_per_iteration}"
 
 
-def _make_env(name: str, env_updates: Dict[str, Any]):
+def _make_env(name: str, env_updates: Dict[str, Any], backend: str = "auto"):
     import envs
 
     updates = dict(env_updates)
     length = updates.pop("episode_length", None)
-    return envs.make(name, episode_length=length, **updates)
+    return envs.make(name, backend=backend, episode_length=length, **updates)
+
+
+def _env_backend(env) -> str:
+    """The physics backend an env was built with (``native`` or ``mjx``), for the run's metadata."""
+    return str(getattr(env.unwrapped, "backend", "mjx"))
 
 
 def _check_int(flag: str, value: Any, low: int, high: Optional[int] = None) -> None:
@@ -148,6 +153,7 @@ class RunPlan:
     algo: str
     env_name: str
     env_updates: Dict[str, Any]
+    backend: str  # resolved: native or mjx
     preset: str
     seed: int
     config: Any
@@ -180,6 +186,7 @@ class RunPlan:
             "algo": self.algo,
             "env": self.env_name,
             "env_overrides": self.env_updates,
+            "backend": self.backend,
             "preset": self.preset,
             "seed": self.seed,
             "num_timesteps": self.num_timesteps,
@@ -223,6 +230,7 @@ def plan_run(
     checkpoint_every: Optional[int] = None,
     keep_checkpoints: int = 3,
     overwrite: bool = False,
+    backend: Optional[str] = None,
 ) -> RunPlan:
     """Checks every input and builds the env and the trainer; raises :class:`UserError`.
 
@@ -232,6 +240,8 @@ def plan_run(
     as well must match it. Hyperparameters (traced floats) may be changed with ``overrides``; the
     change is reported in ``notes``.
     """
+    import envs as envs_mod
+
     from rl_jax import export, ppo, presets, sac
 
     algos = {"ppo": ppo, "sac": sac}
@@ -348,7 +358,16 @@ def plan_run(
                 f"--resume {out}, or pass --overwrite to start over"
             )
     try:
-        env = _make_env(env_name, env_updates)
+        if meta is not None:
+            saved_backend = meta.get("backend", "mjx")
+            if backend is not None and envs_mod.resolve_backend(backend) != saved_backend:
+                raise UserError(
+                    f"--resume {resume}: the checkpoint was trained on the {saved_backend} physics backend; "
+                    f"--backend {backend} would be {envs_mod.resolve_backend(backend)} (its env state differs); "
+                    f"give --backend {saved_backend} or leave it out"
+                )
+            backend = saved_backend
+        env = _make_env(env_name, env_updates, backend or "auto")
         trainer = module.make_trainer(env, config)
     except ValueError as e:
         raise UserError(str(e)) from None
@@ -358,7 +377,8 @@ def plan_run(
             f"{meta['observation_size']}/{meta['action_size']}; {env_name!r} now has "
             f"{env.observation_size}/{env.action_size}"
         )
-    return RunPlan(algo=algo, env_name=env_name, env_updates=env_updates, preset=preset, seed=seed, config=config,
+    return RunPlan(algo=algo, env_name=env_name, env_updates=env_updates, backend=_env_backend(env), preset=preset,
+                   seed=seed, config=config,
                    hp=hp, num_timesteps=num_timesteps, num_iterations=num_iterations, start_iteration=start,
                    checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints,
                    eval_episodes=eval_episodes, out=out, resume_dir=resume_dir, env=env, trainer=trainer,
@@ -447,8 +467,13 @@ def train(
     checkpoint_every: Optional[int] = None,
     keep_checkpoints: int = 3,
     overwrite: bool = False,
+    backend: Optional[str] = None,
 ) -> Dict[str, Any]:
     """Runs (or, with ``resume``, continues) one training; returns a summary (also written to ``out``).
+
+    ``backend`` is the physics backend of our own tasks (``envs.make``): ``auto`` (the default
+    for a new run: native MuJoCo on CPU, MJX on an accelerator), ``native`` or ``mjx``; a resumed
+    run keeps its checkpoint's.
 
     With ``out``, the whole train state is checkpointed under ``out/checkpoints/`` every
     ``checkpoint_every`` iterations (default: about 10 per run), after each such chunk has passed
@@ -457,7 +482,7 @@ def train(
     non-finite value or a SIGINT/SIGTERM stops the run.
     """
     plan = plan_run(algo, env_name, preset, seed, num_timesteps, overrides, out, eval_episodes, resume,
-                    checkpoint_every, keep_checkpoints, overwrite)
+                    checkpoint_every, keep_checkpoints, overwrite, backend)
     if plan.out and overwrite and plan.resume_dir is None:
         for name in ("checkpoints", "policy"):
             shutil.rmtree(os.path.join(plan.out, name), ignore_errors=True)
@@ -468,6 +493,7 @@ def run_plan(plan: RunPlan, progress: bool = True) -> Dict[str, Any]:
     """Compiles and runs a checked :class:`RunPlan`; see :func:`train`."""
     import jax
 
+    import envs
     from rl_jax import checkpoint, export, sac
     from rl_jax.logging import RunLogger
     from rl_jax.utils import as_float_arrays, divisor_at_most
@@ -486,8 +512,8 @@ def run_plan(plan: RunPlan, progress: bool = True) -> Dict[str, Any]:
     for note in plan.notes:
         log(note)
     log(
-        f"rl_jax: {plan.algo} on {plan.env_name} (preset {plan.preset}, seed {plan.seed}), backend mjx on "
-        f"{jax.default_backend()}; {total_steps:,} env steps = {total} iterations × {per_iteration:,}"
+        f"rl_jax: {plan.algo} on {plan.env_name} (preset {plan.preset}, seed {plan.seed}), physics "
+        f"{envs.describe_backend(env)}, jax on {jax.default_backend()}; {total_steps:,} env steps = {total} iterations × {per_iteration:,}"
         + (f" (asked for {plan.num_timesteps:,})" if total_steps != plan.num_timesteps else "")
     )
     if plan.resume_dir:
@@ -624,7 +650,7 @@ def _load_run(run_dir: str, step: Optional[int]):
     try:
         run = export.read_run_config(run_dir)
         policy, params = export.load_policy(run_dir, step)
-        env = _make_env(run["env"], run["env_overrides"])
+        env = _make_env(run["env"], run["env_overrides"], run.get("backend", "mjx"))
     except ValueError as e:
         raise UserError(str(e)) from None
     return run, policy, params, env
@@ -721,6 +747,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--keep-checkpoints", type=int, default=3, metavar="K", help="keep the last K (default 3)")
     t.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--backend", default=None,
+                   help="physics of our own tasks: auto (native on CPU, mjx on GPU/TPU; the default), native, "
+                        "mjx; a resumed run keeps its own")
     e = sub.add_parser("eval", help="deterministic returns of a saved policy")
     e.add_argument("--run", required=True, metavar="DIR", help="a run folder written by train")
     e.add_argument("--episodes", type=int, default=None, help="default: the run's own --eval-episodes")
@@ -763,7 +792,7 @@ def main(argv: List[str] | None = None) -> int:
             train(args.algo, args.env, args.preset, args.seed, args.num_timesteps, parse_set(args.set), out,
                   args.eval_episodes, progress=not args.no_progress, resume=args.resume,
                   checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
-                  overwrite=args.overwrite)
+                  overwrite=args.overwrite, backend=args.backend)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR

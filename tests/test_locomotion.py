@@ -4,8 +4,8 @@ Two kinds of test:
 
 * rule tests call a task's ``observation``/``reward`` on hand-made physics states (plain arrays,
   no simulation), so every threshold and weight is checked exactly and costs no compilation;
-* one simulated step per task (one jitted reset and one jitted step, two envs in a batch, shared
-  through a module fixture): the reward is recomputed by hand from the physics the env returns,
+* one simulated step per task on each physics backend (MJX and native; one jitted reset and one
+  jitted step, two envs in a batch, shared through a session fixture): the reward is recomputed by hand from the physics the env returns,
   the termination of a state made unhealthy on purpose is checked, and the physics is compared
   with native MuJoCo stepping the same model from the same state, which also checks the sensors
   against the quantities Gymnasium reads (body ``xpos``, ``mass_center``, ``qfrc_actuator``).
@@ -254,9 +254,10 @@ NOISE = {"hopper": ("u", "u", 5e-3), "walker2d": ("u", "u", 5e-3), "halfcheetah"
          "ant": ("u", "n", 0.1), "humanoid": ("u", "u", 1e-2)}
 
 
+@pytest.mark.parametrize("backend", ["mjx", "native"])
 @pytest.mark.parametrize("name", TASKS)
-def test_simulated_step(name, compiled):
-    env, reset, step = compiled(name)
+def test_simulated_step(name, backend, compiled):
+    env, reset, step = compiled(name, backend)
     inner = env.unwrapped
     task, model = inner.task, inner.mj_model
     dt, nu = inner.dt, model.nu
@@ -347,7 +348,7 @@ def test_simulated_step(name, compiled):
 # --------------------------------------------------------------------------- adapters
 
 
-def test_brax_env_through_make():
+def test_brax_env_through_make(brax_inverted_pendulum):
     env = envs.make("brax:inverted_pendulum")
     brax_env = env.unwrapped.brax_env
     assert env.observation_size == 4 and env.action_size == brax_env.action_size == 1  # obs = q, qd
@@ -362,7 +363,8 @@ def test_brax_env_through_make():
     # the action reaches brax unchanged and brax maps it itself: [-1, 1] -> ctrlrange [-3, 3]
     assert float(s.physics.ctrl[0]) == pytest.approx(0.9, rel=1e-5)
     # the same as brax's own env stepped directly
-    b = jax.jit(brax_env.step)(jax.jit(brax_env.reset)(jax.random.key(0)), jnp.full((1,), 0.3))
+    _, brax_reset, brax_step = brax_inverted_pendulum  # brax's own env, jitted once per session
+    b = brax_step(brax_reset(jax.random.key(0)), jnp.full((1,), 0.3))
     np.testing.assert_allclose(np.asarray(s.obs), np.asarray(b.obs), rtol=1e-6, atol=1e-7)
     assert float(s.reward) == float(b.reward) and float(s.done) == float(b.done)
     assert not np.allclose(np.asarray(s.obs), np.asarray(reset(jax.random.key(0)).obs))
