@@ -53,20 +53,33 @@ def small_run(small_trainer):
     return jax.jit(lambda s, hp: small_trainer.run(s, hp, 2))
 
 
-# Per task: (env with a 3-step time limit, jit(vmap(reset)), jit(vmap(step))), compiled once for
-# the session: the contract tests and the locomotion tests share them (an MJX step of a
-# locomotion task takes 15-35 s to compile here).
+# Per task and physics backend: (env with a 3-step time limit, jit(vmap(reset)),
+# jit(vmap(step))), compiled once for the session: the contract, locomotion and cross-backend
+# tests share them (an MJX step of a locomotion task takes 15-35 s to compile here; a native
+# one about a second).
 CONTRACT_EPISODE_LENGTH = 3
+BACKENDS = ("mjx", "native")
 
 
 @pytest.fixture(scope="session")
 def compiled_env():
     cache = {}
 
-    def get(name):
-        if name not in cache:
-            env = envs.make(name, episode_length=CONTRACT_EPISODE_LENGTH)
-            cache[name] = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
-        return cache[name]
+    def get(name, backend):
+        if (name, backend) not in cache:
+            env = envs.make(name, backend=backend, episode_length=CONTRACT_EPISODE_LENGTH)
+            cache[name, backend] = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
+        return cache[name, backend]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def brax_inverted_pendulum():
+    """brax's own inverted_pendulum env (MJX) and its jitted reset and step, compiled once:
+    tests/test_locomotion.py (the adapter) and tests/test_envs.py (our copy of its definition)
+    both compare with it."""
+    from brax import envs as brax_envs
+
+    env = brax_envs.get_environment("inverted_pendulum", backend="mjx")
+    return env, jax.jit(env.reset), jax.jit(env.step)
