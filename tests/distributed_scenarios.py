@@ -58,7 +58,7 @@ def devices(out: str) -> None:
     from tests import probe_env
 
     assert jax.device_count() == 2, jax.devices()
-    cli._make_env = lambda name, updates: probe_env.make()  # the CLI's path, without building MJX models
+    cli._make_env = lambda name, updates, *backend: probe_env.make()  # the CLI's path, without building MJX models
     res, arrays = {}, {}
     mesh = distributed.make_mesh()
     assert mesh.size == 2
@@ -168,7 +168,7 @@ def process(process_id: int, port: int, out: str) -> None:
     distributed.initialize(f"127.0.0.1:{port}", 2, process_id)
     import jax
 
-    cli._make_env = lambda name, updates: probe_env.make()  # the CLI's path, a cheap env
+    cli._make_env = lambda name, updates, *backend: probe_env.make()  # the CLI's path, a cheap env
     run_dir = os.path.join(os.path.dirname(out), f"run{process_id}")  # distinct, to see who wrote
     overrides = {k: v for k, v in PPO_CONFIG.items()}
     summary = cli.train("ppo", "point", "quick", 0, 2 * PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"],
