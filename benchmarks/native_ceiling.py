@@ -117,6 +117,8 @@ def main():
     args = p.parse_args()
     threads = args.threads or available_cores()
     rows = []
+    out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                   f"native_ceiling_{jax.default_backend()}.json")
     print(f"native backend, {threads} threads, MuJoCo {mujoco.__version__}, jax {jax.__version__} "
           f"on {jax.default_backend()}; {args.steps} env steps per call, best of {args.repeats}", flush=True)
     for name in args.env or envs.names():
@@ -141,12 +143,17 @@ def main():
                 line += f"  mjx {row['mjx_sps']:>10,.0f}"
             print(line + " env steps/s", flush=True)
             rows.append(row)
-    out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                   f"native_ceiling_{jax.default_backend()}.json")
-    with open(out, "w") as f:
-        json.dump({"machine_cores": os.cpu_count(), "mujoco": mujoco.__version__, "jax": jax.__version__,
-                   "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
+            save(out, rows)  # after every row, so a run stopped at its time limit keeps what it measured
     print(f"wrote {out}")
+
+
+def save(out, rows):
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from brax_compat import machine
+
+    with open(out, "w") as f:
+        json.dump({"machine": machine(), "machine_cores": os.cpu_count(), "mujoco": mujoco.__version__,
+                   "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,10 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
                                  "--env", "brax:inverted_pendulum", *sum((["--num-envs", str(k)] for k in (64, 256, 1024)), [])], 900),
             ("physics_locomotion", [b("physics_ceiling.py"), "--env", "hopper", "--env", "halfcheetah", "--env", "ant",
                                     "--env", "humanoid", "--num-envs", "64", "--steps", "20"], 1500),
+            ("native_ceiling", [b("native_ceiling.py"), "--mjx"], 1800),
             ("ppo_vs_brax_inverted_pendulum", [b("ppo_vs_brax.py"), "--env", "inverted_pendulum"], 1800),
+            ("ppo_vs_brax_inverted_pendulum_native", [b("ppo_vs_brax.py"), "--env", "inverted_pendulum",
+                                                      "--backend", "native"], 1800),
             ("sac_vs_brax_inverted_pendulum", [b("sac_vs_brax.py"), "--env", "inverted_pendulum"], 1800),
             ("scaling_ppo_cartpole", [b("scaling.py"), "--algo", "ppo", "--env", "cartpole",
                                       *sum((["--num-envs", str(k)] for k in n), []),
@@ -112,6 +115,15 @@ def report(machine: str, out_dir: str) -> str:
             lines.append(f"| {r['env']} | {r.get('backend', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
                          f"{_fmt(r['batched_sps'])} |")
         lines.append("")
+    native = [r for k, v in data.items() if k.startswith("native_ceiling") for r in v.get("rows", [])]
+    if native:
+        lines += ["## Native MuJoCo backend against raw `mujoco.rollout` (same states, controls, threads)", "",
+                  "| task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in native:
+            lines.append(f"| {r['env']} | {r['num_envs']} | {r['threads']} | {_fmt(r['rollout_sps'])} | "
+                         f"{_fmt(r['native_sps'])} | {100 * r['native_over_rollout']:.0f} % | {_fmt(r.get('mjx_sps'))} |")
+        lines.append("")
     scal = {k: v for k, v in data.items() if k.startswith("scaling")}
     if scal:
         lines += ["## Training throughput against num_envs and vmapped seeds", "",
@@ -165,7 +177,7 @@ def _plot(scal: dict, path: str) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
-    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-3, CPU: step 1-6)")
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-3, CPU: step 1-8)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
     p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")
