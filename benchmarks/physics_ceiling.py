@@ -25,7 +25,8 @@ except ImportError:  # pragma: no cover
     from benchmarks.brax_compat import machine
 
 
-def measure(name: str, num_envs: int, steps: int, repeats: int = 3, backend: str = "auto") -> dict:
+def measure(name: str, num_envs: int, steps: int, repeats: int = 3, backend: str = "auto",
+            modes=("raw", "batched")) -> dict:
     env = envs.make(name, backend=backend)
     benv = BatchedEnv(env, num_envs)
     own = ("reset_key", "final_obs", "episode_return", "episode_length", "final_return", "final_length")
@@ -45,7 +46,7 @@ def measure(name: str, num_envs: int, steps: int, repeats: int = 3, backend: str
 
     state = jax.jit(benv.reset)(jax.random.key(0))
     out = {"env": name, "num_envs": num_envs, "steps": steps, "physics": envs.describe_backend(env)}
-    for label, fn in (("raw", raw), ("batched", batched)):
+    for label, fn in ((m, {"raw": raw, "batched": batched}[m]) for m in modes):
         t = time.perf_counter()
         jax.block_until_ready(fn(state, jax.random.key(1)))
         out[f"{label}_compile_s"] = time.perf_counter() - t

@@ -24,12 +24,12 @@ import jax.numpy as jnp
 import envs
 from rl_jax import ppo, sac
 from rl_jax.utils import as_float_arrays
-from rl_jax.wrappers import BatchedEnv
 
 try:  # run as a script (benchmarks/ on sys.path) or imported as benchmarks.scaling
     import brax_compat
+    import physics_ceiling
 except ImportError:  # pragma: no cover
-    from benchmarks import brax_compat
+    from benchmarks import brax_compat, physics_ceiling
 
 
 def make(algo: str, env, num_envs: int, rollout_length: int):
@@ -90,28 +90,9 @@ def training(algo: str, env_name: str, num_envs: int, seeds: int, iterations: in
             "program_bytes": memory(compiled), "device_peak_bytes": device_peak()}
 
 
-def physics(env_name: str, num_envs: int, steps: int, repeats: int = 3) -> float:
-    env = envs.make(env_name)
-    benv = BatchedEnv(env, num_envs)
-
-    @jax.jit
-    def roll(state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            return benv.step(s, a), None
-        return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
-
-    state = jax.jit(benv.reset)(jax.random.key(0))
-    state = roll(state, jax.random.key(1))
-    state = roll(state, jax.random.key(2))
-    jax.block_until_ready(state)
-    best = float("inf")
-    for r in range(repeats):
-        t = time.perf_counter()
-        state = roll(state, jax.random.key(3 + r))
-        jax.block_until_ready(state)
-        best = min(best, time.perf_counter() - t)
-    return num_envs * steps / best
+def physics(env_name: str, num_envs: int, steps: int) -> float:
+    """The physics ceiling at this batch: random actions through the same auto-resetting env."""
+    return physics_ceiling.measure(env_name, num_envs, steps, modes=("batched",))["batched_sps"]
 
 
 def main():

@@ -110,9 +110,9 @@ def report(machine: str, out_dir: str) -> str:
     phys = [r for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
     if phys:
         lines += ["## Physics ceiling (random actions in a compiled scan)", "",
-                  "| task | backend | num_envs | raw env steps/s | with auto-reset |", "|---|---|---|---|---|"]
+                  "| task | physics | num_envs | raw env steps/s | with auto-reset |", "|---|---|---|---|---|"]
         for r in phys:
-            lines.append(f"| {r['env']} | {r.get('backend', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
+            lines.append(f"| {r['env']} | {r.get('physics', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
                          f"{_fmt(r['batched_sps'])} |")
         lines.append("")
     native = [r for k, v in data.items() if k.startswith("native_ceiling") for r in v.get("rows", [])]
