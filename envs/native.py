@@ -2,13 +2,19 @@
 
 ``envs.make(name, backend="native")`` (the default on CPU through ``backend="auto"``) runs the
 same :class:`envs.base.Task` as the MJX backend: same MJCF, observation, reward and
-termination. Only the physics differs: each env step of the whole env batch is one
-``jax.pure_callback`` into ``mujoco.rollout``, which steps every env ``frame_skip`` times with
-the control held, on a persistent pool of ``num_threads`` threads (default: the cores this
-process may use), each thread reusing its own ``MjData``. The callback is declared with
-``vmap_method="broadcast_all"``, so ``jax.vmap`` over envs (and over seeds on top) becomes one
-batched call, not a loop; the training loop stays one compiled program, and on CPU it is many
-times faster than MJX (see ``benchmarks/native_ceiling.py``).
+termination. Only the physics differs: each env step of the whole env batch is one host
+callback into ``mujoco.rollout``, which steps every env ``frame_skip`` times with the control
+held, on a persistent pool of ``num_threads`` threads (default: the cores this process may
+use), each thread reusing its own ``MjData``. On CPU the callback is a
+``jax.experimental.buffer_callback``: the engine reads XLA's input buffers and writes its output
+buffers in place, about 5 µs per call, where ``jax.pure_callback`` (still used in a program
+lowered for an accelerator) costs about 100 µs and made batches of tens of small envs
+callback-bound. The callback is declared with ``vmap_method="broadcast_all"``, so ``jax.vmap``
+over envs (and over seeds on top) becomes one batched call, not a loop; the training loop stays
+one compiled program, and on CPU it is many times faster than MJX (see
+``benchmarks/native_ceiling.py``). Under a program sharded over several devices,
+:class:`rl_jax.wrappers.BatchedEnv` wraps the call in ``shard_map`` so that each device steps its
+own envs.
 
 The physics state stays a JAX pytree, :class:`NativePhysics`: the fields a task may read
 (``qpos``, ``qvel``, ``act``, ``time``, ``ctrl``, ``sensordata``) as float32, plus
@@ -51,6 +57,11 @@ import mujoco
 import numpy as np
 from flax import struct
 from mujoco import rollout as mj_rollout
+
+try:  # jax >= 0.7
+    from jax.experimental.buffer_callback import buffer_callback
+except ImportError:  # pragma: no cover
+    buffer_callback = None
 
 from envs.base import Task, TaskEnv
 
@@ -115,7 +126,12 @@ class _Engine:
         self.nstate = mujoco.mj_stateSize(model, _FULL)
         self.layout = _state_layout(model)
         self.nsensordata = int(model.nsensordata)
-        self.packed_size = model.nq + model.nv + model.na + 1 + self.nsensordata
+        self.nfields = model.nq + model.nv + model.na
+        self.packed_size = 1 + self.nfields + self.nsensordata
+        # time, qpos, qvel and act lead the state vector, in that order: one slice copies them
+        assert [self.layout[k][0] for k in ("time", "qpos", "qvel", "act")] == [
+            0, 1, 1 + model.nq, 1 + model.nq + model.nv], self.layout
+        self._buffers: Dict[int, tuple] = {}
         # A copy that evaluates the sensors of a state without moving it (reset).
         self.probe_model = copy.deepcopy(model)
         self.probe_model.opt.timestep = 0.0
@@ -148,79 +164,90 @@ class _Engine:
             )
         return state, sensordata
 
-    def _put(self, state, name, values):
-        off, size = self.layout[name]
-        if size:
-            state[:, off : off + size] = values
-        return state
-
     def _merge_edits(self, state, packed):
         """``state`` with the float32 qpos/qvel/act of ``packed`` wherever they are not the
         rounding of ``state`` (a field changed in JAX); a copy if anything changed, never the
         callback's input buffer itself."""
-        m = self.model
-        start, copied = 0, False
-        for name, size in (("qpos", m.nq), ("qvel", m.nv), ("act", m.na)):
-            off = self.layout[name][0]
-            values = packed[:, start : start + size]
-            start += size
-            with np.errstate(over="ignore", invalid="ignore"):
-                edited = state[:, off : off + size].astype(np.float32) != values
-            if edited.any():
-                if not copied:
-                    state, copied = state.copy(), True
-                block = state[:, off : off + size]
-                block[edited] = values[edited]
+        k = self.nfields
+        values = packed[:, :k]
+        with np.errstate(over="ignore", invalid="ignore"):
+            edited = state[:, 1 : 1 + k].astype(np.float32) != values
+        if edited.any():
+            state = state.copy()
+            block = state[:, 1 : 1 + k]
+            block[edited] = values[edited]
         return state
 
-    def reset(self, qpos, qvel):
-        """qpos [..., nq], qvel [..., nv] float32 -> (full_state bits, sensordata float32)."""
-        batch = qpos.shape[:-1]
-        qpos = np.asarray(qpos, np.float32).reshape(-1, self.model.nq)
-        qvel = np.asarray(qvel, np.float32).reshape(-1, self.model.nv)
+    def reset_into(self, out_bits, out_sensordata, qpos, qvel) -> None:
+        """qpos [..., nq], qvel [..., nv] float32 -> writes the full-state bits [..., 2 nstate]
+        and the sensordata at that state [..., nsensordata] into the output buffers."""
+        m = self.model
+        qpos = np.asarray(qpos).reshape(-1, m.nq)
         n = qpos.shape[0]
-        state = np.tile(self.template, (n, 1))
+        state = np.asarray(out_bits).reshape(n, 2 * self.nstate).view(np.float64)
+        state[...] = self.template
         state[:, 0] = 0.0  # time
-        state = self._put(state, "qpos", qpos)
-        state = self._put(state, "qvel", qvel)
-        state = self._put(state, "act", 0.0)
+        state[:, 1 : 1 + m.nq] = qpos
+        state[:, 1 + m.nq : 1 + m.nq + m.nv] = np.asarray(qvel).reshape(n, m.nv)
+        state[:, 1 + m.nq + m.nv : 1 + self.nfields] = 0.0  # act
         if self.nsensordata:
             # control_spec 0: the rollout clears ctrl (and every other input) itself
             _, sensordata = self._run(1, state, 1, 0, None)
-            sensordata = sensordata[:, 0].astype(np.float32)
-        else:
-            sensordata = np.zeros((n, 0), np.float32)
-        bits = state.view(np.uint32)
-        return bits.reshape(batch + bits.shape[1:]), sensordata.reshape(batch + sensordata.shape[1:])
+            np.asarray(out_sensordata).reshape(n, -1)[...] = sensordata[:, 0]
 
-    def step(self, bits, packed):
-        """One env step of every env in the batch; see :meth:`NativeEnv._physics_step`.
+    def reset(self, qpos, qvel):
+        """:meth:`reset_into` returning new arrays (for ``jax.pure_callback`` off the CPU)."""
+        batch = qpos.shape[:-1]
+        out_bits = np.empty(batch + (2 * self.nstate,), np.uint32)
+        out_sensordata = np.zeros(batch + (self.nsensordata,), np.float32)
+        self.reset_into(out_bits, out_sensordata, qpos, qvel)
+        return out_bits, out_sensordata
 
-        ``bits`` [..., 2 nstate] uint32; ``packed`` [..., nq + nv + na + nu] float32, the task's
-        view of qpos, qvel, act and the new ctrl (one argument each way: every argument of a
-        callback costs about 15 µs). Returns bits and [..., nq + nv + na + 1 + nsensordata]
-        float32: qpos, qvel, act, time, sensordata after the step.
+    def _scratch(self, n: int):
+        """Per-batch-size buffers the rollout writes into (reused: no allocation per step)."""
+        bufs = self._buffers.get(n)
+        if bufs is None:
+            m = self.model
+            bufs = (np.empty((n, self.frame_skip, m.nu)), np.empty((n, self.frame_skip, self.nstate)),
+                    np.empty((n, self.frame_skip, self.nsensordata)) if self.nsensordata else None)
+            self._buffers[n] = bufs
+        return bufs
+
+    def step_into(self, out_bits, out_values, bits, packed) -> None:
+        """One env step of every env in the batch, written into the output buffers in place.
+
+        ``bits`` [..., 2 nstate] uint32, the exact float64 state; ``packed`` [..., nq + nv + na
+        + nu] float32, the task's view of qpos, qvel and act and the new ctrl. Writes
+        ``out_bits`` (the state after the step) and ``out_values`` [..., 1 + nq + nv + na +
+        nsensordata] float32: time, qpos, qvel, act and sensordata after the step. One argument
+        per direction and no copies XLA must make: the per-step cost is the physics itself.
         """
-        batch = bits.shape[:-1]
-        m = self.model
-        state = np.ascontiguousarray(bits).reshape(-1, 2 * self.nstate).view(np.float64)
-        n = state.shape[0]
+        bits = np.asarray(bits)
+        n = bits.size // (2 * self.nstate)
+        state = np.ascontiguousarray(bits).reshape(n, 2 * self.nstate).view(np.float64)
         packed = np.asarray(packed).reshape(n, -1)
         state = self._merge_edits(state, packed)
-        ctrl = packed[:, m.nq + m.nv + m.na :].astype(np.float64)
-        control = np.repeat(ctrl.reshape(n, 1, m.nu), self.frame_skip, axis=1)
-        states, sensordata = self._run(0, state, self.frame_skip, _CTRL, control)
-        last = np.ascontiguousarray(states[:, -1])
-        out = np.empty((n, self.packed_size), np.float32)
-        start = 0
-        for name in ("qpos", "qvel", "act", "time"):
-            off, size = self.layout[name]
-            out[:, start : start + size] = last[:, off : off + size]
-            start += size
-        if self.nsensordata:
-            out[:, start:] = sensordata[:, -1]
-        bits = last.view(np.uint32)
-        return bits.reshape(batch + bits.shape[1:]), out.reshape(batch + out.shape[1:])
+        # The whole step holds the lock: the scratch buffers are shared by every call with this
+        # batch size, and under several devices each device calls from its own thread.
+        with self._lock:
+            control, states, sensordata = self._scratch(n)
+            control[...] = packed[:, None, self.nfields :]
+            self.pool.rollout(self._model_list(0, n), self.datas, state, control, control_spec=_CTRL,
+                              skip_checks=True, nstep=self.frame_skip, state=states, sensordata=sensordata)
+            last = states[:, -1]
+            np.asarray(out_bits).reshape(n, 2 * self.nstate).view(np.float64)[...] = last
+            values = np.asarray(out_values).reshape(n, -1)
+            values[:, : 1 + self.nfields] = last[:, : 1 + self.nfields]  # time, qpos, qvel, act
+            if self.nsensordata:
+                values[:, 1 + self.nfields :] = sensordata[:, -1]
+
+    def step(self, bits, packed):
+        """:meth:`step_into` returning new arrays (for ``jax.pure_callback`` off the CPU)."""
+        batch = bits.shape[:-1]
+        out_bits = np.empty(bits.shape, np.uint32)
+        out_values = np.empty(batch + (self.packed_size,), np.float32)
+        self.step_into(out_bits, out_values, bits, packed)
+        return out_bits, out_values
 
 
 class NativeEnv(TaskEnv):
@@ -265,9 +292,8 @@ class NativeEnv(TaskEnv):
     def _physics_reset(self, qpos, qvel):
         nq, nv, na, nu, nsens, nstate = self._sizes
         shapes = (jax.ShapeDtypeStruct((2 * nstate,), jnp.uint32), jax.ShapeDtypeStruct((nsens,), jnp.float32))
-        bits, sensordata = jax.pure_callback(
-            lambda q, v: self.engine.reset(q, v), shapes, qpos, qvel, vmap_method="broadcast_all"
-        )
+        bits, sensordata = _host_call(lambda: self.engine.reset_into, lambda: self.engine.reset, shapes,
+                                      jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
         return NativePhysics(
             qpos=qpos, qvel=qvel, act=jnp.zeros((na,), jnp.float32), time=jnp.zeros((), jnp.float32),
             ctrl=jnp.zeros((nu,), jnp.float32), sensordata=sensordata, full_state=bits,
@@ -279,11 +305,31 @@ class NativeEnv(TaskEnv):
         ctrl = jnp.asarray(ctrl, jnp.float32)
         packed = jnp.concatenate([prev.qpos, prev.qvel, prev.act, ctrl])
         shapes = (jax.ShapeDtypeStruct((2 * nstate,), jnp.uint32),
-                  jax.ShapeDtypeStruct((nq + nv + na + 1 + nsens,), jnp.float32))
-        bits, out = jax.pure_callback(
-            lambda b, p: self.engine.step(b, p), shapes, prev.full_state, packed, vmap_method="broadcast_all"
-        )
-        qpos, qvel, act = out[:nq], out[nq : nq + nv], out[nq + nv : nq + nv + na]
-        time, sensordata = out[nq + nv + na], out[nq + nv + na + 1 :]
+                  jax.ShapeDtypeStruct((1 + nq + nv + na + nsens,), jnp.float32))
+        bits, out = _host_call(lambda: self.engine.step_into, lambda: self.engine.step, shapes,
+                               prev.full_state, packed)
+        time, qpos, qvel, act = out[0], out[1 : 1 + nq], out[1 + nq : 1 + nq + nv], out[1 + nq + nv : 1 + nq + nv + na]
+        sensordata = out[1 + nq + nv + na :]
         return NativePhysics(qpos=qpos, qvel=qvel, act=act, time=time, ctrl=ctrl,
                              sensordata=sensordata, full_state=bits)
+
+
+def _host_call(into, returning, shapes, *args):
+    """Calls the engine on the host from inside a compiled program, batched under ``vmap``.
+
+    On CPU, ``buffer_callback``: the engine reads XLA's input buffers and writes its output
+    buffers in place (about 5 µs per call here, against about 100 µs for ``pure_callback``,
+    which copies every argument and result through Python objects). Elsewhere (a program
+    lowered for an accelerator), ``pure_callback``, which moves the data to the host and back.
+    ``into`` and ``returning`` are thunks so the engine (a thread pool) is built at run time.
+    """
+
+    def on_cpu(*a):
+        return buffer_callback(lambda ctx, out, *xs: into()(*out, *xs), shapes, vmap_method="broadcast_all")(*a)
+
+    def elsewhere(*a):
+        return jax.pure_callback(lambda *xs: returning()(*xs), shapes, *a, vmap_method="broadcast_all")
+
+    if buffer_callback is None:
+        return elsewhere(*args)
+    return jax.lax.platform_dependent(*args, cpu=on_cpu, default=elsewhere)

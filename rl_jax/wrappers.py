@@ -25,6 +25,29 @@ import jax.numpy as jnp
 from envs.base import Env, EnvState
 
 
+def _per_device(env: Env, fn, num_envs: int):
+    """``fn`` (a function of batched pytrees, env axis leading) run per device where needed.
+
+    A host-physics env (the native backend: one callback for the whole batch) under a program
+    traced for several devices (:func:`rl_jax.distributed.tracing_for`) would otherwise have
+    its inputs gathered and the whole batch stepped on every device. Wrapped in ``shard_map``
+    over the ``"env"`` mesh axis, each device steps only its own envs. Anything else is
+    returned unchanged (the compiler partitions MJX's array code itself).
+    """
+    if getattr(getattr(env, "unwrapped", env), "backend", None) != "native":
+        return fn
+    from rl_jax import distributed
+
+    mesh = distributed._TRACING_MESH.get()
+    if mesh is None or distributed.AXIS not in mesh.axis_names:
+        return fn
+    size = mesh.shape[distributed.AXIS]
+    if size == 1 or num_envs % size:
+        return fn
+    spec = jax.sharding.PartitionSpec(distributed.AXIS)
+    return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec)
+
+
 def _select(mask: jax.Array, on_true, on_false):
     """Per-env ``where`` over matching pytrees whose leaves have a leading env axis."""
 
@@ -49,7 +72,8 @@ class BatchedEnv:
     def reset(self, key: jax.Array) -> EnvState:
         """Batched state, every leaf with a leading ``[num_envs]`` axis."""
         k_reset, k_next = jax.random.split(key)
-        state = jax.vmap(self.env.reset)(jax.random.split(k_reset, self.num_envs))
+        state = _per_device(self.env, jax.vmap(self.env.reset), self.num_envs)(
+            jax.random.split(k_reset, self.num_envs))
         b = self.num_envs
         info = dict(state.info)
         info["reset_key"] = jax.random.split(k_next, b)
@@ -65,7 +89,7 @@ class BatchedEnv:
         own = {k: state.info[k] for k in ("reset_key", "episode_return", "episode_length")}
         inner = state.replace(info={k: v for k, v in state.info.items()
                                     if k not in own and k not in ("final_obs", "final_return", "final_length")})
-        nstate = jax.vmap(self.env.step)(inner, action)
+        nstate = _per_device(self.env, jax.vmap(self.env.step), self.num_envs)(inner, action)
         done = nstate.done
         ep_return = own["episode_return"] + nstate.reward
         ep_length = own["episode_length"] + 1
@@ -73,7 +97,7 @@ class BatchedEnv:
         next_keys, reset_keys = keys[:, 0], keys[:, 1]
 
         def with_reset(ns: EnvState) -> EnvState:
-            fresh = jax.vmap(self.env.reset)(reset_keys)
+            fresh = _per_device(self.env, jax.vmap(self.env.reset), self.num_envs)(reset_keys)
             missing = sorted(set(ns.info) - set(fresh.info))
             if missing:
                 raise ValueError(

@@ -165,3 +165,58 @@ def test_ppo_runs_unchanged_on_both_backends(small_trainer, small_init, small_ru
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5)
     np.testing.assert_allclose(m_other["policy_loss"], m_auto["policy_loss"], rtol=1e-3, atol=1e-5)
     assert float(m_auto["episodes"].sum()) > 0  # episodes ended and were reset
+
+
+def test_compiled_step_calls_the_engine_in_place_not_through_pure_callback():
+    """On CPU the step is one buffer callback (the engine writes XLA's buffers in place, about
+    5 µs per call) and no pure_callback (about 100 µs per call, which made small batches
+    callback-bound)."""
+    env = envs.make("cartpole", backend="native", num_threads=1)
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 4))
+    hlo = jax.jit(jax.vmap(env.step)).lower(s, jnp.zeros((4, 1))).compile().as_text()
+    assert "xla_buffer_python_cpu_callback" in hlo
+    assert '"xla_python_cpu_callback"' not in hlo and "xla_ffi_python_cpu_callback" not in hlo
+
+
+def test_pure_callback_path_equals_the_in_place_path(monkeypatch):
+    """The path a program lowered for an accelerator takes (pure_callback, arrays returned)
+    gives the same bits as the CPU path (buffers written in place), resets included."""
+    import envs.native as native
+
+    def run():
+        env = BatchedEnv(envs.make("hopper", backend="native", num_threads=2, episode_length=8), 3)
+
+        def body(s, k):
+            s = env.step(s, jax.random.uniform(k, (3, env.action_size), minval=-1.0, maxval=1.0))
+            return s, (s.obs, s.reward, s.done)
+
+        return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), jax.random.split(k, 30)))(jax.random.key(3))
+
+    in_place = run()
+    monkeypatch.setattr(native, "buffer_callback", None)
+    returned = run()
+    for a, b in zip(jax.tree_util.tree_leaves(in_place), jax.tree_util.tree_leaves(returned)):
+        if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+            a, b = jax.random.key_data(a), jax.random.key_data(b)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(jnp.sum(in_place[1][2])) >= 3  # episodes ended and the envs were reset
+
+
+def test_two_devices_step_their_own_envs_and_equal_one_device(tmp_path):
+    """Under a program sharded over 2 (forced host) devices, each device's engine call gets only
+    its own half of the env batch (shard_map), not the gathered batch twice, and PPO trains to
+    the parameters of the one-device run."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = str(tmp_path / "native_devices.json")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", PYTHONPATH=root)
+    proc = subprocess.run([sys.executable, "-m", "tests.native_scenarios", out], cwd=root, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(out))
+    assert res["param_diff"] < 1e-5
+    assert res["step_batches"] == [4] * (2 * res["steps_expected"])
