@@ -295,7 +295,9 @@ def sweep_run(trainer, num_iterations: int, hp, keys: jax.Array, mesh: Optional[
     leading axis of the same length), split along ``mesh``'s axis: ``N`` devices run ``N`` times
     as many runs at once. The number of runs must be a multiple of the mesh size.
 
-    Returns ``(states, metrics)`` with a leading run axis, as the one-device ``vmap`` does.
+    The runs are initialised one by one with one compiled ``trainer.init`` and stacked (a
+    vmapped init never finished compiling on jax 0.10.2's CPU runtime); only ``trainer.run`` is
+    vmapped. Returns ``(states, metrics)`` with a leading run axis, as the one-device ``vmap`` does.
     """
     from rl_jax.utils import batch_axes
 
@@ -306,13 +308,19 @@ def sweep_run(trainer, num_iterations: int, hp, keys: jax.Array, mesh: Optional[
         raise ValueError(f"sweep: the number of runs ({runs}) must be a multiple of the number of devices ({mesh.size})")
     hp_axes = batch_axes(hp)
     by_run = NamedSharding(mesh, P(axis))
-    hp_shardings = jax.tree_util.tree_map(lambda a: by_run if a == 0 else replicated(mesh), hp_axes)
+    hp_shardings = jax.tree_util.tree_map(lambda a: by_run if a == 0 else replicated(mesh), hp_axes,
+                                          is_leaf=lambda a: a is None)
 
-    def runs_fn(hp, keys):
-        return jax.vmap(lambda h, k: trainer.run(trainer.init(k, h), h, num_iterations), in_axes=(hp_axes, 0))(hp, keys)
+    init = jax.jit(trainer.init)
+    states = []
+    for i in range(runs):
+        hp_i = jax.tree_util.tree_map(lambda x, a: x if a is None else x[i], hp, hp_axes)
+        states.append(init(keys[i], hp_i))
+    states = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
 
-    fn = jax.jit(runs_fn, in_shardings=(hp_shardings, by_run), out_shardings=by_run)
-    return fn(place(hp, hp_shardings), place(keys, by_run))
+    run = jax.jit(jax.vmap(lambda s, h: trainer.run(s, h, num_iterations), in_axes=(0, hp_axes)),
+                  in_shardings=(by_run, hp_shardings), out_shardings=by_run, donate_argnums=0)
+    return run(place(states, by_run), place(hp, hp_shardings))
 
 
 # ---------------------------------------------------------------------------------------------
