@@ -6,8 +6,9 @@
     python -m experiments.sweep --algo ppo --env cartpole --random learning_rate='loguniform(1e-4,3e-3)' \
         --num-samples 8 --seeds 2 --out runs/sweeps/random
 
-Flags override the spec file's fields. Running the same command again resumes: finished runs are
-skipped. See :mod:`rl_jax.sweep` for what runs where and what the folder holds.
+Flags override the spec file's fields. Each chunk's runs are split over ``--devices N`` local
+devices (default: all). Running the same command again resumes (on any device count): finished
+runs are skipped. See :mod:`rl_jax.sweep` for what runs where and what the folder holds.
 """
 
 from __future__ import annotations
@@ -38,7 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=int, help="deterministic evaluation episodes per run (0: none)")
     p.add_argument("--segments", type=int, help="compiled calls per run (progress lines)")
     p.add_argument("--chunk-size", type=int, help="runs per compiled program (default: from the memory budget)")
-    p.add_argument("--memory-budget", help="device memory for one chunk, e.g. 2GB (default: a share of free memory)")
+    p.add_argument("--memory-budget",
+                   help="memory per device for one chunk, e.g. 2GB (default: a share of free memory)")
+    p.add_argument("--devices", type=int,
+                   help="local devices to split each chunk's runs over (default: all; resuming may use another count)")
     p.add_argument("--max-chunks", type=int, help="stop after this many chunks (resume later)")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--out", help="results folder (default runs/sweeps/<algo>-<env>)")
@@ -58,7 +62,7 @@ def _pairs(items: List[str], flag: str):
 def spec_from_args(args) -> SweepSpec:
     d = load_spec(args.spec) if args.spec else {}
     for name in ("algo", "env", "preset", "num_timesteps", "num_samples", "search_seed", "eval_episodes",
-                 "segments", "chunk_size"):
+                 "segments", "chunk_size", "devices"):
         v = getattr(args, name)
         if v is not None:
             d[name] = v

@@ -10,12 +10,20 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    program structure, so each group is its own compiled program. Within a group every
    **traced** hyperparameter (fields of ``PPOHyperparams`` / ``SACHyperparams``) and the seed are
    batched: the runs of a group train side by side under one ``jax.vmap``;
-3. splits a group into chunks of at most ``chunk_size`` runs. The chunk size is computed from the
-   footprint of one run (its train state, from ``jax.eval_shape``, plus an estimate of one
-   iteration's temporaries) against a memory budget (a fraction of the device's free memory),
-   then checked against the compiled program's own ``memory_analysis()``: a program that would
-   not fit is compiled again with fewer runs. Every chunk of a group has the same size (the last
-   one is padded with copies whose results are dropped), so one compilation serves all chunks;
+3. splits a group into chunks of at most ``chunk_size`` runs, and places each chunk's runs
+   across ``devices`` local devices (default: all): the stacked train states, the batched
+   hyperparameters and the metrics have their leading run axis split over a 1-D device mesh
+   (axis ``"run"``), so each of ``N`` devices trains ``chunk / N`` runs and ``N`` devices train
+   ``N`` times as many runs at once, with no communication between them. The chunk size is a
+   multiple of ``N``, computed from the footprint of one run (its train state, from
+   ``jax.eval_shape``, plus an estimate of one iteration's temporaries) against a memory budget
+   *per device* (a fraction of the device's free memory; on the CPU backend, whose devices share
+   the host's memory, a fraction of it divided among the ``N`` devices), then checked against the
+   compiled program's own ``memory_analysis()`` (one device's share): a program that would not
+   fit is compiled again with fewer runs. A given ``chunk_size`` is rounded up to a multiple of
+   ``N``. Every chunk of a group has the same size (the last one, and a group of fewer than ``N``
+   runs, is padded with copies of its last run whose results are dropped), so one compilation
+   serves all chunks;
    compiled programs are also kept in a process-wide cache, keyed by everything that shapes
    them, and reused by later sweeps in the same process (all hyperparameters are batched
    arguments, so two sweeps that vary different hyperparameters share a program);
@@ -28,7 +36,8 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    return against env steps with a band of ± one standard deviation across seeds).
 
 A run with seed ``s`` uses the keys ``rl-jax train --seed s`` uses, so it trains exactly as that
-single run would (up to float reassociation under ``vmap``).
+single run would (up to float reassociation under ``vmap``), on any number of devices: a run's
+folder does not depend on where it ran, so a sweep can resume on another device count.
 
 The score of a run is its mean evaluation return (deterministic policy, ``eval_episodes``
 episodes) when ``eval_episodes > 0``, else ``final_return``: the mean training episode return
@@ -87,7 +96,8 @@ class SweepSpec:
     eval_episodes: int = 0
     segments: int = 10  # compiled calls per run: progress lines and the wall-clock resolution
     chunk_size: Optional[int] = None  # runs per compiled program; None: from the memory budget
-    memory_budget: Optional[int] = None  # bytes; None: a fraction of the device's free memory
+    memory_budget: Optional[int] = None  # bytes per device; None: a fraction of the device's free memory
+    devices: Optional[int] = None  # local devices the runs of a chunk are split over; None: all
     tensorboard: bool = True
 
     @classmethod
@@ -129,6 +139,7 @@ class SweepSpec:
             raise SweepError(f"sweep seeds must be distinct, got {list(self.seeds)}")
         if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size <= 0):
             raise SweepError(f"sweep chunk_size must be a positive integer, got {self.chunk_size!r}")
+        self.num_devices()
         for k, v in self.grid.items():
             if not isinstance(v, list) or not v:
                 raise SweepError(f"sweep grid {k!r} must be a non-empty list of values, got {v!r}")
@@ -140,6 +151,18 @@ class SweepSpec:
         for k, v in self.random.items():
             _parse_distribution(k, v)
         return self
+
+    def num_devices(self) -> int:
+        """The number of devices the sweep runs on: ``devices``, or every local device."""
+        import jax
+
+        local = jax.local_device_count()
+        if self.devices is None:
+            return local
+        if not isinstance(self.devices, int) or isinstance(self.devices, bool) or not 1 <= self.devices <= local:
+            raise SweepError(f"sweep devices (--devices) must be an integer in [1, {local}] (the {jax.default_backend()} "
+                             f"devices this process sees), got {self.devices!r}")
+        return self.devices
 
     def to_json(self) -> Dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=_jsonable))
@@ -427,31 +450,40 @@ def estimate_run_bytes(algo: str, trainer, config, hp, segment_iterations: int) 
     return 2 * _tree_bytes(state) + _tree_bytes(metrics) + temporaries
 
 
-def default_memory_budget(fraction_gpu: float = 0.8, fraction_host: float = 0.5) -> int:
-    """A fraction of the default device's free memory (host memory for the CPU backend)."""
+def default_memory_budget(num_devices: int = 1, fraction_gpu: float = 0.8, fraction_host: float = 0.5) -> int:
+    """Memory one device may use for a chunk: a fraction of the free memory of the fullest of the
+    first ``num_devices`` devices; on the CPU backend, whose devices share the host's memory, a
+    fraction of the host's available memory divided among the ``num_devices`` devices."""
     import jax
 
-    stats = jax.devices()[0].memory_stats() or {}
-    if "bytes_limit" in stats:
-        return int((stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * fraction_gpu)
+    free = []
+    for d in jax.local_devices()[:num_devices]:
+        stats = d.memory_stats() or {}
+        if "bytes_limit" in stats:
+            free.append(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+    if free:
+        return int(min(free) * fraction_gpu)
     try:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(int(line.split()[1]) * 1024 * fraction_host)
+                    return int(int(line.split()[1]) * 1024 * fraction_host / num_devices)
     except OSError:
         pass
-    return 4 * 2**30
+    return 4 * 2**30 // num_devices
 
 
-def plan_chunk_size(num_runs: int, run_bytes: int, budget: int) -> int:
-    """As many runs as fit in ``budget`` (at least 1, at most ``num_runs``), spread evenly: the
-    chunks of a group are as equal as possible, so little padding is wasted."""
+def plan_chunk_size(num_runs: int, run_bytes: int, budget: int, num_devices: int = 1) -> int:
+    """Runs per chunk: as many as fit in ``budget`` on each of ``num_devices`` devices (at least
+    one per device), spread evenly, so the chunks of a group are as equal as possible and little
+    padding is wasted. The chunk is a multiple of ``num_devices`` (every device runs the same
+    number of runs); a group with fewer runs than that is padded up to it."""
+    per_device = math.ceil(num_runs / num_devices)
     fit = max(1, int(budget // max(1, run_bytes)))
-    if fit >= num_runs:
-        return num_runs
-    num_chunks = math.ceil(num_runs / fit)
-    return math.ceil(num_runs / num_chunks)
+    if fit >= per_device:
+        return per_device * num_devices
+    num_chunks = math.ceil(per_device / fit)
+    return math.ceil(per_device / num_chunks) * num_devices
 
 
 def _measured_bytes(compiled) -> Optional[int]:
@@ -474,11 +506,22 @@ class Program:
     env: Any
     chunk: int
     segment_iterations: int
-    init: Callable
-    run: Callable
+    init: Callable  # one run's init, unbatched (runs are initialised one by one and stacked)
+    run: Callable  # the vmapped run of ``chunk`` runs, split over the devices of ``sharding``
     evaluate: Dict[int, Callable]  # by number of episodes
     compile_seconds: float
-    measured_bytes: Optional[int]
+    measured_bytes: Optional[int]  # per device
+    sharding: Any  # NamedSharding of the leading run axis over the sweep's 1-D device mesh
+
+    @property
+    def num_devices(self) -> int:
+        return self.sharding.mesh.size
+
+    def place(self, tree):
+        """``tree`` (leaves with a leading run axis of ``chunk``) split over the devices."""
+        from rl_jax import distributed
+
+        return distributed.place(tree, self.sharding)
 
 
 _PROGRAMS: Dict[Any, Program] = {}
@@ -532,24 +575,39 @@ def _init_function(spec: SweepSpec, conf: Configuration, trainer) -> Callable:
     return _INITS[key]
 
 
-def _make_evaluate(env, trainer, episodes: int) -> Callable:
+def _make_evaluate(env, trainer, episodes: int, sharding) -> Callable:
+    """``evaluate(states, keys)`` of a chunk, each device evaluating its own runs."""
     import jax
 
     from rl_jax import evaluation
 
     max_steps = env.episode_length or 1000
-    return jax.jit(jax.vmap(lambda s, k: evaluation.evaluate(env, lambda o: trainer.mode(s, o), k, episodes, max_steps)))
+    fn = jax.vmap(lambda s, k: evaluation.evaluate(env, lambda o: trainer.mode(s, o), k, episodes, max_steps))
+    return jax.jit(fn, in_shardings=(sharding, sharding), out_shardings=sharding)
 
 
-def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, budget: int, log) -> Program:
+def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, budget: int, log,
+                 num_devices: int = 1) -> Program:
+    """The compiled program for ``chunk`` runs (a multiple of ``num_devices``) whose leading run
+    axis is split over a 1-D mesh of ``num_devices`` local devices: each device trains
+    ``chunk / num_devices`` runs, with no communication between them. ``budget`` is per device."""
     import jax
+    from jax.sharding import NamedSharding, PartitionSpec as P
 
+    from rl_jax import distributed
+
+    n = num_devices
+    if chunk % n:
+        raise ValueError(f"chunk ({chunk}) must be a multiple of the number of devices ({n})")
+    mesh = distributed.make_mesh(n, axis=distributed.SWEEP_AXIS)
+    by_run = NamedSharding(mesh, P(distributed.SWEEP_AXIS))
     while True:
-        cache_key = (spec.algo, spec.env, conf.static_key, chunk, seg)
+        cache_key = (spec.algo, spec.env, conf.static_key, chunk, seg, n)
         if cache_key in _PROGRAMS:
             program = _PROGRAMS[cache_key]
             if spec.eval_episodes and spec.eval_episodes not in program.evaluate:
-                program.evaluate[spec.eval_episodes] = _make_evaluate(program.env, program.trainer, spec.eval_episodes)
+                program.evaluate[spec.eval_episodes] = _make_evaluate(program.env, program.trainer, spec.eval_episodes,
+                                                                      program.sharding)
             return program
         t0 = time.perf_counter()
         env = _make_env(spec.env, conf.env_updates)
@@ -560,19 +618,21 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
         # (never finished, 0 % CPU) on jax 0.10.2 CPU for 3 runs × 16 cartpole envs.
         init = _init_function(spec, conf, trainer)
         state_shape = jax.eval_shape(jax.vmap(trainer.init), keys, hp)
-        run = (jax.jit(jax.vmap(lambda s, h: trainer.run(s, h, seg)), donate_argnums=0)
+        # every leaf of the states, the hyperparameters and the metrics has the run axis first
+        run = (jax.jit(jax.vmap(lambda s, h: trainer.run(s, h, seg)), in_shardings=(by_run, by_run),
+                       out_shardings=(by_run, by_run), donate_argnums=0)
                .lower(state_shape, hp).compile())
-        measured = _measured_bytes(run)
-        if measured is not None and measured > budget and chunk > 1:
-            smaller = max(1, int(chunk * budget / measured))
-            log(f"  compiled program for {chunk} runs needs {measured / 2**20:.1f} MiB > budget "
+        measured = _measured_bytes(run)  # of one device's part of the program
+        if measured is not None and measured > budget and chunk > n:
+            smaller = max(n, int(chunk * budget / measured) // n * n)
+            log(f"  compiled program for {chunk} runs needs {measured / 2**20:.1f} MiB per device > budget "
                 f"{budget / 2**20:.1f} MiB; recompiling for {smaller} runs")
             chunk = smaller
             continue
         evaluate = {}
         if spec.eval_episodes:
-            evaluate[spec.eval_episodes] = _make_evaluate(env, trainer, spec.eval_episodes)
-        program = Program(trainer, env, chunk, seg, init, run, evaluate, time.perf_counter() - t0, measured)
+            evaluate[spec.eval_episodes] = _make_evaluate(env, trainer, spec.eval_episodes, by_run)
+        program = Program(trainer, env, chunk, seg, init, run, evaluate, time.perf_counter() - t0, measured, by_run)
         _PROGRAMS[cache_key] = program
         return program
 
@@ -675,9 +735,10 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     from rl_jax.logging import RunLogger
 
     spec.validate()
+    num_devices = spec.num_devices()
     configs = expand(spec)
     os.makedirs(out, exist_ok=True)
-    atomic_write_json(os.path.join(out, "sweep.json"), spec.to_json())
+    atomic_write_json(os.path.join(out, "sweep.json"), dict(spec.to_json(), devices=num_devices))
     kinds = classify_fields(spec)
     runs = [(c, s) for c in configs for s in spec.seeds]
     pending = [(c, s) for c, s in runs if not os.path.exists(os.path.join(run_dir(out, c.config_id, s), "result.json"))]
@@ -687,7 +748,8 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
         groups.setdefault(c.static_key, []).append((c, s))
     log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}), {len(configs)} configurations × "
         f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {kinds['static'] or 'none'}, "
-        f"traced (vmapped): {kinds['traced'] or 'none'} and the seed")
+        f"traced (vmapped): {kinds['traced'] or 'none'} and the seed; runs split over {num_devices} "
+        f"{jax.default_backend()} device{'s' if num_devices > 1 else ''}")
     if skipped:
         log(f"resuming in {out}: {len(skipped)} runs already finished, {len(pending)} to run")
     for c in configs:
@@ -700,7 +762,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 "config": dataclasses.asdict(c.config), "hyperparams": dataclasses.asdict(c.hp),
                 "env_overrides": c.env_updates,
             })
-    budget = spec.memory_budget or default_memory_budget()
+    budget = spec.memory_budget or default_memory_budget(num_devices)  # per device
     ran: List[Tuple[str, int]] = []
     programs: List[Dict[str, Any]] = []
     chunks_done = 0
@@ -712,24 +774,30 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
         num_it = conf0.num_iterations
         seg = _segment_length(num_it, spec.segments)
         if spec.chunk_size:
-            chunk = spec.chunk_size  # fixed: the same program serves sweeps of any size (padded)
+            # fixed: the same program serves sweeps of any size (padded), rounded up to a
+            # multiple of the device count so that every device runs as many runs
+            chunk = math.ceil(spec.chunk_size / num_devices) * num_devices
+            if chunk != spec.chunk_size:
+                log(f"group {gi + 1}/{len(groups)}: chunk_size {spec.chunk_size} rounded up to {chunk}, "
+                    f"a multiple of {num_devices} devices")
         else:
             env = _make_env(spec.env, conf0.env_updates)
             trainer = _module(spec.algo).make_trainer(env, conf0.config)
             hp1 = _batched_hp(spec.algo, [conf0.hp], env.action_size)
             hp1 = jax.tree_util.tree_map(lambda x: x[0], hp1)
             run_bytes = estimate_run_bytes(spec.algo, trainer, conf0.config, hp1, seg)
-            chunk = plan_chunk_size(len(members), run_bytes, budget)
+            chunk = plan_chunk_size(len(members), run_bytes, budget, num_devices)
             log(f"group {gi + 1}/{len(groups)}: one run needs about {run_bytes / 2**20:.2f} MiB; budget "
-                f"{budget / 2**20:.0f} MiB -> chunks of {chunk} runs")
-        program = _get_program(spec, conf0, chunk, seg, budget, log)
+                f"{budget / 2**20:.0f} MiB per device × {num_devices} -> chunks of {chunk} runs")
+        program = _get_program(spec, conf0, chunk, seg, budget, log, num_devices)
         chunk = program.chunk
         programs.append({"static": {k: conf0.params[k] for k in kinds["static"] if k in conf0.params},
-                         "runs": len(members), "chunk": chunk, "compile_seconds": program.compile_seconds,
-                         "measured_bytes": program.measured_bytes})
+                         "runs": len(members), "chunk": chunk, "devices": num_devices,
+                         "compile_seconds": program.compile_seconds, "measured_bytes": program.measured_bytes})
         log(f"group {gi + 1}/{len(groups)} {programs[-1]['static'] or ''}: {len(members)} runs in "
-            f"{math.ceil(len(members) / chunk)} chunks of {chunk}; {num_it} iterations in {num_it // seg} calls "
-            f"of {seg}; program ready in {program.compile_seconds:.1f} s")
+            f"{math.ceil(len(members) / chunk)} chunks of {chunk} ({chunk // num_devices} per device on "
+            f"{num_devices} devices); {num_it} iterations in {num_it // seg} calls of {seg}; program ready in "
+            f"{program.compile_seconds:.1f} s")
         for start in range(0, len(members), chunk):
             if max_chunks is not None and chunks_done >= max_chunks:
                 stop = True
@@ -761,7 +829,9 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
     t0 = time.perf_counter()
     keys = _keys(seeds, 0)
     states = [program.init(keys[i], jax.tree_util.tree_map(lambda x: x[i], hp)) for i in range(chunk)]
-    state = jax.tree_util.tree_map(lambda *xs: jax.numpy.stack(xs), *states)
+    # stacked along the run axis, then split over the devices: chunk / N runs on each
+    state = program.place(jax.tree_util.tree_map(lambda *xs: jax.numpy.stack(xs), *states))
+    hp = program.place(hp)
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
     seg = program.segment_iterations
@@ -783,7 +853,7 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
     wall = np.concatenate([np.linspace(t_prev, t, seg + 1)[1:] for t_prev, t in zip([0.0] + times[:-1], times)])
     ev = None
     if spec.eval_episodes:
-        ev = jax.device_get(program.evaluate[spec.eval_episodes](state, _keys(seeds, 1)))
+        ev = jax.device_get(program.evaluate[spec.eval_episodes](state, program.place(_keys(seeds, 1))))
     for i, (c, s) in enumerate(part):
         d = run_dir(out, c.config_id, s)
         if os.path.exists(d):
@@ -801,7 +871,7 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
             "final_return": final_return(returns),
             "max_return": float(np.nanmax(returns)) if np.isfinite(returns).any() else float("nan"),
             "train_seconds_chunk": train_s, "init_seconds_chunk": init_s, "runs_in_chunk": len(part),
-            "chunk_size": chunk,
+            "chunk_size": chunk, "devices": program.num_devices,
         }
         if ev is not None:
             result["eval_return"] = float(np.mean(ev["return"][i]))

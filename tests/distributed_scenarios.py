@@ -5,6 +5,7 @@ host devices) or a second process. Each scenario writes what it measured to a JS
 arrays to an ``.npz``) for the parent test to check.
 
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python -m tests.distributed_scenarios devices OUT
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python -m tests.distributed_scenarios sweep OUT
     python -m tests.distributed_scenarios process ID PORT OUT   # twice, ID 0 and 1
 """
 
@@ -160,6 +161,136 @@ def devices(out: str) -> None:
     np.savez(out.replace(".json", ".npz"), **arrays)
 
 
+# The sweep launcher's scenario: tests/test_sweep.py's tiny PPO on cartpole (2 learning rates × 2
+# seeds, 4 iterations in 2 compiled calls, 2 evaluation episodes), on 1 device and on 2.
+SWEEP_SET = dict(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4, policy_hidden=(16, 16),
+                 value_hidden=(16, 16))
+SWEEP_SPEC = dict(algo="ppo", env="cartpole", preset="quick", num_timesteps=4 * 8 * 16, seeds=[0, 1],
+                  set=SWEEP_SET, grid={"learning_rate": [1e-3, 3e-3]}, segments=2, eval_episodes=2)
+SWEEP_COMPARED = ("final_return", "max_return", "eval_return", "eval_return_std", "eval_length_mean", "score")
+
+
+def _run_files(out_dir, sw):
+    """``{(config_id, seed): (metrics.csv columns, result.json)}`` of every finished run."""
+    runs = {}
+    for cid in sorted(os.listdir(os.path.join(out_dir, "runs"))):
+        for seed in (0, 1):
+            d = sw.run_dir(out_dir, cid, seed)
+            if os.path.exists(os.path.join(d, "result.json")):
+                with open(os.path.join(d, "result.json")) as f:
+                    runs[(cid, seed)] = (sw.load_run_metrics(d), json.load(f))
+    return runs
+
+
+SWEEP_RTOL, SWEEP_ATOL = 1e-5, 1e-6
+SWEEP_EXACT_COLUMNS = ("env_steps", "episodes", "episode_return", "episode_length")
+
+
+def _sweep_diff(a, b):
+    """Two runs' differences: ``(returns, metrics)``. ``returns`` is the largest relative
+    difference of the results (final, best and evaluation returns, score) and of the per-iteration
+    env steps, episode counts and episode returns; ``metrics`` the largest ratio of ``|a - b|`` to
+    ``SWEEP_ATOL + SWEEP_RTOL * |b|`` over every other per-iteration metric (losses, KL, ...; at
+    most 1 where ``np.allclose(a, b, SWEEP_RTOL, SWEEP_ATOL)`` holds): losses near 0 (a policy
+    loss of 1e-3) differ from one float32 program to another by about 1e-7 in absolute terms."""
+    returns = metrics = 0.0
+    for k in a[0]:
+        if k == "wall_seconds":
+            continue
+        x, y = np.asarray(a[0][k], np.float64), np.asarray(b[0][k], np.float64)
+        if not np.array_equal(np.isnan(x), np.isnan(y)):
+            return float("inf"), float("inf")
+        x, y = x[~np.isnan(x)], y[~np.isnan(y)]
+        if k in SWEEP_EXACT_COLUMNS:
+            returns = max(returns, float(np.max(np.abs(x - y) / np.maximum(np.abs(y), 1e-6), initial=0)))
+        else:
+            metrics = max(metrics, float(np.max(np.abs(x - y) / (SWEEP_ATOL + SWEEP_RTOL * np.abs(y)), initial=0)))
+    for k in SWEEP_COMPARED:
+        x, y = float(a[1][k]), float(b[1][k])
+        returns = max(returns, abs(x - y) / max(abs(y), 1e-6))
+    return returns, metrics
+
+
+def sweep(out: str) -> None:
+    """``rl_jax.sweep.run_sweep`` with devices=1 and devices=2; a resume on 2 devices of a sweep
+    written on 1 (3 runs: a padded chunk); devices out of range refused."""
+    import contextlib
+    import io
+    import shutil
+
+    import jax
+
+    from experiments import sweep as sweep_cli
+    from rl_jax import sweep as sw
+
+    assert jax.device_count() == 2, jax.devices()
+    root = os.path.dirname(out)
+    res = {}
+    dirs = {n: os.path.join(root, f"sweep_{n}dev") for n in (1, 2)}
+    results, lines = {}, {}
+    for n in (1, 2):
+        lines[n] = []
+        results[n] = sw.run_sweep(sw.SweepSpec.from_dict(dict(SWEEP_SPEC, devices=n)), dirs[n], log=lines[n].append)
+    runs = {n: _run_files(dirs[n], sw) for n in (1, 2)}
+    res["sweep_programs"] = {n: [[p["chunk"], p["devices"]] for p in results[n].programs] for n in (1, 2)}
+    res["sweep_ran"] = {n: len(results[n].ran) for n in (1, 2)}
+    res["sweep_runs"] = {n: sorted(f"{c}/{s}" for c, s in runs[n]) for n in (1, 2)}
+    res["sweep_result_devices"] = {n: sorted({r[1]["devices"] for r in runs[n].values()}) for n in (1, 2)}
+    res["sweep_diff"] = np.max([_sweep_diff(runs[2][k], runs[1][k]) for k in runs[1]], axis=0).tolist()
+    keys = sorted(runs[2])  # runs that differ by seed and by learning rate: not copies of one another
+    res["sweep_runs_differ"] = float(min(_sweep_diff(runs[2][a], runs[2][b])[1] for a in keys for b in keys if a < b))
+    for n in (1, 2):
+        with open(os.path.join(dirs[n], "results.json")) as f:
+            summary = json.load(f)
+        with open(os.path.join(dirs[n], "sweep.json")) as f:
+            res[f"sweep_json_devices_{n}"] = json.load(f)["devices"]
+        res[f"sweep_table_{n}"] = [summary["complete"], len(summary["rows"]),
+                                   [len(r["per_seed_score"]) for r in summary["rows"]]]
+        res[f"sweep_scores_{n}"] = [r["per_seed_score"] for r in summary["rows"]]
+    res["sweep_log_devices"] = [ln for ln in lines[2] if "split over" in ln or "per device" in ln]
+    # the compiled 2-device program: the run axis of every input and output split over both devices
+    program = next(p for p in sw._PROGRAMS.values() if p.num_devices == 2)
+    shardings = jax.tree_util.tree_leaves((program.run.input_shardings, program.run.output_shardings))
+    res["sweep_program_specs"] = sorted({str(x.spec) for x in shardings})
+    res["sweep_program_mesh_sizes"] = sorted({len(x.device_set) for x in shardings})
+    res["sweep_runs_per_device"] = list(program.sharding.shard_shape((program.chunk,)))
+
+    # Resume on 2 devices a sweep written on 1, with 3 runs left: one chunk of 4 padded with a copy.
+    resumed = os.path.join(root, "sweep_resumed")
+    shutil.copytree(dirs[1], resumed)
+    todo = sorted(runs[1])[1:]
+    for cid, seed in todo:
+        os.remove(os.path.join(sw.run_dir(resumed, cid, seed), "result.json"))
+        if os.path.exists(os.path.join(sw.config_dir(resumed, cid), "result.json")):
+            os.remove(os.path.join(sw.config_dir(resumed, cid), "result.json"))
+    again = sw.run_sweep(sw.SweepSpec.from_dict(dict(SWEEP_SPEC, devices=2)), resumed, log=lambda _: None)
+    back = _run_files(resumed, sw)
+    res["resume_ran_skipped"] = [len(again.ran), len(again.skipped)]
+    res["resume_programs"] = [[p["chunk"], p["devices"], p["runs"]] for p in again.programs]
+    res["resume_devices"] = [back[k][1]["devices"] for k in sorted(back)]
+    res["resume_diff"] = np.max([_sweep_diff(back[k], runs[1][k]) for k in runs[1]], axis=0).tolist()
+    with open(os.path.join(resumed, "results.json")) as f:
+        summary = json.load(f)
+    res["resume_table"] = [summary["complete"], len(summary["rows"])]
+
+    # devices outside [1, 2]: refused, naming the field, before anything is written or compiled
+    errors = {}
+    for n in (0, 3):
+        try:
+            sw.SweepSpec.from_dict(dict(SWEEP_SPEC, devices=n))
+            errors[f"spec_{n}"] = None
+        except sw.SweepError as e:
+            errors[f"spec_{n}"] = str(e)
+    cli_out = os.path.join(root, "sweep_refused")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = sweep_cli.main(["--algo", "ppo", "--env", "cartpole", "--devices", "3", "--out", cli_out])
+    errors["cli"] = [rc, err.getvalue(), os.path.exists(cli_out)]
+    res["sweep_errors"] = errors
+    with open(out, "w") as f:
+        json.dump(res, f, indent=1)
+
+
 def process(process_id: int, port: int, out: str) -> None:
     """One of two processes of a run over loopback: the CLI's train, on the probe env."""
     from rl_jax import cli, distributed
@@ -195,5 +326,7 @@ def process(process_id: int, port: int, out: str) -> None:
 if __name__ == "__main__":
     if sys.argv[1] == "devices":
         devices(sys.argv[2])
+    elif sys.argv[1] == "sweep":
+        sweep(sys.argv[2])
     else:
         process(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])

@@ -1,8 +1,8 @@
 """Data parallelism across devices and processes (rl_jax.distributed).
 
 This pytest process already runs JAX on one CPU device, so the scenarios run in subprocesses
-(tests/distributed_scenarios.py): one with two forced host devices, and two processes joined
-over loopback by ``jax.distributed``. Each scenario is run once per session and several tests
+(tests/distributed_scenarios.py): two with two forced host devices (the trainers, and the sweep
+launcher), and two processes joined over loopback by ``jax.distributed``. Each scenario is run once per session and several tests
 read what it measured.
 
 Tolerance: a sharded program sums over the batch in another order than the one-device program
@@ -34,17 +34,30 @@ def _env(**extra):
     return env
 
 
-@pytest.fixture(scope="module")
-def two_devices(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("two_devices") / "res.json")
+def _two_device_scenario(name, tmp_path_factory):
+    """Runs ``tests.distributed_scenarios NAME`` with two forced host devices; returns its JSON
+    and the path of its output (arrays, if any, are next to it in an ``.npz``)."""
+    out = str(tmp_path_factory.mktemp(name) / "res.json")
     proc = subprocess.run(
-        [sys.executable, "-m", "tests.distributed_scenarios", "devices", out], cwd=ROOT, capture_output=True,
+        [sys.executable, "-m", "tests.distributed_scenarios", name, out], cwd=ROOT, capture_output=True,
         text=True, timeout=600, env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     with open(out) as f:
-        res = json.load(f)
+        return json.load(f), out
+
+
+@pytest.fixture(scope="module")
+def two_devices(tmp_path_factory):
+    res, out = _two_device_scenario("devices", tmp_path_factory)
     return res, dict(np.load(out.replace(".json", ".npz")))
+
+
+@pytest.fixture(scope="module")
+def sweep_two_devices(tmp_path_factory):
+    """tests/test_sweep.py's tiny sweep (PPO on cartpole, 2 learning rates × 2 seeds, 4
+    iterations, 2 evaluation episodes) through rl_jax.sweep.run_sweep with devices=1 and 2."""
+    return _two_device_scenario("sweep", tmp_path_factory)[0]
 
 
 def test_ppo_on_two_devices_equals_one_device(two_devices):
@@ -91,6 +104,52 @@ def test_sweep_across_two_devices_equals_the_same_sweep_on_one(two_devices):
     assert res["sweep_runs_per_device"] == [2, 2]  # 4 runs, 2 on each device
     assert res["sweep_runs_differ"] > 1e-2  # the runs are not copies of each other
     assert res["sweep_diff"] < ATOL and res["sweep_return_diff"] < 1e-4
+
+
+def test_sweep_launcher_on_two_devices_equals_one_device(sweep_two_devices):
+    res = sweep_two_devices
+    # one program of 4 runs in each sweep; on 2 devices every input and output of the compiled
+    # run has its run axis split over both devices: 2 runs on each
+    assert res["sweep_programs"] == {"1": [[4, 1]], "2": [[4, 2]]}
+    assert res["sweep_program_specs"] == ["P('run',)"] and res["sweep_program_mesh_sizes"] == [2]
+    assert res["sweep_runs_per_device"] == [2]
+    assert res["sweep_ran"] == {"1": 4, "2": 4} and res["sweep_runs"]["1"] == res["sweep_runs"]["2"]
+    assert len(res["sweep_runs"]["2"]) == 4
+    # each run's folder equals the one-device run's: returns, episode counts, final/best/eval
+    # returns and score within 1e-5 relative (equal here); every other metric (losses, KL, ...)
+    # within rtol 1e-5 + atol 1e-6 (a 2-run and a 4-run vmapped program round differently: about
+    # 1e-7, also on losses near 0); the four runs themselves differ far beyond that
+    returns, metrics = res["sweep_diff"]
+    assert returns < 1e-5 and metrics <= 1.0
+    assert res["sweep_runs_differ"] > 100
+    # the tables are complete, with the same per-seed scores
+    assert res["sweep_table_1"] == res["sweep_table_2"] == [True, 2, [2, 2]]
+    np.testing.assert_allclose(res["sweep_scores_2"], res["sweep_scores_1"], rtol=1e-5)
+    # the device count is recorded: each run's result.json, sweep.json and the log
+    assert res["sweep_result_devices"] == {"1": [1], "2": [2]}
+    assert res["sweep_json_devices_1"] == 1 and res["sweep_json_devices_2"] == 2
+    log = "\n".join(res["sweep_log_devices"])
+    assert "runs split over 2 cpu devices" in log and "chunks of 4 (2 per device on 2 devices)" in log
+
+
+def test_sweep_written_on_one_device_resumes_on_two_with_a_padded_chunk(sweep_two_devices):
+    res = sweep_two_devices
+    # 3 of the 4 runs left: one chunk of 4 (2 per device), padded with a copy whose result is dropped
+    assert res["resume_ran_skipped"] == [3, 1] and res["resume_programs"] == [[4, 2, 3]]
+    assert sorted(res["resume_devices"]) == [1, 2, 2, 2]  # the kept run, and the three redone
+    returns, metrics = res["resume_diff"]  # against the uninterrupted one-device sweep
+    assert returns < 1e-5 and metrics <= 1.0
+    assert res["resume_table"] == [True, 2]
+
+
+def test_sweep_devices_out_of_range_are_refused_before_starting(sweep_two_devices):
+    errors = sweep_two_devices["sweep_errors"]
+    for n in (0, 3):
+        assert errors[f"spec_{n}"] == (f"sweep devices (--devices) must be an integer in [1, 2] (the cpu devices "
+                                       f"this process sees), got {n}")
+    rc, stderr, wrote = errors["cli"]
+    assert rc == 2 and "devices (--devices) must be an integer in [1, 2]" in stderr and "got 3" in stderr
+    assert not wrote  # the results folder was never created
 
 
 def test_cli_refuses_a_batch_that_does_not_split_before_compiling(two_devices):

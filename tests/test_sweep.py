@@ -217,6 +217,11 @@ def test_chunk_size_from_the_footprint(small_trainer):
     assert sw.plan_chunk_size(10, per_run, 3 * per_run) == 3  # 3 fit: 4 chunks of at most 3 (3+3+3+1 -> 3)
     assert sw.plan_chunk_size(10, per_run, 4.5 * per_run) == 4  # 4 fit: 3 chunks, as even as possible
     assert sw.plan_chunk_size(10, per_run, per_run / 2) == 1  # never less than one run
+    # on N devices the budget is per device and a chunk is a multiple of N (padded where needed)
+    assert sw.plan_chunk_size(10, per_run, 100 * per_run, num_devices=4) == 12  # 3 per device, 2 padded
+    assert sw.plan_chunk_size(10, per_run, 2 * per_run, num_devices=4) == 8  # 2 fit per device: 2 chunks of 8
+    assert sw.plan_chunk_size(12, per_run, 2.5 * per_run, num_devices=2) == 4  # 6 per device in 3 chunks of 2
+    assert sw.plan_chunk_size(1, per_run, 100 * per_run, num_devices=2) == 2  # one run, one padded copy
     assert sw.parse_bytes("2GB") == 2 * 2**30 and sw.parse_bytes("512MiB") == 512 * 2**20
 
 
@@ -231,6 +236,7 @@ def test_chunk_size_from_the_footprint(small_trainer):
     (dict(num_timesteps=10), "less than one iteration"),
     (dict(seeds=[1, 1]), "seeds must be distinct"),
     (dict(chunks=3), "unknown sweep field"),
+    (dict(devices=0), r"sweep devices \(--devices\) must be an integer in \[1, "),
 ])
 def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
     with pytest.raises(sw.SweepError, match=message):
