@@ -318,8 +318,11 @@ def sweep_run(trainer, num_iterations: int, hp, keys: jax.Array, mesh: Optional[
         states.append(init(keys[i], hp_i))
     states = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
 
-    run = jax.jit(jax.vmap(lambda s, h: trainer.run(s, h, num_iterations), in_axes=(0, hp_axes)),
-                  in_shardings=(by_run, hp_shardings), out_shardings=by_run, donate_argnums=0)
+    runs_fn = jax.vmap(lambda s, h: trainer.run(s, h, num_iterations), in_axes=(0, hp_axes))
+    if mesh.size > 1:  # each device its own runs; nothing (a host physics callback included) gathered
+        hp_specs = jax.tree_util.tree_map(lambda sh: sh.spec, hp_shardings)
+        runs_fn = jax.shard_map(runs_fn, mesh=mesh, in_specs=(P(axis), hp_specs), out_specs=P(axis), check_vma=False)
+    run = jax.jit(runs_fn, in_shardings=(by_run, hp_shardings), out_shardings=by_run, donate_argnums=0)
     return run(place(states, by_run), place(hp, hp_shardings))
 
 

@@ -254,6 +254,9 @@ def sweep(out: str) -> None:
     res["sweep_program_specs"] = sorted({str(x.spec) for x in shardings})
     res["sweep_program_mesh_sizes"] = sorted({len(x.device_set) for x in shardings})
     res["sweep_runs_per_device"] = list(program.sharding.shard_shape((program.chunk,)))
+    hlo = program.run.as_text()
+    res["sweep_program_collectives"] = sum(hlo.count(op) for op in ("all-gather", "all-reduce", "all-to-all",
+                                                                     "collective-permute"))
 
     # Resume on 2 devices a sweep written on 1, with 3 runs left: one chunk of 4 padded with a copy.
     resumed = os.path.join(root, "sweep_resumed")

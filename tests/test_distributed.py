@@ -113,6 +113,9 @@ def test_sweep_launcher_on_two_devices_equals_one_device(sweep_two_devices):
     assert res["sweep_programs"] == {"1": [[4, 1]], "2": [[4, 2]]}
     assert res["sweep_program_specs"] == ["P('run',)"] and res["sweep_program_mesh_sizes"] == [2]
     assert res["sweep_runs_per_device"] == [2]
+    # each device trains its own runs: no collective in the program (the native physics callback
+    # of cartpole included, which a plain sharded jit gathered onto every device)
+    assert res["sweep_program_collectives"] == 0
     assert res["sweep_ran"] == {"1": 4, "2": 4} and res["sweep_runs"]["1"] == res["sweep_runs"]["2"]
     assert len(res["sweep_runs"]["2"]) == 4
     # each run's folder equals the one-device run's: returns, episode counts, final/best/eval
