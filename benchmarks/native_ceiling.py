@@ -109,7 +109,9 @@ def main():
     p.add_argument("--env", action="append", default=None, help="task (repeatable; default: all)")
     p.add_argument("--num-envs", type=int, action="append", default=None,
                    help=f"batch size (repeatable; default: {BATCHES})")
-    p.add_argument("--steps", type=int, default=50, help="env steps per timed call")
+    p.add_argument("--steps", type=int, default=None,
+                   help="env steps per timed call (default: max(50, 25600 / num_envs), so that a call of a "
+                        "small batch is not over in a few ms, where the scheduler's noise decides the ratio)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=None, help="default: the cores available")
     p.add_argument("--mjx", action="store_true", help="also time the MJX backend (slow to compile on CPU)")
@@ -120,15 +122,17 @@ def main():
     out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                    f"native_ceiling_{jax.default_backend()}.json")
     print(f"native backend, {threads} threads, MuJoCo {mujoco.__version__}, jax {jax.__version__} "
-          f"on {jax.default_backend()}; {args.steps} env steps per call, best of {args.repeats}", flush=True)
+          f"on {jax.default_backend()}; {args.steps or 'max(50, 25600 / num_envs)'} env steps per call, "
+          f"best of {args.repeats}", flush=True)
     for name in args.env or envs.names():
         for n in args.num_envs or BATCHES:
             native = envs.make(name, backend="native", num_threads=threads)
-            row = {"env": name, "num_envs": n, "threads": threads, "steps": args.steps,
+            steps = args.steps or max(50, -(-25600 // n))
+            row = {"env": name, "num_envs": n, "threads": threads, "steps": steps,
                    "frame_skip": native.unwrapped.frame_skip}
             state = jax.jit(jax.vmap(native.reset))(jax.random.split(jax.random.key(0), n))
             key = jax.random.key(1)
-            row["native_sps"], row["native_compile_s"], (final, ctrl) = scan_sps(native, state, key, args.steps,
+            row["native_sps"], row["native_compile_s"], (final, ctrl) = scan_sps(native, state, key, steps,
                                                                                  args.repeats)
             row["rollout_sps"], raw_final = raw_rollout_sps(native, state, ctrl, threads, args.repeats)
             # the same computation: the scan's float64 states equal the raw rollout's
@@ -139,7 +143,7 @@ def main():
             if args.mjx:
                 mjx = envs.make(name, backend="mjx")
                 mjx_state = jax.jit(jax.vmap(mjx.reset))(jax.random.split(jax.random.key(0), n))
-                row["mjx_sps"], row["mjx_compile_s"], _ = scan_sps(mjx, mjx_state, key, args.steps, args.repeats)
+                row["mjx_sps"], row["mjx_compile_s"], _ = scan_sps(mjx, mjx_state, key, steps, args.repeats)
                 line += f"  mjx {row['mjx_sps']:>10,.0f}"
             print(line + " env steps/s", flush=True)
             rows.append(row)

@@ -28,6 +28,8 @@ Gymnasium's Ant-v5 definition on brax's MJCF, not brax's ant: then only the spee
     python benchmarks/ppo_vs_brax.py        # writes benchmarks/results/ppo_vs_brax_inverted_pendulum_cpu.json
     python benchmarks/ppo_vs_brax.py --backend native   # ..._inverted_pendulum_native_cpu.json
     python benchmarks/ppo_vs_brax.py --env ant --timesteps 10000000     # brax's Ant config (for a GPU)
+    python benchmarks/ppo_vs_brax.py --env halfcheetah --config halfcheetah_cpu --backend native \
+        --timesteps 163840 --epochs 4 --rounds 1    # physics-bound, CPU-sized
 """
 
 from __future__ import annotations
@@ -62,6 +64,21 @@ CONFIGS = {
     "ant": dict(
         num_envs=4096, batch_size=2048, num_minibatches=32, unroll_length=5, num_updates_per_batch=4,
         learning_rate=3e-4, entropy_cost=1e-2, discounting=0.97, reward_scaling=10.0,
+        normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
+    ),
+    # brax's published halfcheetah configuration (for accelerators: 2048 envs, 327,680 env
+    # steps per training step), and the same scaled to this 2-core CPU, where brax's MJX
+    # halfcheetah steps ~1k env steps/s: 256 envs, batch 256, 8 minibatches (40,960 env steps
+    # per training step; everything else as published). A physics-bound configuration: the
+    # learner's share is small, so the physics backend decides the speed.
+    "halfcheetah": dict(
+        num_envs=2048, batch_size=512, num_minibatches=32, unroll_length=20, num_updates_per_batch=8,
+        learning_rate=3e-4, entropy_cost=1e-3, discounting=0.95, reward_scaling=1.0,
+        normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
+    ),
+    "halfcheetah_cpu": dict(
+        num_envs=256, batch_size=256, num_minibatches=8, unroll_length=20, num_updates_per_batch=8,
+        learning_rate=3e-4, entropy_cost=1e-3, discounting=0.95, reward_scaling=1.0,
         normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
     ),
 }
