@@ -14,6 +14,8 @@ replacement from its buffer as ours does.
 
     python benchmarks/sac_vs_brax.py                       # inverted_pendulum (CPU-sized)
     python benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 300000   # for a GPU
+    python benchmarks/sac_vs_brax.py --backend native   # ours on the native CPU physics (our inverted_pendulum
+                                                        # is brax's definition on brax's MJCF)
 """
 
 from __future__ import annotations
@@ -58,8 +60,14 @@ def run_brax(env_name, timesteps, num_epochs, c):
     return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0}
 
 
+OUR_BACKEND = "brax"  # set by --backend: "brax" (the brax:<env> adapter), "native" or "mjx"
+
+
 def run_ours(env_name, timesteps, num_epochs, c):
-    env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
+    if OUR_BACKEND == "brax":
+        env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
+    else:  # our own task of that name on the chosen physics backend
+        env = envs.make(env_name, backend=OUR_BACKEND, episode_length=c["episode_length"])
     config = sac.SACConfig(num_envs=c["num_envs"], steps_per_iteration=1, updates_per_iteration=c["grad_updates_per_step"],
                            batch_size=c["batch_size"], buffer_capacity=timesteps, warmup_steps=c["min_replay_size"],
                            actor_hidden=HIDDEN, critic_hidden=HIDDEN, normalize_observations=c["normalize_observations"])
@@ -93,10 +101,20 @@ def main():
     p.add_argument("--timesteps", type=int, default=8192 + 4 * 128 * 50)
     p.add_argument("--epochs", type=int, default=4, help="timed segments per run (first one is warm-up)")
     p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--backend", default="brax", choices=["brax", "native", "mjx"],
+                   help="our side: brax's env through the adapter (default), or our own task of the same "
+                        "name on the native or mjx physics backend")
     p.add_argument("--out", default=None)
     args = p.parse_args()
+    global OUR_BACKEND
+    OUR_BACKEND = args.backend
+    if args.backend != "brax" and args.env not in envs.names():
+        p.error(f"--backend {args.backend} needs our own task named {args.env!r}; ours are {envs.names()}")
+    if args.backend != "brax" and args.env != "inverted_pendulum":
+        print(f"note: our {args.env!r} is not brax's definition of it; compare speeds only", flush=True)
     out = args.out or os.path.join(os.path.dirname(__file__), "results",
-                                   f"sac_vs_brax_{args.env}_{jax.default_backend()}.json")
+                                   f"sac_vs_brax_{args.env}{'' if args.backend == 'brax' else '_' + args.backend}"
+                                   f"_{jax.default_backend()}.json")
     c = dict(CONFIG)
     brax_compat.compare("SAC", args.env, c, args.timesteps, args.epochs, args.rounds, out, run_brax, run_ours)
 

@@ -39,7 +39,9 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
                                  "--env", "brax:inverted_pendulum", *sum((["--num-envs", str(k)] for k in (64, 256, 1024)), [])], 900),
             ("physics_locomotion", [b("physics_ceiling.py"), "--env", "hopper", "--env", "halfcheetah", "--env", "ant",
                                     "--env", "humanoid", "--num-envs", "64", "--steps", "20"], 1500),
-            ("native_ceiling", [b("native_ceiling.py"), "--mjx"], 1800),
+            # native only: MJX figures for the same tasks come from the physics_* steps (MJX at 4096
+            # halfcheetah envs does not finish on this CPU)
+            ("native_ceiling", [b("native_ceiling.py"), "--repeats", "5"], 1800),
             ("ppo_vs_brax_inverted_pendulum", [b("ppo_vs_brax.py"), "--env", "inverted_pendulum"], 1800),
             ("ppo_vs_brax_inverted_pendulum_native", [b("ppo_vs_brax.py"), "--env", "inverted_pendulum",
                                                       "--backend", "native"], 1800),
@@ -49,6 +51,17 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
                                       "--seeds", "1", "--seeds", "4", "--seeds", "16"], 1800),
             ("scaling_sac_pendulum", [b("scaling.py"), "--algo", "sac", "--env", "pendulum",
                                       "--num-envs", "16", "--num-envs", "128", "--seeds", "1", "--seeds", "4"], 1200),
+            ("sac_vs_brax_inverted_pendulum_native", [b("sac_vs_brax.py"), "--env", "inverted_pendulum",
+                                                      "--backend", "native"], 1800),
+            # the MJX figures beside the native ones (physics_* above run our tasks on native)
+            ("physics_classic_mjx", [b("physics_ceiling.py"), "--backend", "mjx", "--env", "cartpole", "--env", "pendulum",
+                                     *sum((["--num-envs", str(k)] for k in (64, 256, 1024)), [])], 900),
+            ("physics_locomotion_mjx", [b("physics_ceiling.py"), "--backend", "mjx", "--env", "hopper", "--env",
+                                        "halfcheetah", "--env", "ant", "--env", "humanoid", "--num-envs", "64",
+                                        "--steps", "20"], 1500),
+            # physics-bound: brax's halfcheetah PPO configuration scaled to a 2-core CPU
+            ("ppo_vs_brax_halfcheetah_native", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
+                                                "--backend", "native", "--timesteps", "163840", "--rounds", "1"], 900),
         ]
         return steps if part is None else [steps[part - 1]]
     parts = {
@@ -177,7 +190,7 @@ def _plot(scal: dict, path: str) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
-    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-3, CPU: step 1-8)")
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-3, CPU: step 1-12)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
     p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")

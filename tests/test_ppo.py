@@ -43,10 +43,17 @@ def test_second_chunk_does_not_recompile(small_trainer, small_hp):
     np.testing.assert_array_equal(np.asarray(m["env_steps"]), [3 * SMALL_CONFIG.batch_size])
 
 
+def _stack(states):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+
 def test_vmapped_seeds_equal_separate_runs(small_trainer, small_init, small_run, small_hp):
     keys = jax.random.split(jax.random.key(7), 3)
-    batched = jax.jit(jax.vmap(lambda k: small_trainer.run(small_trainer.init(k, small_hp), small_hp, 2)))
-    vs, vm = batched(keys)
+    # one compiled init per seed, stacked; only the run is vmapped (jit(vmap(init)) can deadlock
+    # in jax 0.10.2's CPU runtime: benchmarks/NOTES.md)
+    states = _stack([small_init(k, small_hp) for k in keys])
+    batched = jax.jit(jax.vmap(lambda s: small_trainer.run(s, small_hp, 2)))
+    vs, vm = batched(states)
     for i in range(3):
         s, m = small_run(small_init(keys[i], small_hp), small_hp)
         _params_close(jax.tree_util.tree_map(lambda x: x[i], vs.learner.params), s.learner.params, rtol=2e-4, atol=2e-5)
@@ -57,9 +64,9 @@ def test_vmapped_hyperparameters_equal_separate_runs(small_trainer, small_init, 
     lrs = jnp.array([1e-4, 3e-3], jnp.float32)
     hps = small_hp.replace(learning_rate=lrs)
     key = jax.random.key(11)
-    sweep = jax.jit(jax.vmap(lambda hp: small_trainer.run(small_trainer.init(key, hp), hp, 2),
-                             in_axes=(batch_axes(hps),)))
-    vs, _ = sweep(hps)
+    states = _stack([small_init(key, small_hp.replace(learning_rate=lr)) for lr in lrs])
+    sweep = jax.jit(jax.vmap(lambda s, hp: small_trainer.run(s, hp, 2), in_axes=(0, batch_axes(hps))))
+    vs, _ = sweep(states, hps)
     finals = []
     for i in range(2):
         hp = small_hp.replace(learning_rate=lrs[i])

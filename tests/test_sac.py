@@ -131,8 +131,11 @@ def test_sac_solves_pendulum_with_fewer_env_steps_than_ppo():
 def test_vmapped_seeds_equal_separate_runs(small_sac):
     trainer, hp, init, run = small_sac
     keys = jax.random.split(jax.random.key(9), 2)
-    batched = jax.jit(jax.vmap(lambda k: trainer.run(trainer.init(k, hp), hp, 3)))
-    vs, vm = batched(keys)
+    # one compiled init per seed, stacked; only the run is vmapped (jit(vmap(init)) can deadlock
+    # in jax 0.10.2's CPU runtime: benchmarks/NOTES.md)
+    states = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[init(k, hp) for k in keys])
+    batched = jax.jit(jax.vmap(lambda s: trainer.run(s, hp, 3)))
+    vs, vm = batched(states)
     for i in range(2):
         s, m = run(init(keys[i], hp), hp)
         for a, b in zip(jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], vs.learner)),
