@@ -12,17 +12,17 @@ outcome is kept, so a trainer can bootstrap correctly:
 * ``info['final_return']`` and ``info['final_length']`` are the undiscounted return and length
   of the episode including this step (meaningful where ``done``).
 
-Only the envs whose episode ended are reset, in rounds of ``reset_slots`` (by default an
-eighth of the batch; the whole batch below 32 envs): a ``lax.while_loop`` gathers the indices
-of up to ``reset_slots`` finished envs (``jnp.nonzero`` with a fixed size), resets them with
-their own keys and scatters them back, until none is left. A step where no episode ended does
-no reset work, one where 3 of 2048 envs finished pays for 256 resets, not 2048, and the
-compiled program holds one reset of ``reset_slots`` envs. Each finished env gets the reset of
-its own key, so the result does not depend on ``reset_slots``. ``reset_slots=0`` resets the
-whole batch and selects (``lax.cond`` skips it where no episode ended), which is what a
-program sharded over several devices uses (gathering finished envs would cross devices).
-Under an outer ``vmap``, e.g. over seeds, the loop runs as many rounds as the busiest member
-needs.
+By default (``reset_slots=0``) the whole batch is reset and selected on steps where some
+episode ended (``lax.cond`` skips the reset where none did; under an outer ``vmap``, e.g. over
+seeds, the cond becomes a select and the reset runs every step: same results, more work).
+With ``reset_slots=k > 0`` only the envs whose episode ended are reset, in rounds of ``k``: a
+``lax.while_loop`` gathers the indices of up to ``k`` finished envs (``jnp.nonzero`` with a
+fixed size), resets them with their own keys and scatters them back, until none is left, so a
+step where 3 of 2048 envs finished pays for ``k`` resets, not 2048. Each finished env gets the
+reset of its own key, so the result does not depend on ``reset_slots``. It is not the default
+because it measured no faster end to end in PPO on MJX (``benchmarks/NOTES.md``, change 3).
+Under a program sharded over several devices only the whole-batch reset is used (gathering
+finished envs would cross devices).
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class BatchedEnv:
         self.env = env
         self.num_envs = int(num_envs)
         if reset_slots is None:
-            reset_slots = self.num_envs // 8 if self.num_envs >= 32 else self.num_envs
+            reset_slots = 0  # measured no faster on the whole (benchmarks/NOTES.md, change 3)
         if isinstance(reset_slots, bool) or not isinstance(reset_slots, int) or not 0 <= reset_slots <= self.num_envs:
             raise ValueError(f"reset_slots must be an integer in [0, num_envs] = [0, {self.num_envs}], got {reset_slots!r}")
         self.reset_slots = reset_slots

@@ -180,6 +180,6 @@ def test_partial_reset_equals_the_whole_batch_reset(backend):
     finished = np.asarray(whole[-1]).sum(axis=1)
     assert ((finished > 0) & (finished <= 4)).sum() >= 3  # one round
     assert (finished > 4).sum() >= 2  # several rounds (every env at the time limit)
-    assert BatchedEnv(env, 64).reset_slots == 8 and BatchedEnv(env, 16).reset_slots == 16
+    assert BatchedEnv(env, 64).reset_slots == 0  # the default: the whole-batch reset
     with pytest.raises(ValueError, match=r"reset_slots must be an integer in \[0, num_envs\] = \[0, 32\], got 33"):
         BatchedEnv(env, 32, reset_slots=33)
