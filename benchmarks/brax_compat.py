@@ -85,3 +85,26 @@ def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rou
     print(f"\n{label} on {env}, {config['num_envs']} envs: rl_jax {ours_sps:,.0f} env steps/s, "
           f"brax {brax_sps:,.0f}; ratio {ours_sps / brax_sps:.2f} (wrote {out})")
     return summary
+
+
+def add_backend_argument(parser) -> None:
+    """``--backend``: which env our trainer trains, for ``ppo_vs_brax.py`` and ``sac_vs_brax.py``."""
+    parser.add_argument("--backend", default="brax", choices=["brax", "native", "mjx"],
+                        help="our side: brax's env through the adapter (default), or our own task of the same "
+                             "name on the native or mjx physics backend")
+
+
+def check_backend(parser, args, task_names) -> None:
+    """Refuses a ``--backend`` other than brax for a task we do not have; warns where our task of
+    that name is not brax's definition (only the speeds then compare)."""
+    if args.backend != "brax" and args.env not in task_names:
+        parser.error(f"--backend {args.backend} needs our own task named {args.env!r}; ours are {task_names}")
+    if args.backend != "brax" and args.env != "inverted_pendulum":
+        print(f"note: our {args.env!r} is not brax's definition of it; compare speeds only", flush=True)
+
+
+def default_out(prefix: str, env: str, backend: str) -> str:
+    """``benchmarks/results/<prefix>_<env>[_<backend>]_<cpu|gpu>.json``."""
+    suffix = "" if backend == "brax" else "_" + backend
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                        f"{prefix}_{env}{suffix}_{jax.default_backend()}.json")

@@ -76,12 +76,8 @@ CONFIGS = {
         learning_rate=3e-4, entropy_cost=1e-3, discounting=0.95, reward_scaling=1.0,
         normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
     ),
-    "halfcheetah_cpu": dict(
-        num_envs=256, batch_size=256, num_minibatches=8, unroll_length=20, num_updates_per_batch=8,
-        learning_rate=3e-4, entropy_cost=1e-3, discounting=0.95, reward_scaling=1.0,
-        normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
-    ),
 }
+CONFIGS["halfcheetah_cpu"] = dict(CONFIGS["halfcheetah"], num_envs=256, batch_size=256, num_minibatches=8)
 POLICY_HIDDEN = (32, 32, 32, 32)
 VALUE_HIDDEN = (256, 256, 256, 256, 256)
 
@@ -165,22 +161,14 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--config", default=None, help=f"one of {sorted(CONFIGS)} (default: --env's)")
-    p.add_argument("--backend", default="brax", choices=["brax", "native", "mjx"],
-                   help="our side: brax's env through the adapter (default), or our own task of the same "
-                        "name on the native or mjx physics backend")
+    brax_compat.add_backend_argument(p)
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/ppo_vs_brax_<env>[_<backend>]_<cpu|gpu>.json)")
     args = p.parse_args()
     global OUR_BACKEND
     OUR_BACKEND = args.backend
-    if args.backend != "brax" and args.env not in envs.names():
-        p.error(f"--backend {args.backend} needs our own task named {args.env!r}; ours are {envs.names()}")
-    if args.backend != "brax" and args.env != "inverted_pendulum":
-        print(f"note: our {args.env!r} is not brax's definition of it; compare speeds only", flush=True)
+    brax_compat.check_backend(p, args, envs.names())
     c = dict(CONFIGS[args.config or args.env])
-    if args.out is None:
-        args.out = os.path.join(os.path.dirname(__file__), "results",
-                                f"ppo_vs_brax_{args.env}{'' if args.backend == 'brax' else '_' + args.backend}"
-                                f"_{jax.default_backend()}.json")
+    args.out = args.out or brax_compat.default_out("ppo_vs_brax", args.env, args.backend)
     if args.num_envs:
         c["num_envs"] = args.num_envs
     brax_compat.compare("PPO", args.env, c, args.timesteps, args.epochs, args.rounds, args.out, run_brax, run_ours)

@@ -101,20 +101,13 @@ def main():
     p.add_argument("--timesteps", type=int, default=8192 + 4 * 128 * 50)
     p.add_argument("--epochs", type=int, default=4, help="timed segments per run (first one is warm-up)")
     p.add_argument("--rounds", type=int, default=2)
-    p.add_argument("--backend", default="brax", choices=["brax", "native", "mjx"],
-                   help="our side: brax's env through the adapter (default), or our own task of the same "
-                        "name on the native or mjx physics backend")
+    brax_compat.add_backend_argument(p)
     p.add_argument("--out", default=None)
     args = p.parse_args()
     global OUR_BACKEND
     OUR_BACKEND = args.backend
-    if args.backend != "brax" and args.env not in envs.names():
-        p.error(f"--backend {args.backend} needs our own task named {args.env!r}; ours are {envs.names()}")
-    if args.backend != "brax" and args.env != "inverted_pendulum":
-        print(f"note: our {args.env!r} is not brax's definition of it; compare speeds only", flush=True)
-    out = args.out or os.path.join(os.path.dirname(__file__), "results",
-                                   f"sac_vs_brax_{args.env}{'' if args.backend == 'brax' else '_' + args.backend}"
-                                   f"_{jax.default_backend()}.json")
+    brax_compat.check_backend(p, args, envs.names())
+    out = args.out or brax_compat.default_out("sac_vs_brax", args.env, args.backend)
     c = dict(CONFIG)
     brax_compat.compare("SAC", args.env, c, args.timesteps, args.epochs, args.rounds, out, run_brax, run_ours)
 
