@@ -65,6 +65,15 @@ def tracing_for(mesh: Mesh):
         _TRACING_MESH.reset(token)
 
 
+def tracing_mesh() -> Optional[Mesh]:
+    """The mesh of the program being traced (:func:`tracing_for`) if its ``"env"`` axis spans
+    several devices, else None: where a batch is to be split over devices."""
+    mesh = _TRACING_MESH.get()
+    if mesh is None or AXIS not in mesh.axis_names or mesh.shape[AXIS] == 1:
+        return None
+    return mesh
+
+
 # ---------------------------------------------------------------------------------------------
 # Processes and meshes.
 
@@ -186,8 +195,8 @@ def constrain_batch(tree, axis: int = 0):
     Called on a minibatch, it makes each device compute the loss and gradient of its part of
     the minibatch; the gradient (a mean over the minibatch) is then all-reduced.
     """
-    mesh = _TRACING_MESH.get()
-    if mesh is None or AXIS not in mesh.axis_names:
+    mesh = tracing_mesh()
+    if mesh is None:
         return tree
     size = mesh.shape[AXIS]
     sharding = NamedSharding(mesh, P(*([None] * axis + [AXIS])))

@@ -12,17 +12,9 @@ outcome is kept, so a trainer can bootstrap correctly:
 * ``info['final_return']`` and ``info['final_length']`` are the undiscounted return and length
   of the episode including this step (meaningful where ``done``).
 
-By default (``reset_slots=0``) the whole batch is reset and selected on steps where some
-episode ended (``lax.cond`` skips the reset where none did; under an outer ``vmap``, e.g. over
-seeds, the cond becomes a select and the reset runs every step: same results, more work).
-With ``reset_slots=k > 0`` only the envs whose episode ended are reset, in rounds of ``k``: a
-``lax.while_loop`` gathers the indices of up to ``k`` finished envs (``jnp.nonzero`` with a
-fixed size), resets them with their own keys and scatters them back, until none is left, so a
-step where 3 of 2048 envs finished pays for ``k`` resets, not 2048. Each finished env gets the
-reset of its own key, so the result does not depend on ``reset_slots``. It is not the default
-because it measured no faster end to end in PPO on MJX (``benchmarks/NOTES.md``, change 3).
-Under a program sharded over several devices only the whole-batch reset is used (gathering
-finished envs would cross devices).
+The reset is skipped at run time (``lax.cond``) on steps where no episode ended (under an outer
+``vmap``, e.g. over seeds, the cond becomes a select and the reset runs every step: same
+results, more work).
 """
 
 from __future__ import annotations
@@ -46,11 +38,8 @@ def _per_device(env: Env, fn, num_envs: int):
         return fn
     from rl_jax import distributed
 
-    mesh = distributed._TRACING_MESH.get()
-    if mesh is None or distributed.AXIS not in mesh.axis_names:
-        return fn
-    size = mesh.shape[distributed.AXIS]
-    if size == 1 or num_envs % size:
+    mesh = distributed.tracing_mesh()
+    if mesh is None or num_envs % mesh.shape[distributed.AXIS]:
         return fn
     spec = jax.sharding.PartitionSpec(distributed.AXIS)
     return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec)
@@ -69,28 +58,13 @@ def _select(mask: jax.Array, on_true, on_false):
 class BatchedEnv:
     """``num_envs`` copies of ``env`` stepped together; see the module docstring."""
 
-    def __init__(self, env: Env, num_envs: int, reset_slots: int | None = None):
+    def __init__(self, env: Env, num_envs: int):
         if int(num_envs) <= 0:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.env = env
         self.num_envs = int(num_envs)
-        if reset_slots is None:
-            reset_slots = 0  # measured no faster on the whole (benchmarks/NOTES.md, change 3)
-        if isinstance(reset_slots, bool) or not isinstance(reset_slots, int) or not 0 <= reset_slots <= self.num_envs:
-            raise ValueError(f"reset_slots must be an integer in [0, num_envs] = [0, {self.num_envs}], got {reset_slots!r}")
-        self.reset_slots = reset_slots
         self.observation_size = env.observation_size
         self.action_size = env.action_size
-
-    def _reset_slots(self) -> int:
-        """Slots of the partial reset in a program being traced now: none under a program
-        sharded over several devices (gathering the finished envs would cross devices)."""
-        from rl_jax import distributed
-
-        mesh = distributed._TRACING_MESH.get()
-        if mesh is not None and distributed.AXIS in mesh.axis_names and mesh.shape[distributed.AXIS] > 1:
-            return 0
-        return self.reset_slots
 
     def reset(self, key: jax.Array) -> EnvState:
         """Batched state, every leaf with a leading ``[num_envs]`` axis."""
@@ -119,52 +93,21 @@ class BatchedEnv:
         keys = jax.vmap(jax.random.split)(own["reset_key"])  # [B, 2]
         next_keys, reset_keys = keys[:, 0], keys[:, 1]
 
-        def check_keys(ns: EnvState, fresh: EnvState) -> None:
+        def with_reset(ns: EnvState) -> EnvState:
+            fresh = _per_device(self.env, jax.vmap(self.env.reset), self.num_envs)(reset_keys)
             missing = sorted(set(ns.info) - set(fresh.info))
             if missing:
                 raise ValueError(
                     f"env info keys {missing} appear after step() but not after reset(); an env must "
                     "return the same info keys from both so that a reset can replace a finished episode"
                 )
-
-        def with_reset(ns: EnvState) -> EnvState:
-            fresh = _per_device(self.env, jax.vmap(self.env.reset), self.num_envs)(reset_keys)
-            check_keys(ns, fresh)
             physics = _select(done, fresh.physics, ns.physics)
             obs = _select(done, fresh.obs, ns.obs)
             info = _select(done, {k: fresh.info[k] for k in ns.info}, ns.info)
             info["truncation"] = ns.info["truncation"]
             return ns.replace(physics=physics, obs=obs, info=info)
 
-        slots = self._reset_slots()
-
-        def reset_finished(ns: EnvState) -> EnvState:
-            # Rounds of at most `slots` finished envs: gathered (index num_envs marks an unused
-            # slot, dropped when written), reset with their own keys, scattered back; as many
-            # rounds as the finished envs need (none when no episode ended).
-            def one_round(carry):
-                cur, remaining = carry
-                idx = jnp.nonzero(remaining, size=slots, fill_value=self.num_envs)[0]
-                fresh = jax.vmap(self.env.reset)(reset_keys[jnp.minimum(idx, self.num_envs - 1)])
-                check_keys(cur, fresh)
-
-                def put(a, f):
-                    return a.at[idx].set(f, mode="drop")
-
-                cur = cur.replace(physics=jax.tree_util.tree_map(put, cur.physics, fresh.physics),
-                                  obs=put(cur.obs, fresh.obs),
-                                  info=jax.tree_util.tree_map(put, cur.info, {k: fresh.info[k] for k in cur.info}))
-                return cur, remaining.at[idx].set(False, mode="drop")
-
-            out, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), one_round, (ns, done > 0))
-            info = dict(out.info)
-            info["truncation"] = ns.info["truncation"]
-            return out.replace(info=info)
-
-        if slots:
-            reset_state = reset_finished(nstate)
-        else:
-            reset_state = jax.lax.cond(jnp.any(done > 0), with_reset, lambda ns: ns, nstate)
+        reset_state = jax.lax.cond(jnp.any(done > 0), with_reset, lambda ns: ns, nstate)
         info = dict(reset_state.info)
         info["reset_key"] = next_keys
         info["final_obs"] = nstate.obs

@@ -154,32 +154,3 @@ def test_inverted_pendulum_is_braxs_definition(brax_inverted_pendulum):
             break
     assert float(bs.done) == 1.0  # the termination rule was reached and agreed on
 
-
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_partial_reset_equals_the_whole_batch_reset(backend):
-    """BatchedEnv resets only the finished envs, in rounds of ``reset_slots`` (gathered, reset
-    with their own keys, scattered back): the same trajectories bit for bit as the whole-batch
-    reset (reset_slots=0), over steps where none, a few (one round) and many (several rounds)
-    envs finished."""
-    env = envs.make("cartpole", backend=backend, episode_length=25)
-    num_envs, steps = 32, 80
-
-    def run(slots):
-        benv = BatchedEnv(env, num_envs, reset_slots=slots)
-
-        def body(s, k):
-            ns = benv.step(s, jnp.sign(jax.random.uniform(k, (num_envs, 1), minval=-1.0, maxval=1.0)))
-            return ns, (ns.obs, ns.physics.qpos, ns.info["steps"], ns.info["final_obs"], ns.done)
-
-        return jax.jit(lambda k: jax.lax.scan(body, benv.reset(k), jax.random.split(k, steps))[1])(jax.random.key(5))
-
-    whole = run(0)
-    partial = run(4)
-    for a, b in zip(whole, partial):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    finished = np.asarray(whole[-1]).sum(axis=1)
-    assert ((finished > 0) & (finished <= 4)).sum() >= 3  # one round
-    assert (finished > 4).sum() >= 2  # several rounds (every env at the time limit)
-    assert BatchedEnv(env, 64).reset_slots == 0  # the default: the whole-batch reset
-    with pytest.raises(ValueError, match=r"reset_slots must be an integer in \[0, num_envs\] = \[0, 32\], got 33"):
-        BatchedEnv(env, 32, reset_slots=33)
