@@ -357,9 +357,13 @@ def test_brax_env_through_make(brax_inverted_pendulum):
     s = reset(jax.random.key(0))
     assert s.obs.shape == (4,) and s.info["steps"] == 0
     assert s.physics.qpos.shape == (brax_env.sys.q_size(),)  # physics = brax's pipeline_state
-    s = step(s, jnp.full((env.action_size,), 0.3))
+    s = step(s, jnp.full((env.action_size,), 0.3, jnp.float32))
     assert s.obs.shape == (4,) and s.reward.dtype == jnp.float32 and s.done.dtype == jnp.float32
     assert np.isfinite(float(s.reward)) and int(s.info["steps"]) == 1
+    # no weak types (brax's info["time_out"] is one): a jitted step fed its own output would
+    # otherwise compile a second time
+    weak = [jax.tree_util.keystr(k) for k, x in jax.tree_util.tree_leaves_with_path(s) if x.weak_type]
+    assert weak == [] and step(s, jnp.zeros((1,))) is not None and step._cache_size() == 1
     # the action reaches brax unchanged and brax maps it itself: [-1, 1] -> ctrlrange [-3, 3]
     assert float(s.physics.ctrl[0]) == pytest.approx(0.9, rel=1e-5)
     # the same as brax's own env stepped directly
