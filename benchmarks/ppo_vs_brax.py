@@ -13,11 +13,13 @@ unrolls of ``unroll_length`` steps per training step from ``num_envs`` envs, i.e
 ``rollout_length`` = that many steps per env, ``num_epochs`` = ``num_updates_per_batch``, the
 same ``num_minibatches``, so both take the same number of gradient steps on minibatches of the
 same size per env step. Networks (4×32 policy, 5×256 value, swish), learning rate, entropy
-cost, γ, λ, clip ε, reward scaling and observation normalisation are the same. Differences that
-remain: brax's policy is a tanh-squashed Gaussian with a state-dependent scale, ours a Gaussian
-with a learned state-independent scale; brax computes GAE per 5-step unroll, ours over the whole
-rollout; brax's auto-reset replays each env's first start state, ours resets from the start
-distribution.
+cost, γ, λ, clip ε, reward scaling and observation normalisation are the same, and so is the
+policy distribution: ``policy_distribution="tanh_normal"``, brax's tanh-squashed Gaussian with a
+state-dependent softplus scale (with our default Gaussian, whose samples the env clips, the
+trained policy pushes the cart into the rail's limit far more often, and MJX's constraint
+solver then costs more per step: benchmarks/NOTES.md). Differences that remain: brax computes
+GAE per 5-step unroll, ours over the whole rollout; brax's auto-reset replays each env's first
+start state, ours resets from the start distribution.
 
 With ``--backend native`` (or ``mjx``) our side trains our own ``inverted_pendulum`` task
 (brax's definition on brax's MJCF, ``envs/classic.py``) on that physics backend instead of
@@ -88,6 +90,7 @@ def ours_config(c):
         num_envs=c["num_envs"], rollout_length=steps_per_env, num_epochs=c["num_updates_per_batch"],
         num_minibatches=c["num_minibatches"], policy_hidden=POLICY_HIDDEN, value_hidden=VALUE_HIDDEN,
         activation="silu", normalize_observations=c["normalize_observations"],
+        policy_distribution="tanh_normal",  # brax's: tanh of a Gaussian with softplus scale
     )
     hp = ppo.PPOHyperparams(
         learning_rate=c["learning_rate"], gamma=c["discounting"], gae_lambda=c["gae_lambda"],

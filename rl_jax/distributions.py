@@ -1,4 +1,5 @@
-"""Diagonal Gaussian policy distribution (pure functions on ``loc``/``scale`` arrays).
+"""Diagonal Gaussian policy distributions, plain and tanh-squashed (pure functions on
+``loc``/``scale`` arrays).
 
 Shapes: ``loc`` and ``scale`` are ``[..., A]``; log-probabilities, entropies and KLs sum over
 the last axis and are ``[...]``.
@@ -32,11 +33,23 @@ def kl(loc_p: jax.Array, scale_p: jax.Array, loc_q: jax.Array, scale_q: jax.Arra
     return jnp.sum(0.5 * (var_ratio + term - 1.0 - jnp.log(var_ratio)), axis=-1)
 
 
+def tanh_log_det(u: jax.Array) -> jax.Array:
+    """``Σ log(1 - tanh(u)²)`` over the last axis, in the stable form
+    ``2 (log 2 - u - softplus(-2u))``: the log-Jacobian of ``a = tanh(u)``."""
+    return jnp.sum(2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u)), axis=-1)
+
+
+def tanh_entropy(key: jax.Array, loc: jax.Array, scale: jax.Array) -> jax.Array:
+    """A one-sample estimate of the entropy of ``tanh(u)``, ``u ~ N(loc, scale)``:
+    ``H[tanh U] = H[U] + E[log |d tanh(u)/du|]``, with ``u`` reparameterised so that the
+    estimate is differentiable in ``loc`` and ``scale``."""
+    return entropy(scale) + tanh_log_det(sample(key, loc, scale))
+
+
 def tanh_log_prob(u: jax.Array, loc: jax.Array, scale: jax.Array) -> jax.Array:
     """log-density of ``a = tanh(u)`` for ``u ~ N(loc, scale)``, given the pre-squash ``u``.
 
     log π(a) = log N(u) - Σ log(1 - tanh(u)²), with the stable form
     log(1 - tanh(u)²) = 2 (log 2 - u - softplus(-2u)).
     """
-    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
-    return log_prob(u, loc, scale) - jnp.sum(log_det, axis=-1)
+    return log_prob(u, loc, scale) - tanh_log_det(u)

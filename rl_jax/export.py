@@ -64,11 +64,12 @@ def make_policy(algo: str, config, action_size: int) -> Policy:
     """The pure deterministic ``policy(params, obs) -> action`` for a run of ``algo`` with ``config``."""
     normalize = _normalizer(config.normalize_observations)
     if algo == "ppo":
-        net = networks.GaussianPolicy(config.policy_hidden, action_size, config.activation, config.init_log_std)
+        net = networks.ppo_policy(config, action_size)
+        squash = jnp.tanh if config.policy_distribution == "tanh_normal" else lambda x: jnp.clip(x, -1.0, 1.0)
 
         def policy(params, obs):
             loc, _ = net.apply(params["params"]["policy"], normalize(params, obs))
-            return jnp.clip(loc, -1.0, 1.0)
+            return squash(loc)
 
     elif algo == "sac":
         net = networks.SquashedGaussianPolicy(config.actor_hidden, action_size, config.activation)

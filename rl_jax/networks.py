@@ -57,6 +57,33 @@ class GaussianPolicy(nn.Module):
         return loc, scale
 
 
+class SoftplusGaussianPolicy(nn.Module):
+    """Diagonal Gaussian with a state-dependent scale ``softplus(raw) + min_std``.
+
+    The parameterisation of brax's PPO policy (before its tanh squash, which the PPO learner
+    applies when ``policy_distribution="tanh_normal"``). Returns ``(loc, scale)``.
+    """
+
+    hidden: Sequence[int]
+    action_size: int
+    activation: str = "tanh"
+    min_std: float = 1e-3
+
+    @nn.compact
+    def __call__(self, obs: jax.Array):
+        out = MLP(self.hidden, 2 * self.action_size, self.activation, head_scale=0.01)(obs)
+        loc, raw = jnp.split(out, 2, axis=-1)
+        return loc, jax.nn.softplus(raw) + self.min_std
+
+
+def ppo_policy(config, action_size: int) -> nn.Module:
+    """The policy network of a PPO config: :class:`GaussianPolicy` for ``"normal"``,
+    :class:`SoftplusGaussianPolicy` (squashed by the learner) for ``"tanh_normal"``."""
+    if config.policy_distribution == "tanh_normal":
+        return SoftplusGaussianPolicy(config.policy_hidden, action_size, config.activation)
+    return GaussianPolicy(config.policy_hidden, action_size, config.activation, config.init_log_std)
+
+
 class ValueNet(nn.Module):
     """State value, ``[...]``."""
 

@@ -41,6 +41,7 @@ from rl_jax.utils import as_float_arrays, nonfinite_flags, strip_weak_types, val
 from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
 
 LR_SCHEDULES = ("constant", "linear", "cosine")
+POLICY_DISTRIBUTIONS = ("normal", "tanh_normal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,7 @@ class PPOConfig:
     value_hidden: Tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     init_log_std: float = 0.0
+    policy_distribution: str = "normal"
     normalize_observations: bool = True
     normalize_advantages: bool = True
     clip_value: bool = False
@@ -93,6 +95,9 @@ class PPOConfig:
             raise ValueError(
                 f"ppo config: activation must be one of {sorted(networks.ACTIVATIONS)}, got {self.activation!r}"
             )
+        if self.policy_distribution not in POLICY_DISTRIBUTIONS:
+            raise ValueError(f"ppo config: policy_distribution must be one of {list(POLICY_DISTRIBUTIONS)}, "
+                             f"got {self.policy_distribution!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"ppo config: lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if self.lr_schedule != "constant" and self.schedule_iterations <= 0:
@@ -159,6 +164,7 @@ class LearnerState:
 class Learner(NamedTuple):
     init: Callable[..., LearnerState]
     act: Callable[..., Tuple[jax.Array, Dict[str, jax.Array]]]
+    env_action: Callable[[jax.Array], jax.Array]
     mode: Callable[[LearnerState, jax.Array], jax.Array]
     update: Callable[..., Tuple[LearnerState, Dict[str, jax.Array]]]
     config: PPOConfig
@@ -236,7 +242,8 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
 def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> Learner:
     """The PPO learner alone: no env inside; see the module docstring."""
     config.validate()
-    policy_net = networks.GaussianPolicy(config.policy_hidden, action_size, config.activation, config.init_log_std)
+    policy_net = networks.ppo_policy(config, action_size)
+    squashed = config.policy_distribution == "tanh_normal"
     value_net = networks.ValueNet(config.value_hidden, config.activation)
     n, m = config.batch_size, config.num_minibatches
 
@@ -260,17 +267,29 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         return strip_weak_types(state)
 
     def act(state: LearnerState, obs: jax.Array, key: jax.Array):
-        """Samples actions for ``obs`` of shape ``[..., obs]``; returns ``(action, extras)``."""
+        """Samples actions for raw ``obs`` of shape ``[..., obs]``; returns ``(action, extras)``.
+
+        ``action`` is the Gaussian sample, what a :class:`~rl_jax.types.Transition` stores;
+        ``extras`` holds its ``log_prob``, ``loc`` and ``scale``. Step the env with
+        ``env_action(action)``: the sample itself for ``policy_distribution="normal"`` (the env
+        clips it to [-1, 1]), ``tanh`` of it for ``"tanh_normal"``. The importance ratio of the
+        squashed policy equals that of the Gaussian sample (the tanh Jacobian cancels), so the
+        learner needs the sample, not the squashed action.
+        """
         loc, scale = policy_net.apply(state.params["policy"], normalize(state, obs))
         action = distributions.sample(key, loc, scale)
         return action, {"log_prob": distributions.log_prob(action, loc, scale), "loc": loc, "scale": scale}
 
-    def mode(state: LearnerState, obs: jax.Array) -> jax.Array:
-        """The deterministic action (the Gaussian's mean), clipped to the action range."""
-        loc, _ = policy_net.apply(state.params["policy"], normalize(state, obs))
-        return jnp.clip(loc, -1.0, 1.0)
+    def env_action(action: jax.Array) -> jax.Array:
+        """What the env receives for a sample returned by :func:`act`."""
+        return jnp.tanh(action) if squashed else action
 
-    def loss_fn(params, mb: _Batch, hp: PPOHyperparams, kl_beta):
+    def mode(state: LearnerState, obs: jax.Array) -> jax.Array:
+        """The deterministic action: the Gaussian's mean, squashed or clipped to [-1, 1]."""
+        loc, _ = policy_net.apply(state.params["policy"], normalize(state, obs))
+        return jnp.tanh(loc) if squashed else jnp.clip(loc, -1.0, 1.0)
+
+    def loss_fn(params, mb: _Batch, hp: PPOHyperparams, kl_beta, key):
         loc, scale = policy_net.apply(params["policy"], mb.obs)
         logp = distributions.log_prob(mb.action, loc, scale)
         kl = distributions.kl(mb.loc, mb.scale, loc, scale)
@@ -282,7 +301,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         )
         values = value_net.apply(params["value"], mb.obs)
         v_loss = losses.value_loss(values, mb.values, mb.returns, config.clip_value, hp.value_clip_eps)
-        ent = jnp.mean(distributions.entropy(scale))
+        # the squashed policy's entropy has no closed form: one reparameterised sample (as brax)
+        ent = jnp.mean(distributions.tanh_entropy(key, loc, scale) if squashed else distributions.entropy(scale))
         total = pi_loss + hp.vf_coef * v_loss - hp.ent_coef * ent
         metrics = dict(metrics, value_loss=v_loss, entropy=ent, loss=total)
         return total, metrics
@@ -320,8 +340,9 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         )
         optimizer = _optimizer(config, hp)
 
-        def minibatch_step(carry: _SGDCarry, mb: _Batch):
-            grads, metrics = jax.grad(loss_fn, has_aux=True)(carry.params, mb, hp, state.kl_beta)
+        def minibatch_step(carry: _SGDCarry, inputs):
+            mb, k_ent = inputs
+            grads, metrics = jax.grad(loss_fn, has_aux=True)(carry.params, mb, hp, state.kl_beta, k_ent)
             updates, opt_state = optimizer.update(grads, carry.opt_state, carry.params)
             params = optax.apply_updates(carry.params, updates)
             metrics["grad_norm"] = optax.global_norm(grads)
@@ -329,10 +350,12 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
 
         def epoch_step(carry: _EpochCarry, _):
             key, k_perm = jax.random.split(carry.key)
+            # entropy-sample keys only where they are used: the Gaussian's results stay as they were
+            k_ent = jax.random.split(jax.random.fold_in(k_perm, 1), m) if squashed else jnp.zeros((m,))
             perm = jax.random.permutation(k_perm, n)
             shuffled = jax.tree_util.tree_map(lambda x: x[perm].reshape((m, n // m) + x.shape[1:]), flat)
             shuffled = distributed.constrain_batch(shuffled, axis=1)  # on several devices: split each minibatch
-            sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, shuffled)
+            sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, (shuffled, k_ent))
             return _EpochCarry(sgd, key), metrics
 
         final, metrics = jax.lax.scan(
@@ -357,7 +380,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         new_state = LearnerState(final.sgd.params, final.sgd.opt_state, state.obs_stats, kl_beta)
         return new_state, metrics
 
-    return Learner(init=init, act=act, mode=mode, update=update, config=config)
+    return Learner(init=init, act=act, env_action=env_action, mode=mode, update=update, config=config)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -411,7 +434,7 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
     def rollout_step(carry: _RolloutCarry, learner_state: LearnerState):
         key, k_act = jax.random.split(carry.key)
         action, extras = learner.act(learner_state, carry.env_state.obs, k_act)
-        nstate = benv.step(carry.env_state, action)
+        nstate = benv.step(carry.env_state, learner.env_action(action))
         truncation = nstate.info["truncation"]
         transition = Transition(
             obs=carry.env_state.obs,

@@ -176,3 +176,95 @@ def test_one_pass_bootstrap_values_equal_direct_evaluation():
     np.testing.assert_allclose(values, value_fn(obs), rtol=1e-6)
     used = termination == 0
     np.testing.assert_allclose(np.asarray(boot)[used], np.asarray(value_fn(next_obs))[used], rtol=1e-6)
+
+
+# ------------------------------------------------------------------- tanh-squashed policy
+
+
+def test_tanh_entropy_estimate_matches_numerical_integration():
+    """H[tanh U] for U ~ N(0.7, 0.8²) by quadrature over u against the mean of the one-sample
+    estimate the loss uses; the stable log-Jacobian equals log(1 - tanh²) and stays finite."""
+    from rl_jax import distributions
+
+    loc, scale = jnp.array([0.7]), jnp.array([0.8])
+    u = np.linspace(0.7 - 8 * 0.8, 0.7 + 8 * 0.8, 200_001)
+    log_n = -0.5 * ((u - 0.7) / 0.8) ** 2 - np.log(0.8) - 0.5 * np.log(2 * np.pi)
+    log_p_a = log_n - np.log1p(-np.tanh(u) ** 2)  # density of a = tanh(u), at a
+    exact = -np.trapezoid(np.exp(log_n) * log_p_a, u)
+    est = jax.vmap(lambda k: distributions.tanh_entropy(k, loc, scale))(jax.random.split(jax.random.key(0), 100_000))
+    assert float(jnp.mean(est)) == pytest.approx(exact, abs=0.01)
+    assert exact < float(distributions.entropy(scale)) - 0.1  # the squash lowers the entropy
+    v = jnp.array([[-2.0, 0.0, 1.5]])
+    np.testing.assert_allclose(distributions.tanh_log_det(v), np.sum(np.log1p(-np.tanh(v) ** 2)), rtol=1e-5)
+    assert np.isfinite(float(distributions.tanh_log_det(jnp.array([30.0]))))
+
+
+class _ActionEcho:
+    """probe_env's point with the action the env received as the second observation."""
+
+    def __init__(self):
+        from tests import probe_env
+
+        self.inner = probe_env.make(episode_length=10)
+        self.observation_size, self.action_size, self.episode_length = 2, 1, 10
+
+    def reset(self, key):
+        return self.inner.reset(key)
+
+    def step(self, state, action):
+        s = self.inner.step(state, action)
+        return s.replace(obs=jnp.stack([s.obs[0], action[0]]))
+
+
+def test_tanh_normal_policy_squashes_actions_and_its_ratio_is_exact():
+    """policy_distribution="tanh_normal" (brax's policy): the trainer steps the env with tanh of
+    the stored Gaussian sample (the env echoes what it received: all inside (-1, 1), which an
+    unsquashed sample of scale ~0.7 would leave), the first minibatch's ratio is 1 and KL 0 (the
+    stored sample and its log-probability agree), and the greedy action and the exported policy
+    are tanh of the mean."""
+    from rl_jax import export
+    from rl_jax.types import Transition
+
+    cfg = ppo.PPOConfig(num_envs=64, rollout_length=8, num_epochs=1, num_minibatches=1, policy_hidden=(16,),
+                        value_hidden=(16,), policy_distribution="tanh_normal", normalize_observations=False)
+    hp = ppo.PPOHyperparams(learning_rate=1e-3)
+    trainer = ppo.make_trainer(_ActionEcho(), cfg)
+    s = jax.jit(trainer.init)(jax.random.key(0), hp)
+    s, m = jax.jit(trainer.iteration)(s, hp)
+    received = np.asarray(s.env_state.obs[:, 1])
+    assert np.all(np.abs(received) < 1.0) and np.std(received) > 0.2
+    assert np.isfinite(float(m["entropy"]))
+    learner = trainer.learner
+
+    def collect(state, key):
+        def body(env_state, k):
+            a, ex = learner.act(state.learner, env_state.obs, k)
+            ns = trainer.env.step(env_state, learner.env_action(a))
+            tr = Transition(env_state.obs, a, ns.reward, ns.info["final_obs"], ns.done * (1 - ns.info["truncation"]),
+                            ns.info["truncation"], **ex)
+            return ns, tr
+        return jax.lax.scan(body, state.env_state, jax.random.split(key, cfg.rollout_length))[1]
+
+    batch = jax.jit(collect)(s, jax.random.key(1))
+    assert float(jnp.max(jnp.abs(batch.action))) > 1.0  # the stored sample is the unsquashed one
+    _, m = jax.jit(learner.update)(s.learner, batch, hp, jax.random.key(2))
+    np.testing.assert_allclose(m["ratio_mean"], 1.0, atol=1e-6)
+    np.testing.assert_allclose(m["kl"], 0.0, atol=1e-7)
+    obs = s.env_state.obs
+    loc, _ = ppo.networks.ppo_policy(cfg, 1).apply(s.learner.params["policy"], obs)
+    np.testing.assert_allclose(trainer.mode(s, obs), jnp.tanh(loc), rtol=1e-6)
+    policy = export.make_policy("ppo", cfg, 1)
+    np.testing.assert_allclose(policy(trainer.policy_params(s), obs), jnp.tanh(loc), rtol=1e-6)
+    with pytest.raises(ValueError, match=r"policy_distribution must be one of \['normal', 'tanh_normal'\]"):
+        ppo.PPOConfig(policy_distribution="beta").validate()
+
+
+def test_tanh_normal_ppo_solves_cartpole():
+    """Learning test for the squashed policy: the quick preset with brax's policy distribution.
+    It learns slower than the Gaussian at this preset (179 at 300k steps against ≥ 400); seeds
+    0 and 1 scored 484 and 500 at 600k steps and 500 at 1M, so 800k steps and 400 leave margin."""
+    from rl_jax import cli
+
+    summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=800_000, progress=False,
+                        backend="native", overrides={"policy_distribution": "tanh_normal"})
+    assert summary["eval_return_mean"] >= 400.0, summary
