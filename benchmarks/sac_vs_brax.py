@@ -60,6 +60,23 @@ def run_brax(env_name, timesteps, num_epochs, c):
     return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0}
 
 
+def ours_config(c, timesteps):
+    """brax's SAC configuration ``c`` mapped onto ours: ``(SACConfig, SACHyperparams)``."""
+    config = sac.SACConfig(num_envs=c["num_envs"], steps_per_iteration=1, updates_per_iteration=c["grad_updates_per_step"],
+                           batch_size=c["batch_size"], buffer_capacity=timesteps, warmup_steps=c["min_replay_size"],
+                           actor_hidden=HIDDEN, critic_hidden=HIDDEN, normalize_observations=c["normalize_observations"])
+    hp = as_float_arrays(sac.SACHyperparams(learning_rate=c["learning_rate"], alpha_learning_rate=c["learning_rate"],
+                                            gamma=c["discounting"], tau=c["tau"], reward_scale=c["reward_scaling"]))
+    return config, hp
+
+
+def iterations_for(c, timesteps):
+    """``(prefill iterations, training iterations)`` of ours for ``timesteps`` env steps, as brax counts
+    them (its prefill steps count toward ``num_timesteps``)."""
+    prefill = -(-c["min_replay_size"] // c["num_envs"])
+    return prefill, (timesteps - prefill * c["num_envs"]) // c["num_envs"]
+
+
 OUR_BACKEND = "brax"  # set by --backend: "brax" (the brax:<env> adapter), "native" or "mjx"
 
 
@@ -68,14 +85,9 @@ def run_ours(env_name, timesteps, num_epochs, c):
         env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
     else:  # our own task of that name on the chosen physics backend
         env = envs.make(env_name, backend=OUR_BACKEND, episode_length=c["episode_length"])
-    config = sac.SACConfig(num_envs=c["num_envs"], steps_per_iteration=1, updates_per_iteration=c["grad_updates_per_step"],
-                           batch_size=c["batch_size"], buffer_capacity=timesteps, warmup_steps=c["min_replay_size"],
-                           actor_hidden=HIDDEN, critic_hidden=HIDDEN, normalize_observations=c["normalize_observations"])
-    hp = as_float_arrays(sac.SACHyperparams(learning_rate=c["learning_rate"], alpha_learning_rate=c["learning_rate"],
-                                            gamma=c["discounting"], tau=c["tau"], reward_scale=c["reward_scaling"]))
+    config, hp = ours_config(c, timesteps)
     trainer = sac.make_trainer(env, config)
-    prefill = -(-c["min_replay_size"] // c["num_envs"])
-    iterations = (timesteps - prefill * c["num_envs"]) // c["num_envs"]
+    prefill, iterations = iterations_for(c, timesteps)
     chunk = max(1, iterations // num_epochs)
     t0 = time.perf_counter()
     state = jax.jit(trainer.init)(jax.random.key(0), hp)

@@ -11,6 +11,8 @@ there and writes ``SUMMARY.md`` (the tables the README shows) and ``scaling.png`
 - ``physics_*``: the physics ceiling, random actions in a compiled scan, raw and with auto-reset;
 - ``ppo_vs_brax_*``, ``sac_vs_brax_*``: rl_jax against brax's own trainer, same task and
   configuration, alternated in one run (the ratio is the figure to read);
+- ``returns_*``: the evaluation return of both trainers' final policies at equal env steps,
+  over seeds, evaluated by the same code;
 - ``scaling_*``: rl_jax training throughput against num_envs and against vmapped seeds, with
   compile time, the compiled program's memory, and the share of the physics speed kept.
 """
@@ -62,6 +64,9 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
             # physics-bound: brax's halfcheetah PPO configuration scaled to a 2-core CPU
             ("ppo_vs_brax_halfcheetah_native", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
                                                 "--backend", "native", "--timesteps", "163840", "--rounds", "1"], 900),
+            # evaluation return at equal env steps, 3 seeds each, same configurations as the speed rows
+            ("returns_ppo_vs_brax_inverted_pendulum", [b("returns_vs_brax.py"), "--algo", "ppo", "--seeds", "3"], 1800),
+            ("returns_sac_vs_brax_inverted_pendulum", [b("returns_vs_brax.py"), "--algo", "sac", "--seeds", "3"], 1500),
         ]
         return steps if part is None else [steps[part - 1]]
     parts = {
@@ -72,6 +77,8 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
         2: [("ppo_vs_brax_ant", [b("ppo_vs_brax.py"), "--env", "ant", "--timesteps", "5242880"], 400),
             ("physics_locomotion", [b("physics_ceiling.py"), "--env", "brax:ant", "--env", "brax:halfcheetah",
                                     "--env", "humanoid", *sum((["--num-envs", str(k)] for k in (1024, 4096, 16384)), [])], 150)],
+        4: [("returns_ppo_vs_brax_ant", [b("returns_vs_brax.py"), "--algo", "ppo", "--env", "ant", "--seeds", "3",
+                                         "--timesteps", "5242880"], 560)],
         3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
                                          "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300)],
     }
@@ -109,7 +116,7 @@ def report(machine: str, out_dir: str) -> str:
     described = next((d["machine"] for d in data.values() if "machine" in d), None)
     dates = sorted({d.get("date") for d in data.values() if d.get("date")})
     lines += [f"Machine: {described or 'not recorded'}. Dates: {', '.join(dates) or 'not recorded'}.", ""]
-    comps = {k: v for k, v in data.items() if "_vs_brax_" in k}
+    comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_")}
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
                   "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |",
@@ -119,6 +126,17 @@ def report(machine: str, out_dir: str) -> str:
             lines.append(f"| {k} | {v['config']['num_envs']} | {_fmt(v['rl_jax_steady_sps'])} | "
                          f"{_fmt(v['brax_steady_sps'])} | **{v['ratio_rl_jax_over_brax']:.2f}** | "
                          f"{_fmt(min(compile_s) if compile_s else None)} |")
+        lines.append("")
+    rets = {k: v for k, v in data.items() if k.startswith("returns_")}
+    if rets:
+        lines += ["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
+                  "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |",
+                  "|---|---|---|---|---|"]
+        for k, v in rets.items():
+            cell = {t: (f"{st['mean']:.1f} ± {st['std']:.1f} ({st['min']:.1f}–{st['max']:.1f})" if st["mean"] is not None
+                        else "–") for t, st in v["across_seeds"].items()}
+            lines.append(f"| {k} | {_fmt(v['timesteps_per_run'])} | {len(v['runs']['rl_jax'])} | {cell['rl_jax']} | "
+                         f"{cell['brax']} |")
         lines.append("")
     phys = [r for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
     if phys:
@@ -190,7 +208,7 @@ def _plot(scal: dict, path: str) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
-    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-3, CPU: step 1-12)")
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-4, CPU: step 1-14)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
     p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")

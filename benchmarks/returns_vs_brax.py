@@ -1,0 +1,148 @@
+"""Evaluation return of rl_jax against brax's own trainer at equal env steps, over seeds.
+
+For each seed, both trainers train brax's env on MJX with the same configuration as the speed
+comparisons (``ppo_vs_brax.py``'s ``CONFIGS``, ``sac_vs_brax.py``'s ``CONFIG``) for the same
+number of env steps. Both final policies are then evaluated by the same code: our
+:func:`rl_jax.evaluation.evaluate` on ``brax:<env>``, with deterministic actions (brax's
+``deterministic=True`` policy, our ``mode``), the same episodes from the same start states, and
+at most ``episode_length`` steps. Reported per trainer: each seed's mean return, and the mean,
+standard deviation, minimum and maximum across seeds.
+
+    python benchmarks/returns_vs_brax.py --algo ppo --env inverted_pendulum --seeds 3
+    python benchmarks/returns_vs_brax.py --algo sac --env inverted_pendulum --seeds 3 --timesteps 59392
+    python benchmarks/returns_vs_brax.py --algo ppo --env ant --seeds 3 --timesteps 10000000   # a GPU
+
+Results are written to ``--out`` after every run, so a run cut short keeps what it finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import statistics
+import sys
+import time
+
+import jax
+import numpy as np
+
+import brax_compat  # noqa: F401  (must precede brax.training)
+from brax import envs as brax_envs
+from brax.training.agents.ppo import networks as brax_ppo_networks
+from brax.training.agents.ppo import train as brax_ppo
+from brax.training.agents.sac import networks as brax_sac_networks
+from brax.training.agents.sac import train as brax_sac
+
+import envs
+import ppo_vs_brax
+import sac_vs_brax
+from rl_jax import evaluation, ppo, sac
+from rl_jax.utils import as_float_arrays
+
+
+def train_brax(algo, env_name, c, timesteps, seed):
+    """brax's trainer; returns ``(policy(obs) -> action, wall seconds)``."""
+    env = brax_envs.get_environment(env_name, backend="mjx")
+    t = time.perf_counter()
+    if algo == "ppo":
+        factory = functools.partial(brax_ppo_networks.make_ppo_networks,
+                                    policy_hidden_layer_sizes=ppo_vs_brax.POLICY_HIDDEN,
+                                    value_hidden_layer_sizes=ppo_vs_brax.VALUE_HIDDEN)
+        make_policy, params, _ = brax_ppo.train(environment=env, num_timesteps=timesteps, num_evals=1,
+                                                run_evals=False, network_factory=factory, seed=seed, **c)
+    else:
+        factory = functools.partial(brax_sac_networks.make_sac_networks, hidden_layer_sizes=sac_vs_brax.HIDDEN)
+        make_policy, params, _ = brax_sac.train(environment=env, num_timesteps=timesteps, num_evals=1,
+                                                network_factory=factory, max_replay_size=timesteps, seed=seed,
+                                                num_eval_envs=1, **c)
+    policy = make_policy(params, deterministic=True)
+    return (lambda obs: policy(obs, jax.random.key(0))[0]), time.perf_counter() - t
+
+
+def train_ours(algo, env, c, timesteps, seed):
+    """rl_jax's trainer on ``env``; returns ``(policy(obs) -> action, wall seconds, env steps)``."""
+    t = time.perf_counter()
+    if algo == "ppo":
+        config, hp = ppo_vs_brax.ours_config(c)
+        trainer = ppo.make_trainer(env, config)
+        iterations = timesteps // config.batch_size
+        steps = iterations * config.batch_size
+        runs = [iterations]
+    else:
+        config, hp = sac_vs_brax.ours_config(c, timesteps)
+        trainer = sac.make_trainer(env, config)
+        prefill, iterations = sac_vs_brax.iterations_for(c, timesteps)
+        steps = (prefill + iterations) * config.num_envs
+        runs = [prefill, iterations]
+    hp = as_float_arrays(hp)
+    state = jax.jit(trainer.init)(jax.random.key(seed), hp)
+    run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0)
+    for n in runs:
+        state, _ = run(state, hp, n)
+    jax.block_until_ready(state)
+    return (lambda obs: trainer.mode(state, obs)), time.perf_counter() - t, steps
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
+    p.add_argument("--env", default="inverted_pendulum")
+    p.add_argument("--config", default=None, help="PPO: one of ppo_vs_brax.CONFIGS (default: --env's)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--timesteps", type=int, default=None,
+                   help="env steps per run (default: PPO 1,966,080 = 12 brax training steps; SAC 59,392)")
+    p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    if args.algo == "ppo":
+        name = args.config or args.env
+        if name not in ppo_vs_brax.CONFIGS:
+            p.error(f"--config: no brax PPO configuration {name!r}; allowed: {sorted(ppo_vs_brax.CONFIGS)}")
+        c = dict(ppo_vs_brax.CONFIGS[name])
+        timesteps = args.timesteps or 1_966_080
+    else:
+        c = dict(sac_vs_brax.CONFIG)
+        timesteps = args.timesteps or 8192 + 128 * 400
+    if args.seeds < 1 or args.episodes < 1:
+        p.error("--seeds and --episodes must be positive")
+    out = args.out or brax_compat.default_out(f"returns_{args.algo}_vs_brax", args.env, "brax")
+    env = envs.make(f"brax:{args.env}", episode_length=c["episode_length"])
+    def score(policy):
+        fn = jax.jit(lambda k: evaluation.evaluate(env, policy, k, args.episodes, c["episode_length"]))
+        res = fn(jax.random.key(12345))  # the same start states for every policy
+        return float(np.mean(np.asarray(res["return"])))
+
+    results = {"brax": [], "rl_jax": []}
+
+    def summary():
+        stats = {}
+        for k, rows in results.items():
+            r = [x["eval_return"] for x in rows]
+            stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
+                        "min": min(r) if r else None, "max": max(r) if r else None}
+        return {"machine": brax_compat.machine(), "jax": jax.__version__, "backend": jax.default_backend(),
+                "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
+                "episodes_per_evaluation": args.episodes,
+                "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
+                "runs": results, "across_seeds": stats, "date": time.strftime("%Y-%m-%d")}
+
+    for seed in range(args.seeds):
+        policy, wall = train_brax(args.algo, args.env, c, timesteps, seed)
+        results["brax"].append({"seed": seed, "eval_return": score(policy), "wall_s": wall})
+        policy, wall, steps = train_ours(args.algo, env, c, timesteps, seed)
+        results["rl_jax"].append({"seed": seed, "eval_return": score(policy), "wall_s": wall, "env_steps": steps})
+        print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}   "
+              f"rl_jax {results['rl_jax'][-1]['eval_return']:8.1f}   ({steps:,} env steps)", flush=True)
+        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+        with open(out, "w") as f:
+            json.dump(summary(), f, indent=2)
+    s = summary()["across_seeds"]
+    print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
+          f"brax {s['brax']['mean']:.1f} ± {s['brax']['std']:.1f}, rl_jax {s['rl_jax']['mean']:.1f} ± "
+          f"{s['rl_jax']['std']:.1f} (wrote {out})")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,45 @@
+"""The benchmark suite's report: the tables the README shows are built from the steps' JSON."""
+
+import importlib.util
+import json
+import os
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _suite():
+    spec = importlib.util.spec_from_file_location("suite", os.path.join(HERE, "..", "benchmarks", "suite.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_report_tables_speed_and_returns(tmp_path):
+    speed = {"machine": "test box", "date": "2026-12-15", "config": {"num_envs": 2048},
+             "rl_jax_steady_sps": 15374.0, "brax_steady_sps": 15222.0, "ratio_rl_jax_over_brax": 1.01,
+             "runs": {"rl_jax": [{"compile_s": 22.2}], "brax": [{}]}}
+    returns = {"machine": "test box", "date": "2026-12-15", "timesteps_per_run": 1966080,
+               "runs": {"rl_jax": [{"seed": s} for s in range(3)], "brax": [{"seed": s} for s in range(3)]},
+               "across_seeds": {"rl_jax": {"mean": 990.5, "std": 13.4, "min": 971.5, "max": 1000.0},
+                                "brax": {"mean": None, "std": None, "min": None, "max": None}}}
+    for name, d in (("ppo_vs_brax_inverted_pendulum", speed), ("returns_ppo_vs_brax_inverted_pendulum", returns)):
+        with open(tmp_path / f"{name}.json", "w") as f:
+            json.dump(d, f)
+    text = _suite().report("cpu", str(tmp_path))
+    assert "Machine: test box. Dates: 2026-12-15." in text
+    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
+    # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
+    assert "| returns_ppo_vs_brax_inverted_pendulum | 1,966,080 | 3 | 990.5 ± 13.4 (971.5–1000.0) | – |" in text
+    assert (tmp_path / "SUMMARY.md").read_text() == text
+
+
+def test_suite_steps_are_well_formed():
+    suite = _suite()
+    for machine in ("cpu", "gpu"):
+        steps = suite.steps_for(machine, None, False)
+        names = [n for n, _, _ in steps]
+        assert len(names) == len(set(names))
+        for name, argv, limit in steps:
+            assert os.path.isfile(argv[0]), argv[0]
+            assert limit > 0 and "--out" not in argv  # the suite adds --out itself
+    assert suite.steps_for("gpu", 4, False)[0][0] == "returns_ppo_vs_brax_ant"
