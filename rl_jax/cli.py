@@ -579,7 +579,8 @@ def run_plan(plan: RunPlan, progress: bool = True) -> Dict[str, Any]:
     finished = False
     try:
         with _StopSignals() as stop:
-            while iteration < total and stop.received is None:
+            stopping = False  # agreed by all processes after each chunk
+            while iteration < total and not stopping:
                 state, metrics = run(state, hp_arr)
                 metrics = jax.device_get(metrics)
                 bad = first_nonfinite(metrics)
@@ -606,7 +607,8 @@ def run_plan(plan: RunPlan, progress: bool = True) -> Dict[str, Any]:
                     bar.set_postfix_str(f"return {last_return:.1f}")
                 due = last_saved is None and iteration >= plan.checkpoint_every
                 due = due or (last_saved is not None and iteration - last_saved >= plan.checkpoint_every)
-                if checkpointing and (due or iteration == total or stop.received is not None):
+                stopping = distributed.any_process(stop.received is not None)
+                if checkpointing and (due or iteration == total or stopping):
                     save_checkpoint(iteration)
                     last_saved = iteration
             if iteration < total:
@@ -615,7 +617,8 @@ def run_plan(plan: RunPlan, progress: bool = True) -> Dict[str, Any]:
                     bar = None
                 where = (f"checkpoint of iteration {last_saved} in {plan.checkpoint_dir}; continue with: "
                          f"rl-jax train --resume {plan.out}") if last_saved is not None else "no checkpoint written"
-                raise TrainingStopped(f"{stop.received}: stopped at iteration {iteration} of {total}; {where}",
+                reason = stop.received or "a stop signal on another process"
+                raise TrainingStopped(f"{reason}: stopped at iteration {iteration} of {total}; {where}",
                                       EXIT_INTERRUPTED, last_saved)
         finished = True
     finally:

@@ -126,6 +126,21 @@ def is_writer() -> bool:
     return jax.process_index() == 0
 
 
+def any_process(flag: bool) -> bool:
+    """True on every process if ``flag`` is true on any; a collective with several processes.
+
+    The training loop asks this after every compiled chunk, so that a Ctrl-C or SIGTERM that
+    reaches one process stops them all at the same chunk: a process that left the loop alone
+    would wait in the checkpoint's gather while the others waited in the next chunk's
+    all-reduce.
+    """
+    if jax.process_count() == 1:
+        return bool(flag)
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.asarray([flag], np.int32))))
+
+
 def make_mesh(num_devices: Optional[int] = None, axis: str = AXIS) -> Mesh:
     """A one-axis mesh over ``num_devices`` local devices of every process (default: all).
 

@@ -326,10 +326,48 @@ def process(process_id: int, port: int, out: str) -> None:
     np.savez(out.replace(".json", ".npz"), **{f"ppo_{i}": x for i, x in enumerate(leaves)})
 
 
+def process_stop(process_id: int, port: int, out: str) -> None:
+    """Two processes over loopback where only process 1 gets a SIGINT, after its first chunk (as
+    when one host of a job is interrupted): both must stop at the same chunk, process 0 writes
+    the checkpoint, neither waits forever in a collective the other never enters."""
+    import signal
+
+    from rl_jax import cli, distributed
+    from tests import probe_env
+
+    distributed.initialize(f"127.0.0.1:{port}", 2, process_id)
+    cli._make_env = lambda name, updates, *backend: probe_env.make()
+    check = cli.first_nonfinite  # called once per chunk on every process
+    fired = []
+
+    def first_nonfinite(metrics):
+        if process_id == 1 and not fired:
+            fired.append(True)
+            signal.raise_signal(signal.SIGINT)  # handled by the CLI's handler, on this process only
+        return check(metrics)
+
+    cli.first_nonfinite = first_nonfinite
+    run_dir = os.path.join(os.path.dirname(out), "run")  # the same for both: process 0 writes it
+    steps = 2 * PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]
+    res = {}
+    try:
+        cli.train("ppo", "point", "quick", 0, steps, overrides=dict(PPO_CONFIG), out=run_dir, eval_episodes=2,
+                  progress=False, devices=1)
+        res["stopped"] = None
+    except cli.TrainingStopped as e:
+        res.update(stopped=str(e), exit_code=e.exit_code, checkpoint_step=e.checkpoint_step)
+    ckpts = os.path.join(run_dir, "checkpoints")
+    res["checkpoints"] = sorted(os.listdir(ckpts)) if os.path.isdir(ckpts) else None
+    with open(out, "w") as f:
+        json.dump(res, f)
+
+
 if __name__ == "__main__":
     if sys.argv[1] == "devices":
         devices(sys.argv[2])
     elif sys.argv[1] == "sweep":
         sweep(sys.argv[2])
+    elif sys.argv[1] == "process_stop":
+        process_stop(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
     else:
         process(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])

@@ -168,22 +168,27 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_processes_over_loopback_train_to_the_end_and_agree(two_devices, tmp_path):
+def _two_processes(scenario: str, tmp_path, timeout: int = 400):
+    """Runs ``scenario`` as processes 0 and 1 joined over loopback; returns their JSON results."""
     port = _free_port()
     outs = [str(tmp_path / f"p{i}.json") for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, "-m", "tests.distributed_scenarios", "process", str(i), str(port), outs[i]],
+    procs = [subprocess.Popen([sys.executable, "-m", "tests.distributed_scenarios", scenario, str(i), str(port), outs[i]],
                               cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for i in range(2)]
     logs = []
     try:
         for p in procs:
-            logs.append(p.communicate(timeout=400)[0])
+            logs.append(p.communicate(timeout=timeout)[0])
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
     assert [p.returncode for p in procs] == [0, 0], "\n----\n".join(log[-3000:] for log in logs)
-    res = [json.load(open(o)) for o in outs]
+    return outs, [json.load(open(o)) for o in outs]
+
+
+def test_two_processes_over_loopback_train_to_the_end_and_agree(two_devices, tmp_path):
+    outs, res = _two_processes("process", tmp_path)
     assert [r["process_index"] for r in res] == [0, 1]
     assert all(r["process_count"] == 2 and r["global_devices"] == 2 and r["env_steps"] == 384 for r in res)
     # only process 0 wrote its run directory (each was given its own, to tell them apart)
@@ -196,6 +201,19 @@ def test_two_processes_over_loopback_train_to_the_end_and_agree(two_devices, tmp
     reference = two_devices[1]
     for k in params[0].files:
         np.testing.assert_allclose(params[0][k], reference[k], atol=ATOL)
+
+
+def test_a_signal_on_one_process_stops_both_at_the_same_chunk(tmp_path):
+    """Ctrl-C reaching only process 1: the processes agree after each chunk, so both stop after
+    the first one, process 0 writes that checkpoint, and both report the interruption (before
+    the agreement, process 1 left for the checkpoint's gather while process 0 entered the next
+    chunk's all-reduce, and both waited forever)."""
+    _, res = _two_processes("process_stop", tmp_path, timeout=300)
+    assert res[1]["stopped"].startswith("SIGINT: stopped at iteration 1 of 6"), res
+    assert res[0]["stopped"].startswith("a stop signal on another process: stopped at iteration 1 of 6"), res
+    assert res[0]["exit_code"] == res[1]["exit_code"] == cli.EXIT_INTERRUPTED
+    assert res[0]["checkpoint_step"] == res[1]["checkpoint_step"] == 1
+    assert res[0]["checkpoints"] == ["1"]
 
 
 @pytest.mark.parametrize("args, message", [
