@@ -3,7 +3,8 @@
 Two levels, each a small set of pure functions in the style of optax:
 
 * ``make_learner(config, observation_size, action_size)`` -> :class:`Learner` with
-  ``init(key, hp)``, ``act(state, obs, key)``, ``mode(state, obs)`` and
+  ``init(key, hp)``, ``act(state, obs, key)``, ``env_action(action)`` (what the env receives:
+  tanh of the sample for ``policy_distribution="tanh_normal"``), ``mode(state, obs)`` and
   ``update(state, batch, hp, key)``. ``update`` takes a time-major batch of
   :class:`~rl_jax.types.Transition` from any source, computes GAE once, runs the epochs of
   minibatch gradient steps, and returns the new state and metrics. It can be called inside a
