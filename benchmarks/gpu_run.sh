@@ -21,7 +21,7 @@ case "$mode" in
     python3 benchmarks/ppo_vs_brax.py --env ant --timesteps 5242880 --epochs 4 --rounds 2 \
       --out "$OUT/ppo_vs_brax_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/ppo.log" ;;
   sac)
-    python3 benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 74752 --epochs 4 --rounds 2 \
+    python3 benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 74752 --epochs 4 --rounds 1 \
       --out "$OUT/sac_vs_brax_halfcheetah_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/sac.log" ;;
   stages)
     # Where PPO's time goes on ant (brax's published config: 4096 envs, 80 steps per env per update).

@@ -70,17 +70,20 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
         ]
         return steps if part is None else [steps[part - 1]]
     parts = {
-        1: [("sac_vs_brax_halfcheetah", [b("sac_vs_brax.py"), "--env", "halfcheetah", "--timesteps", "74752"], 330),
-            ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
-                                 *sum((["--num-envs", str(k)] for k in (256, 1024, 4096, 16384)), []),
-                                 "--seeds", "1", "--seeds", "4"], 200)],
+        # one round: on an H200 brax's SAC halfcheetah run alone (compile and 8,192-step prefill
+        # included) took more than 170 s of 74,752 env steps, so two rounds do not fit one call
+        1: [("sac_vs_brax_halfcheetah", [b("sac_vs_brax.py"), "--env", "halfcheetah", "--timesteps", "74752",
+                                         "--rounds", "1"], 540)],
         2: [("ppo_vs_brax_ant", [b("ppo_vs_brax.py"), "--env", "ant", "--timesteps", "5242880"], 400),
             ("physics_locomotion", [b("physics_ceiling.py"), "--env", "brax:ant", "--env", "brax:halfcheetah",
                                     "--env", "humanoid", *sum((["--num-envs", str(k)] for k in (1024, 4096, 16384)), [])], 150)],
         4: [("returns_ppo_vs_brax_ant", [b("returns_vs_brax.py"), "--algo", "ppo", "--env", "ant", "--seeds", "3",
                                          "--timesteps", "5242880"], 560)],
         3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
-                                         "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300)],
+                                         "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300),
+            ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
+                                 *sum((["--num-envs", str(k)] for k in (256, 1024, 4096, 16384)), []),
+                                 "--seeds", "1", "--seeds", "4"], 200)],
     }
     return [s for k in sorted(parts) if part in (None, k) for s in parts[k]]
 
