@@ -9,9 +9,7 @@ limit (:class:`envs.base.TimeLimit`), as for our own tasks.
 Both libraries already follow the same contract (``reset(key) -> State``, ``step(state, action)
 -> State``, a state holding obs, reward, done, metrics and info); only the name of the physics
 field differs (brax: ``pipeline_state``; Playground: ``data``; ours: ``physics``). The adapters
-rename it on the way in and out, cast ``reward``/``done`` to float32 and make weakly typed
-leaves strongly typed (so a jitted step is not compiled again for its own output); nothing else
-changes.
+rename it on the way in and out and cast ``reward``/``done`` to float32; nothing else changes.
 In particular actions go through unchanged, not rescaled by :func:`envs.base.ctrl_from_action`:
 both libraries define the meaning of an action in [-1, 1] themselves (brax's humanoid,
 humanoidstandup, inverted_pendulum and pusher rescale it onto their ctrlranges, brax's other
@@ -40,18 +38,6 @@ def _f32(x):
     return jnp.asarray(x, jnp.float32)
 
 
-def _strong(tree):
-    """Every weakly typed array of ``tree`` made strongly typed (same dtype).
-
-    brax's and Playground's envs put Python floats into their states (brax's inverted_pendulum
-    sets ``info["time_out"]`` from ``jnp.where(..., 1.0, 0.0)``), so a stepped state would carry
-    weak types that the reset state did not, and a jitted training step fed its own output
-    would compile a second time.
-    """
-    return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, x.dtype) if getattr(x, "weak_type", False) else x, tree)
-
-
 class BraxEnv(Env):
     """A brax ``PipelineEnv`` (MJX backend) behind our contract; ``physics`` = brax's pipeline_state."""
 
@@ -70,14 +56,14 @@ class BraxEnv(Env):
         self.dt = float(env.dt)
 
     def _ours(self, s) -> EnvState:
-        return _strong(EnvState(
+        return EnvState(
             physics=s.pipeline_state,
             obs=s.obs,
             reward=_f32(s.reward),
             done=_f32(s.done),
             metrics=dict(s.metrics),
             info=dict(s.info),
-        ))
+        )
 
     def reset(self, key):
         return self._ours(self.brax_env.reset(key))
@@ -151,14 +137,14 @@ class PlaygroundEnv(Env):
         if self._obs_key is not None:
             info["playground_obs"] = obs
             obs = obs[self._obs_key]
-        return _strong(EnvState(
+        return EnvState(
             physics=s.data,
             obs=obs,
             reward=_f32(s.reward),
             done=_f32(s.done),
             metrics=dict(s.metrics),
             info=info,
-        ))
+        )
 
     def reset(self, key):
         return self._ours(self.playground_env.reset(key))

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import Env, EnvState
+from rl_jax.utils import strip_weak_types
 
 
 def _per_device(env: Env, fn, num_envs: int):
@@ -79,7 +80,7 @@ class BatchedEnv:
         info["episode_length"] = jnp.zeros((b,), jnp.int32)
         info["final_return"] = jnp.zeros((b,), jnp.float32)
         info["final_length"] = jnp.zeros((b,), jnp.int32)
-        return state.replace(info=info)
+        return strip_weak_types(state.replace(info=info))
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """``action`` is ``[num_envs, action_size]``."""
@@ -115,7 +116,10 @@ class BatchedEnv:
         info["final_length"] = ep_length
         info["episode_return"] = jnp.where(done > 0, 0.0, ep_return)
         info["episode_length"] = jnp.where(done > 0, 0, ep_length)
-        return reset_state.replace(info=info)
+        # an env may put Python floats into its state (brax's inverted_pendulum sets
+        # info["time_out"] from jnp.where(..., 1.0, 0.0)): weak types that the reset state did
+        # not have would make a jitted training step compile again for its own output
+        return strip_weak_types(reset_state.replace(info=info))
 
 
 def episode_record(state: EnvState) -> dict:

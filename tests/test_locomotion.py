@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 import envs
+from rl_jax.wrappers import BatchedEnv
 from envs import locomotion
 
 OBS_SIZE = {"hopper": 11, "halfcheetah": 17, "walker2d": 17, "ant": 27, "humanoid": 62}
@@ -360,10 +361,15 @@ def test_brax_env_through_make(brax_inverted_pendulum):
     s = step(s, jnp.full((env.action_size,), 0.3, jnp.float32))
     assert s.obs.shape == (4,) and s.reward.dtype == jnp.float32 and s.done.dtype == jnp.float32
     assert np.isfinite(float(s.reward)) and int(s.info["steps"]) == 1
-    # no weak types (brax's info["time_out"] is one): a jitted step fed its own output would
-    # otherwise compile a second time
-    weak = [jax.tree_util.keystr(k) for k, x in jax.tree_util.tree_leaves_with_path(s) if x.weak_type]
-    assert weak == [] and step(s, jnp.zeros((1,))) is not None and step._cache_size() == 1
+    # brax's state carries a weak type (info["time_out"]); the batched step a trainer runs
+    # strips it, so a jitted step fed its own output compiles once
+    assert any(x.weak_type for x in jax.tree_util.tree_leaves(s))
+    benv = BatchedEnv(env, 2)
+    bstep = jax.jit(benv.step)
+    bs = jax.jit(benv.reset)(jax.random.key(1))
+    for _ in range(3):
+        bs = bstep(bs, jnp.zeros((2, 1), jnp.float32))
+    assert bstep._cache_size() == 1
     # the action reaches brax unchanged and brax maps it itself: [-1, 1] -> ctrlrange [-3, 3]
     assert float(s.physics.ctrl[0]) == pytest.approx(0.9, rel=1e-5)
     # the same as brax's own env stepped directly
