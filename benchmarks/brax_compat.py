@@ -94,6 +94,16 @@ def add_backend_argument(parser) -> None:
                              "name on the native or mjx physics backend")
 
 
+def our_env(env_name: str, backend: str, episode_length: int):
+    """The env our trainer trains: brax's ``env_name`` through the ``brax:`` adapter for
+    ``backend="brax"``, else our own task of that name on that physics backend."""
+    import envs
+
+    if backend == "brax":
+        return envs.make(f"brax:{env_name}", episode_length=episode_length)
+    return envs.make(env_name, backend=backend, episode_length=episode_length)
+
+
 def check_backend(parser, args, task_names) -> None:
     """Refuses a ``--backend`` other than brax for a task we do not have; warns where our task of
     that name is not brax's definition (only the speeds then compare)."""

@@ -81,10 +81,7 @@ OUR_BACKEND = "brax"  # set by --backend: "brax" (the brax:<env> adapter), "nati
 
 
 def run_ours(env_name, timesteps, num_epochs, c):
-    if OUR_BACKEND == "brax":
-        env = envs.make(f"brax:{env_name}", episode_length=c["episode_length"])
-    else:  # our own task of that name on the chosen physics backend
-        env = envs.make(env_name, backend=OUR_BACKEND, episode_length=c["episode_length"])
+    env = brax_compat.our_env(env_name, OUR_BACKEND, c["episode_length"])
     config, hp = ours_config(c, timesteps)
     trainer = sac.make_trainer(env, config)
     prefill, iterations = iterations_for(c, timesteps)

@@ -64,12 +64,13 @@ def make_policy(algo: str, config, action_size: int) -> Policy:
     """The pure deterministic ``policy(params, obs) -> action`` for a run of ``algo`` with ``config``."""
     normalize = _normalizer(config.normalize_observations)
     if algo == "ppo":
+        from rl_jax import ppo
+
         net = networks.ppo_policy(config, action_size)
-        squash = jnp.tanh if config.policy_distribution == "tanh_normal" else lambda x: jnp.clip(x, -1.0, 1.0)
 
         def policy(params, obs):
             loc, _ = net.apply(params["params"]["policy"], normalize(params, obs))
-            return squash(loc)
+            return ppo.greedy_action(config, loc)
 
     elif algo == "sac":
         net = networks.SquashedGaussianPolicy(config.actor_hidden, action_size, config.activation)

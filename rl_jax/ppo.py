@@ -240,6 +240,12 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
     return values, jax.lax.map(bootstrap_row, (following, next_obs, truncation))
 
 
+def greedy_action(config: PPOConfig, loc: jax.Array) -> jax.Array:
+    """The deterministic action for the policy mean ``loc``: squashed by tanh for
+    ``policy_distribution="tanh_normal"``, else clipped to [-1, 1]."""
+    return jnp.tanh(loc) if config.policy_distribution == "tanh_normal" else jnp.clip(loc, -1.0, 1.0)
+
+
 def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> Learner:
     """The PPO learner alone: no env inside; see the module docstring."""
     config.validate()
@@ -288,7 +294,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
     def mode(state: LearnerState, obs: jax.Array) -> jax.Array:
         """The deterministic action: the Gaussian's mean, squashed or clipped to [-1, 1]."""
         loc, _ = policy_net.apply(state.params["policy"], normalize(state, obs))
-        return jnp.tanh(loc) if squashed else jnp.clip(loc, -1.0, 1.0)
+        return greedy_action(config, loc)
 
     def loss_fn(params, mb: _Batch, hp: PPOHyperparams, kl_beta, key):
         loc, scale = policy_net.apply(params["policy"], mb.obs)
