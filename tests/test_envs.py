@@ -153,4 +153,3 @@ def test_inverted_pendulum_is_braxs_definition(brax_inverted_pendulum):
         if float(bs.done):
             break
     assert float(bs.done) == 1.0  # the termination rule was reached and agreed on
-
