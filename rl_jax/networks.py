@@ -1,4 +1,9 @@
-"""MLPs for policies and value functions (flax.linen), orthogonally initialised."""
+"""MLPs for policies and value functions (flax.linen).
+
+Weights are initialised orthogonally (gain √2 in the hidden layers, a chosen gain in the head)
+or, with ``kernel_init="lecun_uniform"``, as brax's networks are: LeCun-uniform in every
+layer, the head included. Biases start at zero.
+"""
 
 from __future__ import annotations
 
@@ -14,28 +19,33 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "silu": nn.silu,
     "elu": nn.elu,
 }
+KERNEL_INITS = ("orthogonal", "lecun_uniform")
 
 
 class MLP(nn.Module):
-    """Hidden layers with orthogonal(sqrt 2) init, then a linear head with orthogonal(head_scale)."""
+    """Hidden layers, then a linear head. ``kernel_init="orthogonal"``: orthogonal(√2) hidden
+    layers and an orthogonal(head_scale) head; ``"lecun_uniform"``: LeCun-uniform everywhere
+    (``head_scale`` unused)."""
 
     hidden: Sequence[int]
     out: int
     activation: str = "tanh"
     head_scale: float = 1.0
     layer_norm: bool = False
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
+        lecun = self.kernel_init == "lecun_uniform"
+        hidden_init = nn.initializers.lecun_uniform() if lecun else nn.initializers.orthogonal(jnp.sqrt(2.0))
+        head_init = nn.initializers.lecun_uniform() if lecun else nn.initializers.orthogonal(self.head_scale)
         for width in self.hidden:
-            x = nn.Dense(width, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)),
-                         bias_init=nn.initializers.zeros)(x)
+            x = nn.Dense(width, kernel_init=hidden_init, bias_init=nn.initializers.zeros)(x)
             if self.layer_norm:
                 x = nn.LayerNorm()(x)
             x = act(x)
-        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.head_scale),
-                        bias_init=nn.initializers.zeros)(x)
+        return nn.Dense(self.out, kernel_init=head_init, bias_init=nn.initializers.zeros)(x)
 
 
 class GaussianPolicy(nn.Module):
@@ -48,10 +58,11 @@ class GaussianPolicy(nn.Module):
     action_size: int
     activation: str = "tanh"
     init_log_std: float = 0.0
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, obs: jax.Array):
-        loc = MLP(self.hidden, self.action_size, self.activation, head_scale=0.01)(obs)
+        loc = MLP(self.hidden, self.action_size, self.activation, head_scale=0.01, kernel_init=self.kernel_init)(obs)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_size,))
         scale = jnp.broadcast_to(jnp.exp(log_std), loc.shape)
         return loc, scale
@@ -68,10 +79,12 @@ class SoftplusGaussianPolicy(nn.Module):
     action_size: int
     activation: str = "tanh"
     min_std: float = 1e-3
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, obs: jax.Array):
-        out = MLP(self.hidden, 2 * self.action_size, self.activation, head_scale=0.01)(obs)
+        out = MLP(self.hidden, 2 * self.action_size, self.activation, head_scale=0.01,
+                  kernel_init=self.kernel_init)(obs)
         loc, raw = jnp.split(out, 2, axis=-1)
         return loc, jax.nn.softplus(raw) + self.min_std
 
@@ -80,8 +93,10 @@ def ppo_policy(config, action_size: int) -> nn.Module:
     """The policy network of a PPO config: :class:`GaussianPolicy` for ``"normal"``,
     :class:`SoftplusGaussianPolicy` (squashed by the learner) for ``"tanh_normal"``."""
     if config.policy_distribution == "tanh_normal":
-        return SoftplusGaussianPolicy(config.policy_hidden, action_size, config.activation)
-    return GaussianPolicy(config.policy_hidden, action_size, config.activation, config.init_log_std)
+        return SoftplusGaussianPolicy(config.policy_hidden, action_size, config.activation,
+                                      kernel_init=config.kernel_init)
+    return GaussianPolicy(config.policy_hidden, action_size, config.activation, config.init_log_std,
+                          kernel_init=config.kernel_init)
 
 
 class ValueNet(nn.Module):
@@ -89,10 +104,11 @@ class ValueNet(nn.Module):
 
     hidden: Sequence[int]
     activation: str = "tanh"
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP(self.hidden, 1, self.activation, head_scale=1.0)(obs)[..., 0]
+        return MLP(self.hidden, 1, self.activation, head_scale=1.0, kernel_init=self.kernel_init)(obs)[..., 0]
 
 
 class SquashedGaussianPolicy(nn.Module):

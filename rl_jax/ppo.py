@@ -6,7 +6,8 @@ Two levels, each a small set of pure functions in the style of optax:
   ``init(key, hp)``, ``act(state, obs, key)``, ``env_action(action)`` (what the env receives:
   tanh of the sample for ``policy_distribution="tanh_normal"``), ``mode(state, obs)`` and
   ``update(state, batch, hp, key)``. ``update`` takes a time-major batch of
-  :class:`~rl_jax.types.Transition` from any source, computes GAE once, runs the epochs of
+  :class:`~rl_jax.types.Transition` from any source, computes GAE (once, or in every minibatch
+  with ``recompute_advantages``), runs the epochs of
   minibatch gradient steps, and returns the new state and metrics. It can be called inside a
   user's own ``jit``/``lax.scan``.
 * ``make_trainer(env, config)`` -> :class:`Trainer` with ``init(key, hp)``,
@@ -57,6 +58,7 @@ class PPOConfig:
     policy_hidden: Tuple[int, ...] = (64, 64)
     value_hidden: Tuple[int, ...] = (64, 64)
     activation: str = "tanh"
+    kernel_init: str = "orthogonal"  # or "lecun_uniform" (brax's), see rl_jax.networks
     init_log_std: float = 0.0
     policy_distribution: str = "normal"
     normalize_observations: bool = True
@@ -65,6 +67,12 @@ class PPOConfig:
     lr_schedule: str = "constant"
     schedule_iterations: int = 0
     adam_eps: float = 1e-5
+    # GAE over segments of this many steps, each bootstrapped from V at its end (brax's
+    # unroll_length); 0: over the whole rollout.
+    gae_segment_length: int = 0
+    # Recompute V and GAE in every minibatch with the current value network, as brax's PPO does;
+    # minibatches are then whole segments. False: GAE once per batch, before any gradient step.
+    recompute_advantages: bool = False
 
     @property
     def batch_size(self) -> int:
@@ -79,6 +87,15 @@ class PPOConfig:
     def minibatch_size(self) -> int:
         return self.batch_size // self.num_minibatches
 
+    @property
+    def segment_length(self) -> int:
+        """Steps per GAE segment (the whole rollout when ``gae_segment_length`` is 0)."""
+        return self.gae_segment_length or self.rollout_length
+
+    @property
+    def num_segments(self) -> int:
+        return self.batch_size // self.segment_length
+
     def validate(self) -> "PPOConfig":
         """Raises ``ValueError`` naming the field, the value and what is allowed."""
         for name in ("num_envs", "rollout_length", "num_epochs", "num_minibatches"):
@@ -90,12 +107,28 @@ class PPOConfig:
                 f"ppo config: num_minibatches ({self.num_minibatches}) must divide the batch "
                 f"num_envs × rollout_length = {self.num_envs} × {self.rollout_length} = {self.batch_size}"
             )
+        seg = self.gae_segment_length
+        if not isinstance(seg, int) or isinstance(seg, bool) or seg < 0:
+            raise ValueError(f"ppo config: gae_segment_length must be an integer >= 0 (0: the whole rollout), got {seg!r}")
+        if seg and self.rollout_length % seg:
+            raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
+        if not isinstance(self.recompute_advantages, bool):
+            raise ValueError(f"ppo config: recompute_advantages must be True or False, got {self.recompute_advantages!r}")
+        if self.recompute_advantages and self.num_segments % self.num_minibatches:
+            raise ValueError(
+                f"ppo config: with recompute_advantages, minibatches are whole GAE segments, so "
+                f"num_minibatches ({self.num_minibatches}) must divide the number of segments "
+                f"num_envs × rollout_length / segment length = {self.num_segments}"
+            )
         if self.objective not in losses.OBJECTIVES:
             raise ValueError(f"ppo config: objective must be one of {list(losses.OBJECTIVES)}, got {self.objective!r}")
         if self.activation not in networks.ACTIVATIONS:
             raise ValueError(
                 f"ppo config: activation must be one of {sorted(networks.ACTIVATIONS)}, got {self.activation!r}"
             )
+        if self.kernel_init not in networks.KERNEL_INITS:
+            raise ValueError(f"ppo config: kernel_init must be one of {list(networks.KERNEL_INITS)}, "
+                             f"got {self.kernel_init!r}")
         if self.policy_distribution not in POLICY_DISTRIBUTIONS:
             raise ValueError(f"ppo config: policy_distribution must be one of {list(POLICY_DISTRIBUTIONS)}, "
                              f"got {self.policy_distribution!r}")
@@ -186,6 +219,23 @@ class _Batch:
 
 
 @struct.dataclass
+class _Segments:
+    """Learner data as GAE segments, leaves ``[S, L, ...]`` (``recompute_advantages``)."""
+
+    obs: jax.Array
+    next_obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    loc: jax.Array
+    scale: jax.Array
+    reward: jax.Array  # already scaled by reward_scale
+    termination: jax.Array
+    truncation: jax.Array
+    done: jax.Array  # with the segment cuts
+    values: jax.Array  # V before the update (for value clipping)
+
+
+@struct.dataclass
 class _SGDCarry:
     params: Any
     opt_state: Any
@@ -240,6 +290,15 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
     return values, jax.lax.map(bootstrap_row, (following, next_obs, truncation))
 
 
+def segment_cuts(done: jax.Array, segment_length: int) -> jax.Array:
+    """``done [T, ...]`` with the last step of every ``segment_length`` steps set too: GAE's
+    λ-trace then stops there and is bootstrapped from V of the next state (``termination`` alone
+    removes a bootstrap), as if each segment were a separate rollout."""
+    t = done.shape[0]
+    seg_end = (jnp.arange(t) % segment_length == segment_length - 1).reshape((t,) + (1,) * (done.ndim - 1))
+    return jnp.maximum(done, seg_end.astype(done.dtype))
+
+
 def greedy_action(config: PPOConfig, loc: jax.Array) -> jax.Array:
     """The deterministic action for the policy mean ``loc``: squashed by tanh for
     ``policy_distribution="tanh_normal"``, else clipped to [-1, 1]."""
@@ -251,7 +310,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
     config.validate()
     policy_net = networks.ppo_policy(config, action_size)
     squashed = config.policy_distribution == "tanh_normal"
-    value_net = networks.ValueNet(config.value_hidden, config.activation)
+    value_net = networks.ValueNet(config.value_hidden, config.activation, config.kernel_init)
     n, m = config.batch_size, config.num_minibatches
 
     def normalize(state: LearnerState, obs):
@@ -296,7 +355,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         loc, _ = policy_net.apply(state.params["policy"], normalize(state, obs))
         return greedy_action(config, loc)
 
-    def loss_fn(params, mb: _Batch, hp: PPOHyperparams, kl_beta, key):
+    def loss_from(params, mb: _Batch, values, hp: PPOHyperparams, kl_beta, key):
+        """The PPO loss of flat minibatch ``mb`` given ``values = V(mb.obs)`` (differentiable)."""
         loc, scale = policy_net.apply(params["policy"], mb.obs)
         logp = distributions.log_prob(mb.action, loc, scale)
         kl = distributions.kl(mb.loc, mb.scale, loc, scale)
@@ -306,7 +366,6 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         pi_loss, metrics = losses.policy_objective(
             logp, mb.log_prob, adv, kl, config.objective, hp.clip_eps, kl_beta
         )
-        values = value_net.apply(params["value"], mb.obs)
         v_loss = losses.value_loss(values, mb.values, mb.returns, config.clip_value, hp.value_clip_eps)
         # the squashed policy's entropy has no closed form: one reparameterised sample (as brax)
         ent = jnp.mean(distributions.tanh_entropy(key, loc, scale) if squashed else distributions.entropy(scale))
@@ -314,11 +373,32 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         metrics = dict(metrics, value_loss=v_loss, entropy=ent, loss=total)
         return total, metrics
 
+    def loss_fn(params, mb: _Batch, hp: PPOHyperparams, kl_beta, key):
+        return loss_from(params, mb, value_net.apply(params["value"], mb.obs), hp, kl_beta, key)
+
+    def segment_loss_fn(params, mb: _Segments, hp: PPOHyperparams, kl_beta, key):
+        """``recompute_advantages``: GAE of whole segments ``[S, L]`` from the current V."""
+        tm = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), mb)  # time-major [L, S]
+        value_fn = lambda o: value_net.apply(params["value"], o)
+        values, next_values = _values_and_bootstraps(value_fn, tm.obs, tm.next_obs, tm.truncation)
+        advantages, returns = gae(
+            tm.reward, jax.lax.stop_gradient(values), jax.lax.stop_gradient(next_values),
+            tm.termination, tm.done, hp.gamma, hp.gae_lambda,
+        )
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        fb = _Batch(flat(tm.obs), flat(tm.action), flat(tm.log_prob), flat(tm.loc), flat(tm.scale),
+                    flat(advantages), flat(returns), flat(tm.values))
+        return loss_from(params, fb, flat(values), hp, kl_beta, key)
+
     def update(state: LearnerState, batch: Transition, hp: PPOHyperparams, key: jax.Array):
         """One PPO update on a time-major batch ``[T, B, ...]`` with ``T × B == batch_size``.
 
         GAE is computed once from the value function before any gradient step; then
-        ``num_epochs`` passes of ``num_minibatches`` shuffled minibatches each.
+        ``num_epochs`` passes of ``num_minibatches`` shuffled minibatches each. With
+        ``config.gae_segment_length`` the λ-trace is cut every that many steps and bootstrapped
+        from V there; with ``config.recompute_advantages`` the minibatches are whole segments and
+        V and GAE are recomputed in each from the current value network (brax's scheme; the
+        batch-level GAE above then only feeds the metrics).
 
         The batch must be contiguous in time per env: row ``t + 1`` follows row ``t`` unless
         step ``t`` ended the episode (``termination`` or ``truncation`` set), as a rollout gives
@@ -338,18 +418,30 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             lambda o: value_net.apply(state.params["value"], o), obs, next_obs, batch.truncation
         )
         reward = batch.reward * hp.reward_scale
-        advantages, returns = gae(
-            reward, values, next_values, batch.termination, batch.done, hp.gamma, hp.gae_lambda
-        )
-        flat = jax.tree_util.tree_map(
-            lambda x: x.reshape((n,) + x.shape[2:]),
-            _Batch(obs, batch.action, batch.log_prob, batch.loc, batch.scale, advantages, returns, values),
-        )
+        done = segment_cuts(batch.done, config.segment_length)
+        advantages, returns = gae(reward, values, next_values, batch.termination, done, hp.gamma, hp.gae_lambda)
+        if config.recompute_advantages:
+            L = config.segment_length
+
+            def to_segments(x):  # [T, B, ...] -> [T/L × B, L, ...]: each row one env's L steps
+                x = x.reshape((t // L, L, b) + x.shape[2:])
+                return jnp.swapaxes(x, 1, 2).reshape((t // L * b, L) + x.shape[3:])
+
+            data = jax.tree_util.tree_map(to_segments, _Segments(
+                obs, next_obs, batch.action, batch.log_prob, batch.loc, batch.scale, reward,
+                batch.termination, batch.truncation, done, values))
+            rows, grad_fn = config.num_segments, segment_loss_fn
+        else:
+            data = jax.tree_util.tree_map(
+                lambda x: x.reshape((n,) + x.shape[2:]),
+                _Batch(obs, batch.action, batch.log_prob, batch.loc, batch.scale, advantages, returns, values),
+            )
+            rows, grad_fn = n, loss_fn
         optimizer = _optimizer(config, hp)
 
         def minibatch_step(carry: _SGDCarry, inputs):
             mb, k_ent = inputs
-            grads, metrics = jax.grad(loss_fn, has_aux=True)(carry.params, mb, hp, state.kl_beta, k_ent)
+            grads, metrics = jax.grad(grad_fn, has_aux=True)(carry.params, mb, hp, state.kl_beta, k_ent)
             updates, opt_state = optimizer.update(grads, carry.opt_state, carry.params)
             params = optax.apply_updates(carry.params, updates)
             metrics["grad_norm"] = optax.global_norm(grads)
@@ -359,8 +451,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             key, k_perm = jax.random.split(carry.key)
             # entropy-sample keys only where they are used: the Gaussian's results stay as they were
             k_ent = jax.random.split(jax.random.fold_in(k_perm, 1), m) if squashed else jnp.zeros((m,))
-            perm = jax.random.permutation(k_perm, n)
-            shuffled = jax.tree_util.tree_map(lambda x: x[perm].reshape((m, n // m) + x.shape[1:]), flat)
+            perm = jax.random.permutation(k_perm, rows)
+            shuffled = jax.tree_util.tree_map(lambda x: x[perm].reshape((m, rows // m) + x.shape[1:]), data)
             shuffled = distributed.constrain_batch(shuffled, axis=1)  # on several devices: split each minibatch
             sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, (shuffled, k_ent))
             return _EpochCarry(sgd, key), metrics
@@ -370,8 +462,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         )
         metrics = jax.tree_util.tree_map(jnp.mean, metrics)
         # KL between the policy before and after this update, over the whole batch.
-        new_loc, new_scale = policy_net.apply(final.sgd.params["policy"], flat.obs)
-        policy_kl = jnp.mean(distributions.kl(flat.loc, flat.scale, new_loc, new_scale))
+        new_loc, new_scale = policy_net.apply(final.sgd.params["policy"], obs)
+        policy_kl = jnp.mean(distributions.kl(batch.loc, batch.scale, new_loc, new_scale))
         kl_beta = state.kl_beta
         if config.objective == "kl_adaptive":
             kl_beta = losses.adapt_kl_beta(kl_beta, policy_kl, hp.kl_target)

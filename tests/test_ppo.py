@@ -268,3 +268,106 @@ def test_tanh_normal_ppo_solves_cartpole():
     summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=800_000, progress=False,
                         backend="native", overrides={"policy_distribution": "tanh_normal"})
     assert summary["eval_return_mean"] >= 400.0, summary
+
+
+# ------------------------------------------------------- GAE segments, per-minibatch GAE
+
+
+def test_segment_cuts_make_gae_of_each_segment_separately():
+    """gae_segment_length: GAE over the cut rollout equals GAE of each segment on its own, each
+    bootstrapped from V of the state after it; episode ends inside a segment still count."""
+    from rl_jax.returns import gae
+
+    rng = np.random.default_rng(0)
+    T, B, L = 12, 3, 4
+    r, v, v_next = (jnp.asarray(rng.normal(size=(T, B)), jnp.float32) for _ in range(3))
+    term = jnp.asarray(rng.random((T, B)) < 0.1, jnp.float32)
+    done = jnp.maximum(term, jnp.asarray(rng.random((T, B)) < 0.1, jnp.float32))
+    adv, ret = gae(r, v, v_next, term, ppo.segment_cuts(done, L), 0.97, 0.95)
+    for k in range(0, T, L):
+        a_k, r_k = gae(r[k:k + L], v[k:k + L], v_next[k:k + L], term[k:k + L], done[k:k + L], 0.97, 0.95)
+        np.testing.assert_allclose(adv[k:k + L], a_k, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(ret[k:k + L], r_k, rtol=1e-5, atol=1e-6)
+    whole, _ = gae(r, v, v_next, term, done, 0.97, 0.95)
+    assert not np.allclose(adv, whole)  # the cuts change the estimate
+    np.testing.assert_array_equal(ppo.segment_cuts(done, T), jnp.maximum(done, jnp.zeros_like(done).at[-1].set(1)))
+
+
+def _walk_batch(T, B, D, A, seed=0):
+    """A time-contiguous synthetic batch: next_obs[t] = obs[t + 1] except where an episode ended."""
+    from rl_jax.types import Transition
+
+    rng = np.random.default_rng(seed)
+    obs = np.cumsum(rng.normal(size=(T + 1, B, D)), axis=0).astype(np.float32)
+    term = (rng.random((T, B)) < 0.05).astype(np.float32)
+    trunc = ((rng.random((T, B)) < 0.05) * (1 - term)).astype(np.float32)
+    next_obs = obs[1:].copy()
+    ended = (term + trunc) > 0
+    next_obs[ended] = rng.normal(size=(int(ended.sum()), D))  # the pre-reset observation
+    loc = rng.normal(size=(T, B, A)).astype(np.float32) * 0.1
+    scale = np.full((T, B, A), 0.8, np.float32)
+    action = (loc + scale * rng.normal(size=(T, B, A))).astype(np.float32)
+    logp = ppo.distributions.log_prob(jnp.asarray(action), jnp.asarray(loc), jnp.asarray(scale))
+    return Transition(jnp.asarray(obs[:-1]), jnp.asarray(action), jnp.asarray(rng.normal(size=(T, B)), jnp.float32),
+                      jnp.asarray(next_obs), jnp.asarray(term), jnp.asarray(trunc), logp, jnp.asarray(loc),
+                      jnp.asarray(scale))
+
+
+def test_recomputed_advantages_equal_the_fixed_ones_before_the_first_step():
+    """recompute_advantages (brax's scheme): with one minibatch and one epoch the only GAE is
+    computed before any step, so the update equals the fixed-GAE one (same segments); with more
+    steps the value network has moved between minibatches and the results differ."""
+    T, B, D, A = 8, 6, 3, 2
+    batch = _walk_batch(T, B, D, A)
+    hp = ppo.PPOHyperparams(learning_rate=1e-2, gamma=0.97)
+    base = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=1, num_minibatches=1, policy_hidden=(8,),
+                         value_hidden=(8,), gae_segment_length=4)
+    results = {}
+    for epochs in (1, 3):
+        for rec in (False, True):
+            cfg = dataclasses.replace(base, num_epochs=epochs, num_minibatches=epochs, recompute_advantages=rec)
+            learner = ppo.make_learner(cfg, D, A)
+            s0 = learner.init(jax.random.key(0), hp)
+            results[epochs, rec] = jax.jit(learner.update)(s0, batch, hp, jax.random.key(1))
+    (one_fixed, m_fixed), (one_rec, m_rec) = results[1, False], results[1, True]
+    _params_close(one_fixed.params, one_rec.params, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(m_fixed["loss"], m_rec["loss"], rtol=1e-5)
+    np.testing.assert_allclose(m_fixed["value_loss"], m_rec["value_loss"], rtol=1e-5)
+    # three epochs of three minibatches each: V moves, so the recomputed targets differ
+    v_fixed = jax.tree_util.tree_leaves(results[3, False][0].params["value"])
+    v_rec = jax.tree_util.tree_leaves(results[3, True][0].params["value"])
+    assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(v_fixed, v_rec)) > 1e-4
+
+
+def test_segment_config_errors_name_the_field():
+    with pytest.raises(ValueError, match=r"gae_segment_length \(3\) must divide rollout_length \(8\)"):
+        ppo.PPOConfig(num_envs=4, rollout_length=8, num_minibatches=4, gae_segment_length=3).validate()
+    with pytest.raises(ValueError, match=r"num_minibatches \(16\) must divide the number of segments .* = 8"):
+        ppo.PPOConfig(num_envs=4, rollout_length=8, num_minibatches=16, gae_segment_length=4,
+                      recompute_advantages=True).validate()
+    with pytest.raises(ValueError, match="gae_segment_length must be an integer >= 0"):
+        ppo.PPOConfig(gae_segment_length=-1).validate()
+
+
+def test_lecun_uniform_init_is_brax_s_in_every_layer():
+    """kernel_init="lecun_uniform": every kernel, the heads included, is uniform within
+    ±√(3 / fan_in) with the variance 1 / fan_in (brax's networks); the default keeps the
+    orthogonal init with a 0.01-gain policy head."""
+    for dist in ("normal", "tanh_normal"):
+        cfg = ppo.PPOConfig(policy_hidden=(256, 256), value_hidden=(256,), policy_distribution=dist,
+                            kernel_init="lecun_uniform")
+        learner = ppo.make_learner(cfg, 64, 3)
+        params = learner.init(jax.random.key(0), ppo.PPOHyperparams()).params
+        for net in ("policy", "value"):
+            kernels = [x for path, x in jax.tree_util.tree_leaves_with_path(params[net])
+                       if "kernel" in jax.tree_util.keystr(path)]
+            assert len(kernels) == (3 if net == "policy" else 2)
+            for k in kernels:
+                fan_in = k.shape[0]
+                assert float(jnp.max(jnp.abs(k))) <= np.sqrt(3.0 / fan_in) + 1e-6
+                np.testing.assert_allclose(float(jnp.var(k)), 1.0 / fan_in, rtol=0.15)
+    default = ppo.make_learner(ppo.PPOConfig(policy_hidden=(256, 256)), 64, 3)
+    head = default.init(jax.random.key(0), ppo.PPOHyperparams()).params["policy"]["params"]["MLP_0"]["Dense_2"]["kernel"]
+    assert float(jnp.max(jnp.abs(head))) < 0.02  # orthogonal with gain 0.01
+    with pytest.raises(ValueError, match=r"kernel_init must be one of \['orthogonal', 'lecun_uniform'\]"):
+        ppo.PPOConfig(kernel_init="xavier").validate()
