@@ -233,6 +233,7 @@ class _Segments:
     truncation: jax.Array
     done: jax.Array  # with the segment cuts
     values: jax.Array  # V before the update (for value clipping)
+    truncation_bootstrap: jax.Array  # V(s'_t) before the update (used at truncated steps)
 
 
 @struct.dataclass
@@ -276,7 +277,13 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
     select and every row is evaluated: the results are the same, the saving is lost).
     """
     values_all = value_fn(jnp.concatenate([obs, next_obs[-1:]], axis=0))  # [T+1, B]
-    values, following = values_all[:-1], values_all[1:]
+    return values_all[:-1], _bootstraps(value_fn, values_all[1:], next_obs, truncation)
+
+
+def _bootstraps(value_fn, following, next_obs, truncation):
+    """``V(s'_t)``: ``following[t]`` (V of row ``t + 1``, or of the last ``next_obs``) except at
+    truncated steps, where V of the step's own pre-reset observation is evaluated, per row and
+    only in rows that hold a truncation."""
 
     def bootstrap_row(row):
         v_row, next_obs_row, trunc_row = row
@@ -287,7 +294,7 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
             lambda: v_row,
         )
 
-    return values, jax.lax.map(bootstrap_row, (following, next_obs, truncation))
+    return jax.lax.map(bootstrap_row, (following, next_obs, truncation))
 
 
 def segment_cuts(done: jax.Array, segment_length: int) -> jax.Array:
@@ -379,13 +386,21 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
     def segment_loss_fn(params, mb: _Segments, hp: PPOHyperparams, kl_beta, key):
         """``recompute_advantages``: GAE of whole segments ``[S, L]`` from the current V."""
         tm = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), mb)  # time-major [L, S]
-        value_fn = lambda o: value_net.apply(params["value"], o)
-        values, next_values = _values_and_bootstraps(value_fn, tm.obs, tm.next_obs, tm.truncation)
-        advantages, returns = gae(
-            tm.reward, jax.lax.stop_gradient(values), jax.lax.stop_gradient(next_values),
-            tm.termination, tm.done, hp.gamma, hp.gae_lambda,
-        )
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        # the networks see flat [L × S] rows, the same matmul shapes as the fixed-GAE path
+        values = value_net.apply(params["value"], flat(tm.obs)).reshape(tm.reward.shape)
+        # GAE's inputs are constants. V of each segment's last next_obs is a forward pass with
+        # frozen parameters (so the value loss's backward covers only the L rows it trains); at
+        # truncated steps V(s'_t) is the one computed before the update: evaluating it afresh in
+        # every minibatch cost a forward pass over every row holding a truncation, i.e. nearly
+        # all rows once episodes reach the time limit
+        frozen = jax.lax.stop_gradient(params["value"])
+        last = value_net.apply(frozen, tm.next_obs[-1])
+        following = jnp.concatenate([jax.lax.stop_gradient(values[1:]), last[None]], axis=0)
+        next_values = jnp.where(tm.truncation > 0, tm.truncation_bootstrap, following)
+        advantages, returns = gae(
+            tm.reward, jax.lax.stop_gradient(values), next_values, tm.termination, tm.done, hp.gamma, hp.gae_lambda,
+        )
         fb = _Batch(flat(tm.obs), flat(tm.action), flat(tm.log_prob), flat(tm.loc), flat(tm.scale),
                     flat(advantages), flat(returns), flat(tm.values))
         return loss_from(params, fb, flat(values), hp, kl_beta, key)
@@ -398,7 +413,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         ``config.gae_segment_length`` the λ-trace is cut every that many steps and bootstrapped
         from V there; with ``config.recompute_advantages`` the minibatches are whole segments and
         V and GAE are recomputed in each from the current value network (brax's scheme; the
-        batch-level GAE above then only feeds the metrics).
+        batch-level GAE above then only feeds the metrics), except V(s'_t) at truncated steps,
+        which keeps its value from before the update.
 
         The batch must be contiguous in time per env: row ``t + 1`` follows row ``t`` unless
         step ``t`` ended the episode (``termination`` or ``truncation`` set), as a rollout gives
@@ -429,7 +445,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
 
             data = jax.tree_util.tree_map(to_segments, _Segments(
                 obs, next_obs, batch.action, batch.log_prob, batch.loc, batch.scale, reward,
-                batch.termination, batch.truncation, done, values))
+                batch.termination, batch.truncation, done, values, next_values))
             rows, grad_fn = config.num_segments, segment_loss_fn
         else:
             data = jax.tree_util.tree_map(
