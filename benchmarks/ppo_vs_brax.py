@@ -17,9 +17,15 @@ cost, γ, λ, clip ε, reward scaling and observation normalisation are the same
 policy distribution: ``policy_distribution="tanh_normal"``, brax's tanh-squashed Gaussian with a
 state-dependent softplus scale (with our default Gaussian, whose samples the env clips, the
 trained policy pushes the cart into the rail's limit far more often, and MJX's constraint
-solver then costs more per step: benchmarks/NOTES.md). Differences that remain: brax computes
-GAE per 5-step unroll, ours over the whole rollout; brax's auto-reset replays each env's first
-start state, ours resets from the start distribution.
+solver then costs more per step: benchmarks/NOTES.md). So is brax's scheme for the rest:
+LeCun-uniform init in every layer (``kernel_init="lecun_uniform"``), and GAE over
+``unroll_length``-step segments, recomputed in every minibatch from the current value network
+(``gae_segment_length``, ``recompute_advantages``); with our defaults instead (orthogonal init,
+GAE once over the whole rollout) rl_jax learned about half as fast early on (NOTES: "Early
+return"). Differences that remain: brax's advantage is ``r + γ G^λ_{t+1} − V(s_t)`` where ours
+is GAE's (no measured effect); brax masks truncated steps out where ours bootstraps them;
+brax's auto-reset replays each env's first start state, ours resets from the start
+distribution.
 
 With ``--backend native`` (or ``mjx``) our side trains our own ``inverted_pendulum`` task
 (brax's definition on brax's MJCF, ``envs/classic.py``) on that physics backend instead of
@@ -91,6 +97,9 @@ def ours_config(c):
         num_minibatches=c["num_minibatches"], policy_hidden=POLICY_HIDDEN, value_hidden=VALUE_HIDDEN,
         activation="silu", normalize_observations=c["normalize_observations"],
         policy_distribution="tanh_normal",  # brax's: tanh of a Gaussian with softplus scale
+        # brax's scheme for the rest (NOTES: "Early return"): its networks' init, and GAE over
+        # unroll_length segments recomputed in every minibatch from the current value network
+        kernel_init="lecun_uniform", gae_segment_length=c["unroll_length"], recompute_advantages=True,
     )
     hp = ppo.PPOHyperparams(
         learning_rate=c["learning_rate"], gamma=c["discounting"], gae_lambda=c["gae_lambda"],
@@ -147,7 +156,10 @@ def run_ours(env_name, timesteps, num_epochs, c):
         state, m = run(state, hp)
         jax.block_until_ready(m)
         sps.append(chunk * config.batch_size / (time.perf_counter() - t))
-        returns.append(float(np.asarray(m["episode_return"])[-1]))
+        # the last iteration in which an episode ended (a fully balanced pendulum ends none,
+        # and episode_return then reads 0); NaN when none ended in the whole chunk
+        done = np.asarray(m["episodes"]) > 0
+        returns.append(float(np.asarray(m["episode_return"])[done][-1]) if done.any() else float("nan"))
     wall = time.perf_counter() - t0
     return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
             "compile_s": compile_s, "training_return_last": returns[-1]}
