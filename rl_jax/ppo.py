@@ -385,24 +385,22 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
 
     def segment_loss_fn(params, mb: _Segments, hp: PPOHyperparams, kl_beta, key):
         """``recompute_advantages``: GAE of whole segments ``[S, L]`` from the current V."""
-        tm = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), mb)  # time-major [L, S]
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])
-        # the networks see flat [L × S] rows, the same matmul shapes as the fixed-GAE path
-        values = value_net.apply(params["value"], flat(tm.obs)).reshape(tm.reward.shape)
+        S, L = mb.reward.shape
+        flat = lambda x: x.reshape((S * L,) + x.shape[2:])  # segment-major rows, as the shards lie
+        values = value_net.apply(params["value"], flat(mb.obs)).reshape(S, L)
         # GAE's inputs are constants. V of each segment's last next_obs is a forward pass with
         # frozen parameters (so the value loss's backward covers only the L rows it trains); at
         # truncated steps V(s'_t) is the one computed before the update: evaluating it afresh in
         # every minibatch cost a forward pass over every row holding a truncation, i.e. nearly
         # all rows once episodes reach the time limit
-        frozen = jax.lax.stop_gradient(params["value"])
-        last = value_net.apply(frozen, tm.next_obs[-1])
-        following = jnp.concatenate([jax.lax.stop_gradient(values[1:]), last[None]], axis=0)
-        next_values = jnp.where(tm.truncation > 0, tm.truncation_bootstrap, following)
-        advantages, returns = gae(
-            tm.reward, jax.lax.stop_gradient(values), next_values, tm.termination, tm.done, hp.gamma, hp.gae_lambda,
-        )
-        fb = _Batch(flat(tm.obs), flat(tm.action), flat(tm.log_prob), flat(tm.loc), flat(tm.scale),
-                    flat(advantages), flat(returns), flat(tm.values))
+        last = value_net.apply(jax.lax.stop_gradient(params["value"]), mb.next_obs[:, -1])
+        following = jnp.concatenate([jax.lax.stop_gradient(values[:, 1:]), last[:, None]], axis=1)
+        next_values = jnp.where(mb.truncation > 0, mb.truncation_bootstrap, following)
+        tm = lambda x: jnp.swapaxes(x, 0, 1)  # GAE runs along time: [L, S]
+        advantages, returns = gae(tm(mb.reward), tm(jax.lax.stop_gradient(values)), tm(next_values),
+                                  tm(mb.termination), tm(mb.done), hp.gamma, hp.gae_lambda)
+        fb = _Batch(flat(mb.obs), flat(mb.action), flat(mb.log_prob), flat(mb.loc), flat(mb.scale),
+                    flat(tm(advantages)), flat(tm(returns)), flat(mb.values))
         return loss_from(params, fb, flat(values), hp, kl_beta, key)
 
     def update(state: LearnerState, batch: Transition, hp: PPOHyperparams, key: jax.Array):
@@ -434,10 +432,15 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             lambda o: value_net.apply(state.params["value"], o), obs, next_obs, batch.truncation
         )
         reward = batch.reward * hp.reward_scale
-        done = segment_cuts(batch.done, config.segment_length)
+        L = config.gae_segment_length or t  # a batch may be longer than one rollout
+        if t % L:
+            raise ValueError(f"batch has {t} time steps, not a multiple of gae_segment_length ({L})")
+        done = segment_cuts(batch.done, L) if config.gae_segment_length else batch.done
         advantages, returns = gae(reward, values, next_values, batch.termination, done, hp.gamma, hp.gae_lambda)
         if config.recompute_advantages:
-            L = config.segment_length
+            if (t // L * b) % m:
+                raise ValueError(f"recompute_advantages: num_minibatches ({m}) must divide the batch's "
+                                 f"{t // L * b} segments of {L} steps")
 
             def to_segments(x):  # [T, B, ...] -> [T/L × B, L, ...]: each row one env's L steps
                 x = x.reshape((t // L, L, b) + x.shape[2:])
@@ -446,7 +449,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             data = jax.tree_util.tree_map(to_segments, _Segments(
                 obs, next_obs, batch.action, batch.log_prob, batch.loc, batch.scale, reward,
                 batch.termination, batch.truncation, done, values, next_values))
-            rows, grad_fn = config.num_segments, segment_loss_fn
+            rows, grad_fn = t // L * b, segment_loss_fn
         else:
             data = jax.tree_util.tree_map(
                 lambda x: x.reshape((n,) + x.shape[2:]),

@@ -293,14 +293,17 @@ def test_segment_cuts_make_gae_of_each_segment_separately():
     np.testing.assert_array_equal(ppo.segment_cuts(done, T), jnp.maximum(done, jnp.zeros_like(done).at[-1].set(1)))
 
 
-def _walk_batch(T, B, D, A, seed=0):
-    """A time-contiguous synthetic batch: next_obs[t] = obs[t + 1] except where an episode ended."""
+def _walk_batch(T, B, D, A, seed=0, truncations=((1, 0), (6, 2))):
+    """A time-contiguous synthetic batch: next_obs[t] = obs[t + 1] except where an episode ended
+    (terminations at random, truncations at the given (t, env) cells, inside segments of 4)."""
     from rl_jax.types import Transition
 
     rng = np.random.default_rng(seed)
     obs = np.cumsum(rng.normal(size=(T + 1, B, D)), axis=0).astype(np.float32)
     term = (rng.random((T, B)) < 0.05).astype(np.float32)
-    trunc = ((rng.random((T, B)) < 0.05) * (1 - term)).astype(np.float32)
+    trunc = np.zeros((T, B), np.float32)
+    for t, e in truncations:
+        trunc[t, e], term[t, e] = 1.0, 0.0
     next_obs = obs[1:].copy()
     ended = (term + trunc) > 0
     next_obs[ended] = rng.normal(size=(int(ended.sum()), D))  # the pre-reset observation
@@ -337,6 +340,53 @@ def test_recomputed_advantages_equal_the_fixed_ones_before_the_first_step():
     v_fixed = jax.tree_util.tree_leaves(results[3, False][0].params["value"])
     v_rec = jax.tree_util.tree_leaves(results[3, True][0].params["value"])
     assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(v_fixed, v_rec)) > 1e-4
+
+
+def test_recomputed_advantages_come_from_the_value_network_after_the_previous_step():
+    """The second of two whole-batch steps with recompute_advantages equals one fixed-GAE step
+    taken from the state after the first: its GAE comes from the updated V. (No truncations
+    here: at truncated steps V(s'_t) keeps its pre-update value, which the fixed step would not.)"""
+    T, B, D, A = 8, 6, 3, 2
+    batch = _walk_batch(T, B, D, A, truncations=())
+    hp = ppo.PPOHyperparams(learning_rate=3e-2, gamma=0.97)
+    cfg = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=1, num_minibatches=1, policy_hidden=(8,),
+                        value_hidden=(8,), gae_segment_length=4, normalize_observations=False)
+    one_fixed = ppo.make_learner(cfg, D, A)
+    two_rec = ppo.make_learner(dataclasses.replace(cfg, num_epochs=2, recompute_advantages=True), D, A)
+    s0 = one_fixed.init(jax.random.key(0), hp)
+    s1, _ = jax.jit(one_fixed.update)(s0, batch, hp, jax.random.key(1))
+    expected, _ = jax.jit(one_fixed.update)(s1, batch, hp, jax.random.key(2))
+    got, _ = jax.jit(two_rec.update)(s0, batch, hp, jax.random.key(3))
+    _params_close(got.params, expected.params, rtol=1e-4, atol=1e-5)
+    # and not what the step from stale advantages gives: two fixed-GAE steps
+    stale, _ = jax.jit(ppo.make_learner(dataclasses.replace(cfg, num_epochs=2), D, A).update)(
+        s0, batch, hp, jax.random.key(3))
+    diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+               zip(jax.tree_util.tree_leaves(stale.params), jax.tree_util.tree_leaves(expected.params)))
+    assert diff > 1e-4
+
+
+def test_a_batch_longer_than_one_rollout_is_not_cut_in_the_middle():
+    """With gae_segment_length=0 the learner's GAE runs over the batch's whole time axis, also
+    for a batch of 2 × rollout_length steps of half the envs (a user's own data)."""
+    from rl_jax.returns import gae
+
+    cfg = ppo.PPOConfig(num_envs=4, rollout_length=4, num_epochs=1, num_minibatches=1, policy_hidden=(8,),
+                        value_hidden=(8,), normalize_observations=False, kernel_init="lecun_uniform")
+    learner = ppo.make_learner(cfg, 3, 2)
+    hp = ppo.PPOHyperparams(gamma=0.97, gae_lambda=1.0)
+    batch = _walk_batch(8, 2, 3, 2, truncations=())
+    batch = batch.replace(termination=jnp.zeros_like(batch.termination))  # one episode per env
+    s0 = learner.init(jax.random.key(0), hp)
+    _, m = jax.jit(learner.update)(s0, batch, hp, jax.random.key(1))
+    v = lambda o: ppo.networks.ValueNet((8,), "tanh", "lecun_uniform").apply(s0.params["value"], o)
+    values, next_values = v(batch.obs), v(batch.next_obs)
+    adv, _ = gae(batch.reward * hp.reward_scale, values, next_values, batch.termination, batch.done, 0.97, 1.0)
+    np.testing.assert_allclose(m["advantage_mean"], jnp.mean(adv), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match=r"batch has 4 time steps, not a multiple of gae_segment_length \(3\)"):
+        seg = ppo.make_learner(dataclasses.replace(cfg, rollout_length=6, num_envs=2, gae_segment_length=3), 3, 2)
+        seg.update(seg.init(jax.random.key(0), hp), _walk_batch(4, 3, 3, 2, truncations=()), hp,
+                   jax.random.key(1))
 
 
 def test_segment_config_errors_name_the_field():
