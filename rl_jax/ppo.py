@@ -87,15 +87,6 @@ class PPOConfig:
     def minibatch_size(self) -> int:
         return self.batch_size // self.num_minibatches
 
-    @property
-    def segment_length(self) -> int:
-        """Steps per GAE segment (the whole rollout when ``gae_segment_length`` is 0)."""
-        return self.gae_segment_length or self.rollout_length
-
-    @property
-    def num_segments(self) -> int:
-        return self.batch_size // self.segment_length
-
     def validate(self) -> "PPOConfig":
         """Raises ``ValueError`` naming the field, the value and what is allowed."""
         for name in ("num_envs", "rollout_length", "num_epochs", "num_minibatches"):
@@ -114,11 +105,12 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
         if not isinstance(self.recompute_advantages, bool):
             raise ValueError(f"ppo config: recompute_advantages must be True or False, got {self.recompute_advantages!r}")
-        if self.recompute_advantages and self.num_segments % self.num_minibatches:
+        segments = self.batch_size // (seg or self.rollout_length)
+        if self.recompute_advantages and segments % self.num_minibatches:
             raise ValueError(
                 f"ppo config: with recompute_advantages, minibatches are whole GAE segments, so "
                 f"num_minibatches ({self.num_minibatches}) must divide the number of segments "
-                f"num_envs × rollout_length / segment length = {self.num_segments}"
+                f"num_envs × rollout_length / segment length = {segments}"
             )
         if self.objective not in losses.OBJECTIVES:
             raise ValueError(f"ppo config: objective must be one of {list(losses.OBJECTIVES)}, got {self.objective!r}")
@@ -277,13 +269,7 @@ def _values_and_bootstraps(value_fn, obs, next_obs, truncation):
     select and every row is evaluated: the results are the same, the saving is lost).
     """
     values_all = value_fn(jnp.concatenate([obs, next_obs[-1:]], axis=0))  # [T+1, B]
-    return values_all[:-1], _bootstraps(value_fn, values_all[1:], next_obs, truncation)
-
-
-def _bootstraps(value_fn, following, next_obs, truncation):
-    """``V(s'_t)``: ``following[t]`` (V of row ``t + 1``, or of the last ``next_obs``) except at
-    truncated steps, where V of the step's own pre-reset observation is evaluated, per row and
-    only in rows that hold a truncation."""
+    values, following = values_all[:-1], values_all[1:]
 
     def bootstrap_row(row):
         v_row, next_obs_row, trunc_row = row
@@ -294,7 +280,7 @@ def _bootstraps(value_fn, following, next_obs, truncation):
             lambda: v_row,
         )
 
-    return jax.lax.map(bootstrap_row, (following, next_obs, truncation))
+    return values, jax.lax.map(bootstrap_row, (following, next_obs, truncation))
 
 
 def segment_cuts(done: jax.Array, segment_length: int) -> jax.Array:
