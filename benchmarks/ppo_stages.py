@@ -1,7 +1,13 @@
 """Where a PPO iteration's time goes: rollout (policy + physics + auto-reset) against the
-learner update (GAE + epochs), timed separately on the same configuration.
+learner update (GAE + epochs), timed separately on the same configuration, and optionally the
+ops that take the time in one whole iteration (a ``jax.profiler`` trace summarised per op).
 
     python benchmarks/ppo_stages.py --env brax:inverted_pendulum --num-envs 2048 --rollout-length 80
+    python benchmarks/ppo_stages.py --env brax:ant --config ant --trace /tmp/trace --out stages.json
+
+``--config NAME`` takes one of ``ppo_vs_brax.CONFIGS`` (brax's published settings) mapped by
+``ppo_vs_brax.ours_config``, so the stages are those of the configuration the comparison runs;
+without it a plain PPOConfig of ``--num-envs`` × ``--rollout-length`` with brax's network sizes.
 """
 
 from __future__ import annotations
@@ -34,17 +40,26 @@ def timed(fn, *args, repeats=3):
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="brax:inverted_pendulum")
+    p.add_argument("--config", default=None, help="one of ppo_vs_brax.CONFIGS (brax's settings, as the comparison maps them)")
     p.add_argument("--num-envs", type=int, default=2048)
     p.add_argument("--rollout-length", type=int, default=80)
     p.add_argument("--epochs", type=int, default=4)
     p.add_argument("--minibatches", type=int, default=32)
+    p.add_argument("--trace", default=None, help="profile one iteration into this folder and print the top ops")
+    p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     env = envs.make(args.env)
-    config = ppo.PPOConfig(num_envs=args.num_envs, rollout_length=args.rollout_length, num_epochs=args.epochs,
-                           num_minibatches=args.minibatches, policy_hidden=(32,) * 4, value_hidden=(256,) * 5,
-                           activation="silu")
+    if args.config:
+        import ppo_vs_brax  # imports brax's trainers (benchmarks/ on the path)
+
+        config, hp = ppo_vs_brax.ours_config(ppo_vs_brax.CONFIGS[args.config])
+        hp = as_float_arrays(hp)
+    else:
+        config = ppo.PPOConfig(num_envs=args.num_envs, rollout_length=args.rollout_length, num_epochs=args.epochs,
+                               num_minibatches=args.minibatches, policy_hidden=(32,) * 4, value_hidden=(256,) * 5,
+                               activation="silu")
+        hp = as_float_arrays(ppo.PPOHyperparams(max_grad_norm=float("inf")))
     trainer = ppo.make_trainer(env, config)
-    hp = as_float_arrays(ppo.PPOHyperparams(max_grad_norm=float("inf")))
     state = jax.jit(trainer.init)(jax.random.key(0), hp)
     benv = trainer.env
     T, B = config.rollout_length, config.num_envs
@@ -79,8 +94,20 @@ def main():
     }
     steps = T * B
     for k, v in res.items():
-        print(f"{k:16s} {v * 1e3:9.1f} ms   ({steps / v:,.0f} env steps/s)")
-    print(json.dumps({"config": vars(args), **res}))
+        print(f"{k:16s} {v * 1e3:9.1f} ms   ({steps / v:,.0f} env steps/s)", flush=True)
+    out = {"config": vars(args), "device": jax.devices()[0].device_kind, "env_steps_per_iteration": steps, **res}
+    if args.trace:
+        import trace_summary
+
+        jax.block_until_ready(iteration(state, hp))
+        with trace_summary.traced(args.trace):
+            jax.block_until_ready(iteration(state, hp))
+        out["top_ops"] = trace_summary.summarize(args.trace, top=40)
+        trace_summary.print_rows(out["top_ops"])
+    print(json.dumps({k: v for k, v in out.items() if k != "top_ops"}))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(out, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -43,3 +43,27 @@ def test_suite_steps_are_well_formed():
             assert os.path.isfile(argv[0]), argv[0]
             assert limit > 0 and "--out" not in argv  # the suite adds --out itself
     assert suite.steps_for("gpu", 4, False)[0][0] == "returns_ppo_vs_brax_ant"
+
+
+def test_trace_summary_names_the_ops_that_take_the_time(tmp_path):
+    import sys
+
+    import jax
+    import jax.numpy as jnp
+
+    sys.path.insert(0, os.path.join(HERE, "..", "benchmarks"))
+    import trace_summary
+
+    big = jax.jit(lambda x: jnp.tanh(x @ x @ x).sum())  # two 384^3 matmuls dwarf the tanh and the sum
+    x = jnp.ones((384, 384), jnp.float32)
+    big(x).block_until_ready()
+    with trace_summary.traced(str(tmp_path)):
+        for _ in range(3):
+            big(x).block_until_ready()
+    rows = trace_summary.summarize(str(tmp_path), top=10)
+    assert rows and all(r["count"] >= 1 and r["ms"] > 0 for r in rows)
+    assert not any(r["name"].startswith(("$", "PjitFunction", "Wait for", "ThreadpoolListener")) for r in rows)  # runtime events are dropped
+    assert sum(r["share"] for r in rows if r["where"] == rows[0]["where"]) <= 1.0 + 1e-9
+    assert [r["ms"] for r in rows] == sorted((r["ms"] for r in rows), reverse=True)
+    assert rows[0]["count"] % 3 == 0  # the top op ran once per call
+    assert ("dot" in rows[0]["name"] or "fusion" in rows[0]["name"]) and rows[0]["share"] > 0.5
