@@ -41,8 +41,11 @@ from flax import struct
 
 from rl_jax import distributed, distributions, losses, networks, normalization
 from rl_jax.replay import Experience, ReplayBuffer, ReplayState, format_bytes
-from rl_jax.utils import as_float_arrays, nonfinite_flags, strip_weak_types, validate_if_concrete
+from rl_jax.utils import as_float_arrays, gated, nonfinite_flags, strip_weak_types, validate_if_concrete
 from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
+
+
+UPDATE_GATES = {"auto": None, "cond": False, "select": True}  # -> rl_jax.utils.gated(select=...)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +65,11 @@ class SACConfig:
     critic_layer_norm: bool = False
     learn_alpha: bool = True
     normalize_observations: bool = False
+    # how an iteration skips its updates during warm-up: "cond" (a conditional: nothing runs),
+    # "select" (the updates run and their result is discarded), "auto" (cond on a CPU, select
+    # elsewhere: on a GPU the conditional around the update loop cost more than the work it
+    # skipped; rl_jax.utils.gated). Same results either way.
+    update_gate: str = "auto"
 
     @property
     def env_steps_per_iteration(self) -> int:
@@ -87,6 +95,8 @@ class SACConfig:
                 f"sac config: buffer_capacity ({self.buffer_capacity}) must hold at least one iteration's "
                 f"num_envs × steps_per_iteration = {self.env_steps_per_iteration} transitions"
             )
+        if self.update_gate not in UPDATE_GATES:
+            raise ValueError(f"sac config: update_gate must be one of {list(UPDATE_GATES)}, got {self.update_gate!r}")
         if self.activation not in networks.ACTIVATIONS:
             raise ValueError(
                 f"sac config: activation must be one of {sorted(networks.ACTIVATIONS)}, got {self.activation!r}"
@@ -388,11 +398,12 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
             lambda s: jnp.zeros(s.shape, s.dtype),
             jax.eval_shape(lambda: updates(learner_state, replay, hp, k_update)[1]),
         )
-        learner_state, metrics = jax.lax.cond(
+        learner_state, metrics = gated(
             replay.size >= learning_starts,
             lambda ls: updates(ls, replay, hp, k_update),
             lambda ls: (ls, skip_metrics),
             learner_state,
+            select=UPDATE_GATES[config.update_gate],
         )
         env_steps = state.env_steps + config.env_steps_per_iteration
         metrics = dict(

@@ -142,3 +142,27 @@ def test_vmapped_seeds_equal_separate_runs(small_sac):
                         jax.tree_util.tree_leaves(s.learner)):
             np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5)
         np.testing.assert_allclose(vm["critic_loss"][i], m["critic_loss"], rtol=1e-3, atol=1e-5)
+
+
+def test_update_gate_select_equals_cond(small_sac):
+    """The warm-up gate as a select (GPU default) gives what the conditional (CPU default) gives:
+    no update before learning starts, the same updates after it."""
+    trainer, hp, init, run = small_sac
+    a, ma = run(init(jax.random.key(3), hp), hp)
+    a, ma2 = run(a, hp)
+    sel = sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, update_gate="select"))
+    run_sel = jax.jit(lambda s, hp: sel.run(s, hp, 3))
+    b, mb = run_sel(jax.jit(sel.init)(jax.random.key(3), hp), hp)
+    b, mb2 = run_sel(b, hp)
+    assert int(b.learner.num_updates) == int(a.learner.num_updates) == 2 * 5  # warm-up iteration skipped
+    for x, y in zip(jax.tree_util.tree_leaves((a.learner, a.replay, a.env_state.obs)),
+                    jax.tree_util.tree_leaves((b.learner, b.replay, b.env_state.obs))):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    for k in ("critic_loss", "actor_loss", "alpha"):
+        np.testing.assert_allclose(np.r_[ma[k], ma2[k]], np.r_[mb[k], mb2[k]], rtol=1e-5, atol=1e-6)
+    assert float(mb["critic_loss"][0]) == 0.0  # the skipped iteration reports zeros, not the discarded update's
+
+
+def test_update_gate_is_validated():
+    with pytest.raises(ValueError, match=r"update_gate must be one of \['auto', 'cond', 'select'\], got 'maybe'"):
+        sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, update_gate="maybe"))
