@@ -5,6 +5,11 @@ ops that take the time in one whole iteration (a ``jax.profiler`` trace summaris
     python benchmarks/ppo_stages.py --env brax:inverted_pendulum --num-envs 2048 --rollout-length 80
     python benchmarks/ppo_stages.py --env brax:ant --config ant --trace /tmp/trace --out stages.json
 
+Stages, each ``rollout_length`` steps of ``num_envs`` envs: ``physics_only`` (the env's own step,
+random actions), ``batched_env`` (+ ``BatchedEnv``'s auto-reset and episode bookkeeping),
+``policy_rollout`` (+ the policy choosing the actions), ``rollout`` (+ the transitions kept, what
+an iteration scans), ``update`` (the learner on that batch), ``iteration`` (all of it).
+
 ``--config NAME`` takes one of ``ppo_vs_brax.CONFIGS`` (brax's published settings) mapped by
 ``ppo_vs_brax.ours_config``, so the stages are those of the configuration the comparison runs;
 without it a plain PPOConfig of ``--num-envs`` × ``--rollout-length`` with brax's network sizes.
@@ -74,10 +79,23 @@ def main():
         return jax.lax.scan(body, inner, jax.random.split(key, T))[0].obs
 
     @jax.jit
+    def batched_env(env_state, key):  # physics + BatchedEnv's auto-reset and bookkeeping
+        def body(s, k):
+            return benv.step(s, jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)), None
+        return jax.lax.scan(body, env_state, jax.random.split(key, T))[0].obs
+
+    @jax.jit
+    def policy_rollout(state, key):  # + the policy, keeping no transitions
+        def body(s, k):
+            a, _ = trainer.learner.act(state.learner, s.obs, k)
+            return benv.step(s, trainer.learner.env_action(a)), None
+        return jax.lax.scan(body, state.env_state, jax.random.split(key, T))[0].obs
+
+    @jax.jit
     def rollout(state, key):
         def body(s, k):
             a, ex = trainer.learner.act(state.learner, s.obs, k)
-            ns = benv.step(s, a)
+            ns = benv.step(s, trainer.learner.env_action(a))
             tr = Transition(s.obs, a, ns.reward, ns.info["final_obs"], ns.done * (1 - ns.info["truncation"]),
                             ns.info["truncation"], ex["log_prob"], ex["loc"], ex["scale"])
             return ns, tr
@@ -88,6 +106,8 @@ def main():
     update = jax.jit(trainer.learner.update)
     res = {
         "physics_only_s": timed(physics_only, state.env_state, jax.random.key(2)),
+        "batched_env_s": timed(batched_env, state.env_state, jax.random.key(5)),
+        "policy_rollout_s": timed(policy_rollout, state, jax.random.key(6)),
         "rollout_s": timed(rollout, state, jax.random.key(3)),
         "update_s": timed(update, state.learner, batch, hp, jax.random.key(4)),
         "iteration_s": timed(iteration, state, hp),
