@@ -6,7 +6,7 @@ lowered and compiled in a fresh process (so no cache helps), with optional XLA f
 
 Parts: ``physics`` (a scan of the unbatched env's step over ``rollout_length`` steps, vmapped),
 ``batched_env`` (the same through ``BatchedEnv``: auto-reset and episode bookkeeping),
-``rollout`` (policy + ``BatchedEnv`` + transitions, what ``iteration`` scans), ``learner``
+``policy_rollout`` (+ the policy choosing the actions, no transitions kept), ``rollout`` (policy + ``BatchedEnv`` + transitions, what ``iteration`` scans), ``learner``
 (``learner.update`` on a batch of the rollout's shape), ``run`` (``trainer.run`` of one
 iteration: the program the trainer compiles). ``--flags`` adds a variant of ``run`` with
 those XLA flags (e.g. ``--xla_gpu_autotune_level=0``).
@@ -22,7 +22,7 @@ import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-PARTS = ("physics", "batched_env", "rollout", "learner", "run")
+PARTS = ("physics", "batched_env", "policy_rollout", "rollout", "learner", "run")
 
 
 def measure(part: str, args) -> dict:
@@ -58,6 +58,14 @@ def measure(part: str, args) -> dict:
             return benv.step(x, jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)), None
         return jax.lax.scan(body, s.env_state, jax.random.split(s.key, T))[0].obs
 
+    def policy_rollout(s):
+        def body(c, _):
+            es, key = c
+            key, k = jax.random.split(key)
+            a, _ = learner.act(s.learner, es.obs, k)
+            return (benv.step(es, learner.env_action(a)), key), None
+        return jax.lax.scan(body, (s.env_state, s.key), None, length=T)[0][0].obs
+
     def rollout(s):
         def body(c, _):
             es, key = c
@@ -76,7 +84,8 @@ def measure(part: str, args) -> dict:
     elif part == "run":
         fn, fargs = jax.jit(trainer.run, static_argnums=2), (state, hp, 1)
     else:
-        fn, fargs = jax.jit({"physics": physics, "batched_env": batched_env, "rollout": rollout}[part]), (state,)
+        fn, fargs = jax.jit({"physics": physics, "batched_env": batched_env, "policy_rollout": policy_rollout,
+                         "rollout": rollout}[part]), (state,)
     t0 = time.perf_counter()
     lowered = fn.lower(*fargs)
     t1 = time.perf_counter()
