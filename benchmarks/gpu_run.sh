@@ -29,7 +29,7 @@ case "$mode" in
     # steps per env per update), with the top GPU kernels of one iteration; then SAC on halfcheetah
     timeout 200 python3 benchmarks/ppo_stages.py --env brax:ant --config ant --trace /tmp/trace_ppo \
       --out "$OUT/stages_ppo_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/stages_ant.log"
-    timeout 150 python3 benchmarks/sac_stages.py --env brax:halfcheetah --config halfcheetah --trace /tmp/trace_sac \
+    timeout 150 python3 benchmarks/sac_stages.py --env brax:halfcheetah --trace /tmp/trace_sac \
       --out "$OUT/stages_sac_halfcheetah_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/stages_sac.log" ;;
   compile)
     # where PPO ant's compile time goes (parts compiled in fresh processes), and without autotuning

@@ -18,6 +18,7 @@ without it a plain PPOConfig of ``--num-envs`` × ``--rollout-length`` with brax
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -115,7 +116,8 @@ def main():
     steps = T * B
     for k, v in res.items():
         print(f"{k:16s} {v * 1e3:9.1f} ms   ({steps / v:,.0f} env steps/s)", flush=True)
-    out = {"config": vars(args), "device": jax.devices()[0].device_kind, "env_steps_per_iteration": steps, **res}
+    out = {"args": vars(args), "config": dataclasses.asdict(config), "device": jax.devices()[0].device_kind,
+           "env_steps_per_iteration": steps, **res}
     if args.trace:
         import trace_summary
 

@@ -15,6 +15,7 @@ from the filled buffer.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -44,10 +45,12 @@ def main():
     import sac_vs_brax  # imports brax's trainers (benchmarks/ on the path)
 
     env = envs.make(args.env)
-    out = {"config": vars(args), "device": jax.devices()[0].device_kind}
+    out = {"args": vars(args), "device": jax.devices()[0].device_kind}
     c = dict(sac_vs_brax.CONFIG)
     prefill = -(-c["min_replay_size"] // c["num_envs"])
-    capacity = (prefill + 8 * args.chunk) * c["num_envs"]
+    # every timed call starts again from the prefilled state, so it writes at most `chunk` rows
+    # after the prefill's: the buffer never wraps (as in sac_vs_brax, capacity = the run's steps)
+    capacity = (prefill + args.chunk) * c["num_envs"]
     for updates in (c["grad_updates_per_step"], 1):
         config, hp = sac_vs_brax.ours_config(dict(c, grad_updates_per_step=updates), capacity)
         trainer = sac.make_trainer(env, config)
@@ -57,6 +60,7 @@ def main():
         ms = best_of(lambda: jax.block_until_ready(run(state, hp, args.chunk))) / args.chunk * 1e3
         out[f"iteration_ms_{updates}_updates"] = ms
         print(f"iteration with {updates} updates: {ms:8.2f} ms ({c['num_envs'] / ms * 1e3:,.0f} env steps/s)", flush=True)
+        out[f"config_{updates}_updates"] = dataclasses.asdict(config)
         if updates == c["grad_updates_per_step"]:
             main_state, main_trainer, main_run = state, trainer, run
 

@@ -46,24 +46,28 @@ def test_suite_steps_are_well_formed():
 
 
 def test_trace_summary_names_the_ops_that_take_the_time(tmp_path):
-    import sys
-
     import jax
     import jax.numpy as jnp
 
-    sys.path.insert(0, os.path.join(HERE, "..", "benchmarks"))
-    import trace_summary
+    spec = importlib.util.spec_from_file_location("trace_summary", os.path.join(HERE, "..", "benchmarks", "trace_summary.py"))
+    trace_summary = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(trace_summary)
 
-    big = jax.jit(lambda x: jnp.tanh(x @ x @ x).sum())  # two 384^3 matmuls dwarf the tanh and the sum
+    def body(x, _):
+        return jnp.tanh(x @ x) * 0.5, None
+
+    looped = jax.jit(lambda x: jax.lax.scan(body, x, None, length=4)[0].sum())  # matmuls inside a while loop
     x = jnp.ones((384, 384), jnp.float32)
-    big(x).block_until_ready()
+    looped(x).block_until_ready()
     with trace_summary.traced(str(tmp_path)):
         for _ in range(3):
-            big(x).block_until_ready()
+            looped(x).block_until_ready()
     rows = trace_summary.summarize(str(tmp_path), top=10)
     assert rows and all(r["count"] >= 1 and r["ms"] > 0 for r in rows)
-    assert not any(r["name"].startswith(("$", "PjitFunction", "Wait for", "ThreadpoolListener")) for r in rows)  # runtime events are dropped
-    assert sum(r["share"] for r in rows if r["where"] == rows[0]["where"]) <= 1.0 + 1e-9
+    names = [r["name"] for r in rows]
+    # runtime wrappers and the while loop that encloses the matmuls are not counted beside them
+    assert not any(n.startswith(("$", "PjitFunction", "Wait for", "ThreadpoolListener", "while")) for n in names), names
     assert [r["ms"] for r in rows] == sorted((r["ms"] for r in rows), reverse=True)
-    assert rows[0]["count"] % 3 == 0  # the top op ran once per call
-    assert ("dot" in rows[0]["name"] or "fusion" in rows[0]["name"]) and rows[0]["share"] > 0.5
+    top = rows[0]
+    assert ("dot" in top["name"] or "fusion" in top["name"]) and top["share"] > 0.5, rows
+    assert top["count"] % 12 == 0  # 4 steps per call, 3 calls

@@ -166,3 +166,24 @@ def test_update_gate_select_equals_cond(small_sac):
 def test_update_gate_is_validated():
     with pytest.raises(ValueError, match=r"update_gate must be one of \['auto', 'cond', 'select'\], got 'maybe'"):
         sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, update_gate="maybe"))
+
+
+def test_gated_is_a_conditional_on_cpu_and_a_select_elsewhere():
+    from rl_jax.utils import gated
+
+    def f(pred, x):
+        return gated(pred, lambda y: y * 2.0, lambda y: y - 1.0, x)
+
+    traced = jax.jit(f).trace(jnp.array(True), jnp.ones(3))
+    cpu = traced.lower(lowering_platforms=("cpu",)).as_text()
+    gpu = traced.lower(lowering_platforms=("cuda",)).as_text()
+    assert "stablehlo.select" not in cpu and "stablehlo.case" in cpu
+    assert "stablehlo.select" in gpu
+    for pred, want in ((True, 2.0), (False, 0.0)):
+        for select in (None, False, True):
+            out = jax.jit(lambda p, x: gated(p, lambda y: y * 2.0, lambda y: y - 1.0, x, select=select))(
+                jnp.array(pred), jnp.ones(3))
+            np.testing.assert_array_equal(out, np.full(3, want))
+    # under vmap (seeds of a sweep) the predicate is batched, and each lane takes its own branch
+    out = jax.vmap(lambda p, x: gated(p, lambda y: y * 2.0, lambda y: y - 1.0, x))(jnp.array([True, False]), jnp.ones((2, 3)))
+    np.testing.assert_array_equal(out, [[2.0] * 3, [0.0] * 3])
