@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 
 import jax
 
@@ -26,13 +25,9 @@ from rl_jax import sac
 
 
 def best_of(fn, repeats=3):
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+    from native_ceiling import _best  # warm-up call, then the best of `repeats`
+
+    return _best(fn, repeats)
 
 
 def main():
