@@ -40,6 +40,10 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--out", help="report folder (default experiments/reports/<name>[-full])")
     p.add_argument("--data", help="sweep data folder (default runs/experiments/<name>-<size>)")
     p.add_argument("--seeds", type=int, help="override the size's number of seeds")
+    p.add_argument("--max-seconds", type=float,
+                   help="stop training after the first compiled call that ends past this many seconds, saving the "
+                        "running chunk's state, and exit without a report; the same command resumes (for "
+                        "time-limited machines: leave room for one compiled call and the report)")
     return p
 
 
@@ -57,11 +61,14 @@ def folders(name: str, args) -> tuple[str, str]:
 
 
 class Log:
-    """Prints and keeps the lines (the report quotes the program layout from them)."""
+    """Prints and keeps the lines (the report quotes the program layout from them). With
+    ``max_seconds``, :func:`run` stops the sweeps once that much time has passed since the Log
+    was made."""
 
-    def __init__(self, quiet: bool = False):
+    def __init__(self, quiet: bool = False, max_seconds: float | None = None):
         self.lines: List[str] = []
         self.quiet = quiet
+        self.deadline = None if max_seconds is None else time.perf_counter() + max_seconds
         self.resumed = 0  # runs found finished in the data folder
         self.earlier: List[str] = []  # layout lines of the invocations that trained them
 
@@ -76,13 +83,20 @@ def run(spec: Dict[str, Any], data: str, log: Log) -> sweeplib.SweepResult:
     kept in ``<data>/layout.log``, so a report written from resumed data still shows them."""
     start = len(log.lines)
     t0 = time.time()
-    result = sweeplib.run_sweep(sweeplib.SweepSpec.from_dict(spec), data, log=log)
+    left = None if log.deadline is None else max(0.0, log.deadline - time.perf_counter())
+    sweep_spec = sweeplib.SweepSpec.from_dict(spec)
+    result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left)
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
     path = os.path.join(data, "layout.log")
     if result.ran:
         mode = "a" if result.skipped and os.path.exists(path) else "w"
         with open(path, mode) as f:
             f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.0f} s)"]) + "\n")
+    total = len(result.configurations) * len(sweep_spec.seeds)
+    if len(result.ran) + len(result.skipped) < total:
+        raise SystemExit(f"stopped at --max-seconds with {total - len(result.ran) - len(result.skipped)} of {total} "
+                         f"runs of {data} unfinished (the running chunk's state is saved): run the same command "
+                         "again to resume; no report was written")
     if result.skipped:
         log.resumed += len(result.skipped)
         if os.path.exists(path):

@@ -61,7 +61,7 @@ def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
     out, data = common.folders(NAME, args)
-    log = common.Log()
+    log = common.Log(max_seconds=args.max_seconds)
     sp = specs(args.size, args.seeds)
     target = sp["kl_adaptive"]["set"]["kl_target"]
     results = {name: common.run(s, f"{data}/{name}", log) for name, s in sp.items()}

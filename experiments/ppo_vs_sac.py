@@ -63,7 +63,7 @@ def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
     out, data = common.folders(NAME, args)
-    log = common.Log()
+    log = common.Log(max_seconds=args.max_seconds)
     sp = specs(args.size, args.seeds)
     results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log) for key, s in sp.items()}
     compile_s = {key: sum(p["compile_seconds"] for p in r.programs) for key, r in results.items()}

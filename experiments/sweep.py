@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--devices", type=int,
                    help="local devices to split each chunk's runs over (default: all; resuming may use another count)")
     p.add_argument("--max-chunks", type=int, help="stop after this many chunks (resume later)")
+    p.add_argument("--max-seconds", type=float,
+                   help="stop after the first compiled call that ends past this many seconds, saving the running "
+                        "chunk's state (resume later, inside the chunk); e.g. a time-limited GPU session")
+    p.add_argument("--checkpoint-every", type=int,
+                   help="save a running chunk's state every N compiled calls (0: only when --max-seconds stops it)")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--out", help="results folder (default runs/sweeps/<algo>-<env>)")
     return p
@@ -62,7 +67,7 @@ def _pairs(items: List[str], flag: str):
 def spec_from_args(args) -> SweepSpec:
     d = load_spec(args.spec) if args.spec else {}
     for name in ("algo", "env", "preset", "num_timesteps", "num_samples", "search_seed", "eval_episodes",
-                 "segments", "chunk_size", "devices"):
+                 "segments", "chunk_size", "devices", "checkpoint_every"):
         v = getattr(args, name)
         if v is not None:
             d[name] = v
@@ -85,7 +90,7 @@ def main(argv: List[str] | None = None) -> int:
     try:
         spec = spec_from_args(args)
         out = args.out or f"runs/sweeps/{spec.algo}-{spec.env.replace(':', '_')}"
-        result = run_sweep(spec, out, max_chunks=args.max_chunks)
+        result = run_sweep(spec, out, max_chunks=args.max_chunks, max_seconds=args.max_seconds)
     except SweepError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -31,6 +31,8 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    ``tb/``) and then its ``result.json`` (written atomically: a run is finished exactly when that
    file exists), and each finished configuration's ``result.json``; a sweep started again in the
    same folder skips every finished run, so an interrupted sweep resumes where it stopped;
+   inside a chunk, ``checkpoint_every`` (and a ``run_sweep(max_seconds=...)`` budget running out)
+   saves the chunk's whole state under ``partial/``, and the next call goes on from it;
 5. writes the table ``results.csv`` / ``results.json`` (per configuration: mean, standard
    deviation and interquartile mean across seeds), ``best.json`` and ``curves.png`` (mean
    return against env steps with a band of ± one standard deviation across seeds).
@@ -99,6 +101,9 @@ class SweepSpec:
     memory_budget: Optional[int] = None  # bytes per device; None: a fraction of the device's free memory
     devices: Optional[int] = None  # local devices the runs of a chunk are split over; None: all
     tensorboard: bool = True
+    # save a running chunk's whole state every this many compiled calls (0: never), so that a
+    # sweep stopped mid-chunk (a killed job, a run_sweep max_seconds budget) resumes inside it
+    checkpoint_every: int = 0
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "SweepSpec":
@@ -137,6 +142,9 @@ class SweepSpec:
             raise SweepError("sweep seeds must name at least one seed")
         if len(set(self.seeds)) != len(self.seeds):
             raise SweepError(f"sweep seeds must be distinct, got {list(self.seeds)}")
+        if not isinstance(self.checkpoint_every, int) or isinstance(self.checkpoint_every, bool) or self.checkpoint_every < 0:
+            raise SweepError(f"sweep checkpoint_every must be an integer >= 0 (compiled calls between chunk "
+                             f"checkpoints; 0: none), got {self.checkpoint_every!r}")
         if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size <= 0):
             raise SweepError(f"sweep chunk_size must be a positive integer, got {self.chunk_size!r}")
         self.num_devices()
@@ -739,10 +747,16 @@ class SweepResult:
 
 
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
-              max_chunks: Optional[int] = None) -> SweepResult:
+              max_chunks: Optional[int] = None, max_seconds: Optional[float] = None) -> SweepResult:
     """Runs (or resumes) ``spec`` into the folder ``out``; see the module docstring.
 
-    ``max_chunks`` stops after that many compiled chunks (a budgeted job resumes later)."""
+    ``max_chunks`` stops after that many compiled chunks, ``max_seconds`` after the first
+    compiled call that ends past that many seconds of this call (a budgeted job, e.g. one
+    time-limited GPU session, resumes later). A chunk stopped by ``max_seconds`` saves its
+    state first (``<out>/partial/``, as ``checkpoint_every`` does), and the next call goes on
+    inside it from that point: the same results as an uninterrupted sweep."""
+    t_start = time.perf_counter()
+    deadline = None if max_seconds is None else t_start + max_seconds
     import jax
 
     from rl_jax.logging import RunLogger
@@ -817,7 +831,11 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 log(f"stopping after {chunks_done} chunks (max_chunks); run again to resume")
                 break
             part = members[start:start + chunk]
-            _run_chunk(spec, out, program, part, num_it, log, RunLogger)
+            if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline):
+                stop = True
+                log(f"stopping: max_seconds ({max_seconds:g} s) reached inside a chunk, whose state is saved; "
+                    "run again to resume")
+                break
             ran.extend((c.config_id, s) for c, s in part)
             chunks_done += 1
             for c in {c.config_id: c for c, _ in part}.values():
@@ -832,7 +850,48 @@ def _segment_length(num_iterations: int, segments: int) -> int:
     return divisor_at_most(num_iterations, max(1, num_iterations // max(1, segments)))
 
 
-def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger) -> None:
+def _partial_dir(out: str, padded, program: "Program", num_iterations: int) -> str:
+    """Where a running chunk's checkpoint lives: named by its runs and program shape."""
+    ident = json.dumps([[c.config_id, s] for c, s in padded] + [program.chunk, program.segment_iterations,
+                                                                 num_iterations])
+    return os.path.join(out, "partial", hashlib.sha1(ident.encode()).hexdigest()[:16])
+
+
+def _save_partial(path: str, state, pieces, times) -> None:
+    from rl_jax.checkpoint import RunCheckpoints
+
+    os.makedirs(path, exist_ok=True)
+    # the metrics of the calls so far first (atomically), then the state: a state on disk
+    # always has its metrics beside it
+    tmp = os.path.join(path, "metrics.tmp.npz")
+    np.savez(tmp, **{k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]})
+    os.replace(tmp, os.path.join(path, "metrics.npz"))
+    with RunCheckpoints(os.path.join(path, "checkpoints"), max_to_keep=1) as ckpt:
+        # (the "policy" item must hold a leaf: the call count serves; a chunk's runs keep no policy)
+        ckpt.save(len(pieces), state, {"calls_done": np.int32(len(pieces))},
+                  {"calls_done": len(pieces), "times": list(times)})
+
+
+def _load_partial(path: str, like, seg: int):
+    """``(state, pieces, times)`` of a saved running chunk, or None."""
+    from rl_jax.checkpoint import RunCheckpoints
+
+    if not os.path.isdir(os.path.join(path, "checkpoints")) or not os.path.exists(os.path.join(path, "metrics.npz")):
+        return None
+    with RunCheckpoints(os.path.join(path, "checkpoints"), read_only=True) as ckpt:
+        step = ckpt.latest_step()
+        if step is None:
+            return None
+        meta = ckpt.meta(step)
+        state = ckpt.restore_state(step, like)
+    with np.load(os.path.join(path, "metrics.npz")) as z:
+        metrics = {k: z[k][:, : step * seg] for k in z.files}  # (a crash may leave one call more)
+    return state, [metrics], list(meta["times"])[:step], step
+
+
+def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline=None) -> bool:
+    """Trains one chunk and writes its runs' results; False if it stopped at ``deadline``
+    (its state saved for the next call) instead."""
     import jax
 
     chunk = program.chunk
@@ -848,13 +907,26 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
     seg = program.segment_iterations
-    pieces, times = [], []
-    t_train = time.perf_counter()
-    for j in range(num_iterations // seg):
+    pieces, times, first = [], [], 0
+    partial = _partial_dir(out, padded, program, num_iterations)
+    saved = _load_partial(partial, state, seg)
+    if saved is not None:
+        restored, pieces, times, first = saved
+        state = program.place(restored)
+        log(f"  [{len(part)} runs] resuming inside the chunk at call {first}/{num_iterations // seg} "
+            f"(checkpoint in {partial})")
+    t_train = time.perf_counter() - (times[-1] if times else 0.0)
+    calls = num_iterations // seg
+    for j in range(first, calls):
         state, metrics = program.run(state, hp)
         metrics = jax.device_get(metrics)
         times.append(time.perf_counter() - t_train)
         pieces.append(metrics)
+        late = deadline is not None and time.perf_counter() >= deadline and j + 1 < calls
+        if late or (spec.checkpoint_every and (j + 1) % spec.checkpoint_every == 0 and j + 1 < calls):
+            _save_partial(partial, state, pieces, times)
+        if late:
+            return False
         done = np.asarray(metrics["episodes"])[: len(part)] > 0
         rets = np.where(done, np.asarray(metrics["episode_return"])[: len(part)], np.nan)
         last = np.nanmean(rets[:, -1]) if np.isfinite(rets[:, -1]).any() else float("nan")
@@ -892,6 +964,9 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
             result["eval_length_mean"] = float(np.mean(ev["length"][i]))
         result["score"] = result.get("eval_return", result["final_return"])
         atomic_write_json(os.path.join(d, "result.json"), result)
+    if os.path.exists(partial):
+        shutil.rmtree(partial)  # the chunk's runs are finished
+    return True
 
 
 def _write_config_result(spec: SweepSpec, out: str, c: Configuration) -> Optional[Dict[str, Any]]:

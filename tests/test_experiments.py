@@ -43,3 +43,28 @@ def test_script_runs_end_to_end(name, tmp_path):
     # its sweeps wrote complete result folders
     results = [os.path.join(d, "results.json") for d, _, fs in os.walk(data) if "results.json" in fs]
     assert results and all(json.load(open(r))["complete"] for r in results)
+
+
+def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path):
+    """A time-limited machine: --max-seconds 0 stops after the first compiled call (state saved,
+    no report); the same command without it finishes, with the runs an uninterrupted call gives."""
+    import glob
+
+    whole = tmp_path / "whole"
+    is_collapse.main(["--tiny", "--out", str(whole / "report"), "--data", str(whole / "data")])
+    cut = tmp_path / "cut"
+    argv = ["--tiny", "--out", str(cut / "report"), "--data", str(cut / "data")]
+    with pytest.raises(SystemExit, match=r"stopped at --max-seconds with \d+ of \d+ runs .* unfinished"):
+        is_collapse.main(argv + ["--max-seconds", "0"])
+    assert not os.path.exists(cut / "report" / "report.md")
+    assert glob.glob(str(cut / "data" / "partial" / "*" / "checkpoints"))
+    assert is_collapse.main(argv) == str(cut / "report" / "report.md")
+
+    def scores(root):
+        out = {}
+        for p in glob.glob(str(root / "data" / "runs" / "*" / "seed*" / "result.json")):
+            r = json.load(open(p))
+            out[(r["config_id"], r["seed"])] = (r["final_return"], r["max_return"], r["env_steps"])
+        return out
+
+    assert scores(whole) and scores(cut) == scores(whole)

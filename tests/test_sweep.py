@@ -162,6 +162,35 @@ def test_resume_skips_finished_configurations(swept, tmp_path):
     assert all(r["seeds"] == 3 and len(r["per_seed_score"]) == 3 for r in more.rows)
 
 
+def test_a_sweep_stopped_inside_a_chunk_resumes_there(swept, tmp_path):
+    """A time budget that runs out after the first of the chunk's 2 compiled calls saves the
+    chunk's state; the next call goes on from it and ends where the uninterrupted sweep did."""
+    out, result, _ = swept
+    cut = str(tmp_path / "cut")
+    lines = []
+    first = sw.run_sweep(tiny_spec(), cut, log=lines.append, max_seconds=0)
+    assert not first.ran and any("max_seconds (0 s) reached inside a chunk" in ln for ln in lines)
+    partial = os.path.join(cut, "partial")
+    assert len(os.listdir(partial)) == 1
+    assert not any(os.path.exists(os.path.join(sw.run_dir(cut, c.config_id, s), "result.json"))
+                   for c in result.configurations for s in SEEDS)
+    lines = []
+    second = sw.run_sweep(tiny_spec(), cut, log=lines.append)
+    assert sorted(second.ran) == sorted((c.config_id, s) for c in result.configurations for s in SEEDS)
+    assert any("resuming inside the chunk at call 1/2" in ln for ln in lines)
+    assert not os.path.exists(partial) or not os.listdir(partial)
+    for c in result.configurations:
+        for s in SEEDS:
+            a = sw.load_run_metrics(sw.run_dir(out, c.config_id, s))
+            b = sw.load_run_metrics(sw.run_dir(cut, c.config_id, s))
+            assert len(b["policy_loss"]) == ITERATIONS
+            for k in ("policy_loss", "value_loss", "episode_return", "env_steps"):
+                np.testing.assert_array_equal(a[k], b[k])  # the same program from the same state: bit for bit
+            ra = json.load(open(os.path.join(sw.run_dir(out, c.config_id, s), "result.json")))
+            rb = json.load(open(os.path.join(sw.run_dir(cut, c.config_id, s), "result.json")))
+            assert ra["eval_return"] == rb["eval_return"] and ra["final_return"] == rb["final_return"]
+
+
 def test_cli_flags_and_yaml_spec_give_the_same_sweep(swept, tmp_path, capsys):
     out, result, _ = swept
     yaml_path = tmp_path / "spec.yaml"
@@ -237,6 +266,7 @@ def test_chunk_size_from_the_footprint(small_trainer):
     (dict(seeds=[1, 1]), "seeds must be distinct"),
     (dict(chunks=3), "unknown sweep field"),
     (dict(devices=0), r"sweep devices \(--devices\) must be an integer in \[1, "),
+    (dict(checkpoint_every=-1), "checkpoint_every must be an integer >= 0"),
 ])
 def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
     with pytest.raises(sw.SweepError, match=message):
