@@ -30,10 +30,9 @@ def measure(part: str, args) -> dict:
 
     import envs
     import ppo_vs_brax
+    from ppo_stages import stage_functions
     from rl_jax import ppo
-    from rl_jax.types import Transition
     from rl_jax.utils import as_float_arrays
-    from rl_jax.wrappers import episode_record
 
     c = dict(ppo_vs_brax.CONFIGS[args.config])
     for k, v in (("num_envs", args.num_envs), ("batch_size", args.batch_size), ("num_minibatches", args.minibatches)):
@@ -44,48 +43,15 @@ def measure(part: str, args) -> dict:
     env = envs.make(f"brax:{args.config.split('_')[0]}")
     trainer = ppo.make_trainer(env, config)
     state = jax.eval_shape(trainer.init, jax.random.key(0), hp)
-    benv, learner, B, T = trainer.env, trainer.learner, config.num_envs, config.rollout_length
-    own = ("reset_key", "final_obs", "episode_return", "episode_length", "final_return", "final_length")
-
-    def physics(s):
-        inner = s.env_state.replace(info={k: v for k, v in s.env_state.info.items() if k not in own})
-        def body(x, k):
-            return jax.vmap(env.step)(x, jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)), None
-        return jax.lax.scan(body, inner, jax.random.split(s.key, T))[0].obs
-
-    def batched_env(s):
-        def body(x, k):
-            return benv.step(x, jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)), None
-        return jax.lax.scan(body, s.env_state, jax.random.split(s.key, T))[0].obs
-
-    def policy_rollout(s):
-        def body(c, _):
-            es, key = c
-            key, k = jax.random.split(key)
-            a, _ = learner.act(s.learner, es.obs, k)
-            return (benv.step(es, learner.env_action(a)), key), None
-        return jax.lax.scan(body, (s.env_state, s.key), None, length=T)[0][0].obs
-
-    def rollout(s):
-        def body(c, _):
-            es, key = c
-            key, k = jax.random.split(key)
-            a, ex = learner.act(s.learner, es.obs, k)
-            ns = benv.step(es, learner.env_action(a))
-            t = ns.info["truncation"]
-            tr = Transition(es.obs, a, ns.reward, ns.info["final_obs"], ns.done * (1 - t), t, ex["log_prob"],
-                            ex["loc"], ex["scale"])
-            return (ns, key), (tr, episode_record(ns))
-        return jax.lax.scan(body, (s.env_state, s.key), None, length=T)
-
+    B, T = config.num_envs, config.rollout_length
+    stages = stage_functions(trainer, env)
     if part == "learner":
-        batch = jax.eval_shape(rollout, state)[1][0]
-        fn, fargs = jax.jit(learner.update), (state.learner, batch, hp, jax.random.key(1))
+        batch = jax.eval_shape(stages["rollout"], state, state.key)[1][0]
+        fn, fargs = jax.jit(trainer.learner.update), (state.learner, batch, hp, jax.random.key(1))
     elif part == "run":
         fn, fargs = jax.jit(trainer.run, static_argnums=2), (state, hp, 1)
     else:
-        fn, fargs = jax.jit({"physics": physics, "batched_env": batched_env, "policy_rollout": policy_rollout,
-                         "rollout": rollout}[part]), (state,)
+        fn, fargs = jax.jit(stages[part]), (state, state.key)
     t0 = time.perf_counter()
     lowered = fn.lower(*fargs)
     t1 = time.perf_counter()

@@ -25,25 +25,32 @@ except ImportError:  # pragma: no cover
     from benchmarks.brax_compat import machine
 
 
-def measure(name: str, num_envs: int, steps: int, repeats: int = 3, backend: str = "auto",
-            modes=("raw", "batched")) -> dict:
-    env = envs.make(name, backend=backend)
-    benv = BatchedEnv(env, num_envs)
+def scans(env, benv: BatchedEnv, steps: int):
+    """``(raw, batched)``: functions of a ``benv`` state and a key that take ``steps`` random-action
+    steps in a ``lax.scan`` and return the last observation; ``raw`` steps ``jax.vmap(env.step)``
+    alone (the state's own ``BatchedEnv`` info stripped, no resets), ``batched`` goes through
+    ``benv.step`` (auto-reset and episode bookkeeping)."""
     own = ("reset_key", "final_obs", "episode_return", "episode_length", "final_return", "final_length")
 
     def actions(k):
-        return jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+        return jax.random.uniform(k, (benv.num_envs, env.action_size), minval=-1.0, maxval=1.0)
 
-    @jax.jit
     def raw(state, key):
         inner = state.replace(info={k: v for k, v in state.info.items() if k not in own})
         return jax.lax.scan(lambda s, k: (jax.vmap(env.step)(s, actions(k)), None), inner,
                             jax.random.split(key, steps))[0].obs
 
-    @jax.jit
     def batched(state, key):
         return jax.lax.scan(lambda s, k: (benv.step(s, actions(k)), None), state, jax.random.split(key, steps))[0].obs
 
+    return raw, batched
+
+
+def measure(name: str, num_envs: int, steps: int, repeats: int = 3, backend: str = "auto",
+            modes=("raw", "batched")) -> dict:
+    env = envs.make(name, backend=backend)
+    benv = BatchedEnv(env, num_envs)
+    raw, batched = (jax.jit(f) for f in scans(env, benv, steps))
     state = jax.jit(benv.reset)(jax.random.key(0))
     out = {"env": name, "num_envs": num_envs, "steps": steps, "physics": envs.describe_backend(env)}
     for label, fn in ((m, {"raw": raw, "batched": batched}[m]) for m in modes):

@@ -26,7 +26,6 @@ import jax
 
 import envs
 from rl_jax import ppo
-from rl_jax.types import Transition
 from rl_jax.utils import as_float_arrays
 
 
@@ -41,6 +40,27 @@ def timed(fn, *args, repeats=3):
         jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def stage_functions(trainer, env) -> dict:
+    """The rollout's stages as functions of ``(train state, key)``, each one more part of it:
+    ``physics`` (random actions, the env's own step), ``batched_env`` (+ ``BatchedEnv``),
+    ``policy_rollout`` (+ the policy, the last observation kept), ``rollout`` (the trainer's own:
+    + the transitions)."""
+    from physics_ceiling import scans
+
+    raw, batched = scans(env, trainer.env, trainer.config.rollout_length)
+    learner = trainer.learner
+
+    def policy_rollout(state, key):
+        def body(s, k):
+            a, _ = learner.act(state.learner, s.obs, k)
+            return trainer.env.step(s, learner.env_action(a)), None
+        return jax.lax.scan(body, state.env_state, jax.random.split(key, trainer.config.rollout_length))[0].obs
+
+    return {"physics": lambda state, key: raw(state.env_state, key),
+            "batched_env": lambda state, key: batched(state.env_state, key),
+            "policy_rollout": policy_rollout, "rollout": trainer.rollout}
 
 
 def main():
@@ -67,49 +87,17 @@ def main():
         hp = as_float_arrays(ppo.PPOHyperparams(max_grad_norm=float("inf")))
     trainer = ppo.make_trainer(env, config)
     state = jax.jit(trainer.init)(jax.random.key(0), hp)
-    benv = trainer.env
     T, B = config.rollout_length, config.num_envs
 
-    @jax.jit
-    def physics_only(env_state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)
-            return jax.vmap(env.step)(s, a), None
-        own = ("reset_key", "final_obs", "episode_return", "episode_length", "final_return", "final_length")
-        inner = env_state.replace(info={k: v for k, v in env_state.info.items() if k not in own})
-        return jax.lax.scan(body, inner, jax.random.split(key, T))[0].obs
-
-    @jax.jit
-    def batched_env(env_state, key):  # physics + BatchedEnv's auto-reset and bookkeeping
-        def body(s, k):
-            return benv.step(s, jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1)), None
-        return jax.lax.scan(body, env_state, jax.random.split(key, T))[0].obs
-
-    @jax.jit
-    def policy_rollout(state, key):  # + the policy, keeping no transitions
-        def body(s, k):
-            a, _ = trainer.learner.act(state.learner, s.obs, k)
-            return benv.step(s, trainer.learner.env_action(a)), None
-        return jax.lax.scan(body, state.env_state, jax.random.split(key, T))[0].obs
-
-    @jax.jit
-    def rollout(state, key):
-        def body(s, k):
-            a, ex = trainer.learner.act(state.learner, s.obs, k)
-            ns = benv.step(s, trainer.learner.env_action(a))
-            tr = Transition(s.obs, a, ns.reward, ns.info["final_obs"], ns.done * (1 - ns.info["truncation"]),
-                            ns.info["truncation"], ex["log_prob"], ex["loc"], ex["scale"])
-            return ns, tr
-        return jax.lax.scan(body, state.env_state, jax.random.split(key, T))
-
+    stage = {k: jax.jit(f) for k, f in stage_functions(trainer, env).items()}
     iteration = jax.jit(trainer.iteration)
-    _, batch = rollout(state, jax.random.key(1))
+    batch = stage["rollout"](state, jax.random.key(1))[1][0]
     update = jax.jit(trainer.learner.update)
     res = {
-        "physics_only_s": timed(physics_only, state.env_state, jax.random.key(2)),
-        "batched_env_s": timed(batched_env, state.env_state, jax.random.key(5)),
-        "policy_rollout_s": timed(policy_rollout, state, jax.random.key(6)),
-        "rollout_s": timed(rollout, state, jax.random.key(3)),
+        "physics_only_s": timed(stage["physics"], state, jax.random.key(2)),
+        "batched_env_s": timed(stage["batched_env"], state, jax.random.key(5)),
+        "policy_rollout_s": timed(stage["policy_rollout"], state, jax.random.key(6)),
+        "rollout_s": timed(stage["rollout"], state, jax.random.key(3)),
         "update_s": timed(update, state.learner, batch, hp, jax.random.key(4)),
         "iteration_s": timed(iteration, state, hp),
     }

@@ -21,13 +21,8 @@ import json
 import jax
 
 import envs
+from native_ceiling import _best  # a warm-up call, then the best of n
 from rl_jax import sac
-
-
-def best_of(fn, repeats=3):
-    from native_ceiling import _best  # warm-up call, then the best of `repeats`
-
-    return _best(fn, repeats)
 
 
 def main():
@@ -52,7 +47,7 @@ def main():
         state = jax.jit(trainer.init)(jax.random.key(0), hp)
         run = jax.jit(trainer.run, static_argnums=2)
         state, _ = run(state, hp, prefill)
-        ms = best_of(lambda: jax.block_until_ready(run(state, hp, args.chunk))) / args.chunk * 1e3
+        ms = _best(lambda: jax.block_until_ready(run(state, hp, args.chunk)), 3) / args.chunk * 1e3
         out[f"iteration_ms_{updates}_updates"] = ms
         print(f"iteration with {updates} updates: {ms:8.2f} ms ({c['num_envs'] / ms * 1e3:,.0f} env steps/s)", flush=True)
         out[f"config_{updates}_updates"] = dataclasses.asdict(config)
@@ -69,7 +64,7 @@ def main():
             return main_trainer.learner.update(ls, batch, hp, k_update)[0], None
         return jax.lax.scan(body, state.learner, jax.random.split(key, n))[0]
 
-    ms = best_of(lambda: jax.block_until_ready(updates_alone(main_state, hp, jax.random.key(1)))) / n * 1e3
+    ms = _best(lambda: jax.block_until_ready(updates_alone(main_state, hp, jax.random.key(1))), 3) / n * 1e3
     out["update_alone_ms"] = ms
     per_update_in_loop = (out[f"iteration_ms_{c['grad_updates_per_step']}_updates"] - out["iteration_ms_1_updates"]) / (
         c["grad_updates_per_step"] - 1)

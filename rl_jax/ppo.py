@@ -508,6 +508,7 @@ class _RolloutCarry:
 
 class Trainer(NamedTuple):
     init: Callable[[jax.Array, PPOHyperparams], TrainState]
+    rollout: Callable[[TrainState, jax.Array], Any]
     iteration: Callable[[TrainState, PPOHyperparams], Tuple[TrainState, Dict[str, jax.Array]]]
     run: Callable[..., Tuple[TrainState, Dict[str, jax.Array]]]
     mode: Callable[[TrainState, jax.Array], jax.Array]
@@ -553,14 +554,15 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
         )
         return _RolloutCarry(nstate, key), (transition, episode_record(nstate))
 
+    def rollout(state: TrainState, key: jax.Array):
+        """``rollout_length`` steps of every env from ``state.env_state`` with the policy of
+        ``state.learner``: ``(final carry (env_state, key), (batch [T, B], episode records))``."""
+        return jax.lax.scan(lambda c, _: rollout_step(c, state.learner), _RolloutCarry(state.env_state, key),
+                            None, length=config.rollout_length)
+
     def iteration(state: TrainState, hp: PPOHyperparams):
         key, k_update = jax.random.split(state.key)
-        carry, (batch, episodes) = jax.lax.scan(
-            lambda c, _: rollout_step(c, state.learner),
-            _RolloutCarry(state.env_state, key),
-            None,
-            length=config.rollout_length,
-        )
+        carry, (batch, episodes) = rollout(state, key)
         learner_state, metrics = learner.update(state.learner, batch, hp, k_update)
         metrics.update(episode_metrics(episodes))
         metrics["reward_mean"] = jnp.mean(batch.reward)
@@ -583,5 +585,5 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
         """What the deployed policy needs: its network parameters and normaliser statistics."""
         return {"params": state.learner.params, "obs_stats": state.learner.obs_stats}
 
-    return Trainer(init=init, iteration=iteration, run=run, mode=mode, policy_params=policy_params,
+    return Trainer(init=init, rollout=rollout, iteration=iteration, run=run, mode=mode, policy_params=policy_params,
                    learner=learner, env=benv, config=config)

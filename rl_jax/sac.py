@@ -68,7 +68,7 @@ class SACConfig:
     # how an iteration skips its updates during warm-up: "cond" (a conditional: nothing runs),
     # "select" (the updates run and their result is discarded), "auto" (cond on a CPU, select
     # elsewhere: on a GPU the conditional around the update loop cost more than the work it
-    # skipped; rl_jax.utils.gated). Same results either way.
+    # skipped; rl_jax.utils.gated). The same values either way, up to float rounding.
     update_gate: str = "auto"
 
     @property

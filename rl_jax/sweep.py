@@ -873,7 +873,7 @@ def _save_partial(path: str, state, pieces, times) -> None:
 
 
 def _load_partial(path: str, like, seg: int):
-    """``(state, pieces, times)`` of a saved running chunk, or None."""
+    """``(state, metrics so far, times, compiled calls done)`` of a saved running chunk, or None."""
     from rl_jax.checkpoint import RunCheckpoints
 
     if not os.path.isdir(os.path.join(path, "checkpoints")) or not os.path.exists(os.path.join(path, "metrics.npz")):

@@ -80,11 +80,6 @@ def validate_if_concrete(hp):
     return hp
 
 
-def select_tree(pred, on_true, on_false):
-    """``on_true`` where the scalar ``pred`` holds, else ``on_false`` (same pytree structure)."""
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
-
-
 def gated(pred, true_fn, false_fn, operand, *, select: bool | None = None):
     """``true_fn(operand)`` if the scalar ``pred`` holds, else ``false_fn(operand)``.
 
@@ -92,14 +87,15 @@ def gated(pred, true_fn, false_fn, operand, *, select: bool | None = None):
     both branches run and the result is selected: on a GPU, a conditional whose branch holds a
     loop cost more than the work it skipped (SAC's 8 updates behind their warm-up gate, on one
     H200 at 128 ``halfcheetah`` envs: 23.85 ms per iteration with the conditional, 21.63 ms with
-    the select; ``benchmarks/NOTES.md``). Both forms give the same values. ``select`` forces one
+    the select; ``benchmarks/NOTES.md``). Both forms compute the same values (XLA may fuse them
+    differently, so equal up to float rounding). ``select`` forces one
     form (``True``: select, ``False``: conditional) whatever the platform.
     """
     def by_cond(x):
         return jax.lax.cond(pred, true_fn, false_fn, x)
 
     def by_select(x):
-        return select_tree(pred, true_fn(x), false_fn(x))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(pred, a, b), true_fn(x), false_fn(x))
 
     if select is not None:
         return (by_select if select else by_cond)(operand)
