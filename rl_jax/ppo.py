@@ -40,7 +40,7 @@ from rl_jax import distributed, distributions, losses, networks, normalization
 from rl_jax.returns import gae
 from rl_jax.types import Transition
 from rl_jax.utils import as_float_arrays, nonfinite_flags, strip_weak_types, validate_if_concrete
-from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
+from rl_jax.wrappers import PHYSICS_STATES, BatchedEnv, episode_metrics, episode_record
 
 LR_SCHEDULES = ("constant", "linear", "cosine")
 POLICY_DISTRIBUTIONS = ("normal", "tanh_normal")
@@ -73,6 +73,11 @@ class PPOConfig:
     # Recompute V and GAE in every minibatch with the current value network, as brax's PPO does;
     # minibatches are then whole segments. False: GAE once per batch, before any gradient step.
     recompute_advantages: bool = False
+    # the physics fields an iteration keeps current in the carried env state: "full" (all),
+    # "live" (only those a later step reads: the compiler drops the rest's computation), "auto"
+    # (full on a CPU, live elsewhere). Same observations, rewards and learning either way, up to
+    # float rounding; see rl_jax.wrappers.
+    physics_state: str = "auto"
 
     @property
     def batch_size(self) -> int:
@@ -103,6 +108,8 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length must be an integer >= 0 (0: the whole rollout), got {seg!r}")
         if seg and self.rollout_length % seg:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
+        if self.physics_state not in PHYSICS_STATES:
+            raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
         if not isinstance(self.recompute_advantages, bool):
             raise ValueError(f"ppo config: recompute_advantages must be True or False, got {self.recompute_advantages!r}")
         segments = self.batch_size // (seg or self.rollout_length)
@@ -521,7 +528,7 @@ class Trainer(NamedTuple):
 def make_trainer(env, config: PPOConfig) -> Trainer:
     """PPO fused with ``env`` (an unbatched env from ``envs.make``), batched to ``config.num_envs``."""
     config.validate()
-    benv = BatchedEnv(env, config.num_envs)
+    benv = BatchedEnv(env, config.num_envs, physics_state=config.physics_state)
     learner = make_learner(config, env.observation_size, env.action_size)
 
     def init(key: jax.Array, hp: PPOHyperparams) -> TrainState:

@@ -42,7 +42,7 @@ from flax import struct
 from rl_jax import distributed, distributions, losses, networks, normalization
 from rl_jax.replay import Experience, ReplayBuffer, ReplayState, format_bytes
 from rl_jax.utils import as_float_arrays, gated, nonfinite_flags, strip_weak_types, validate_if_concrete
-from rl_jax.wrappers import BatchedEnv, episode_metrics, episode_record
+from rl_jax.wrappers import PHYSICS_STATES, BatchedEnv, episode_metrics, episode_record
 
 
 UPDATE_GATES = {"auto": None, "cond": False, "select": True}  # -> rl_jax.utils.gated(select=...)
@@ -70,6 +70,11 @@ class SACConfig:
     # elsewhere: on a GPU the conditional around the update loop cost more than the work it
     # skipped; rl_jax.utils.gated). The same values either way, up to float rounding.
     update_gate: str = "auto"
+    # the physics fields an iteration keeps current in the carried env state: "full" (all),
+    # "live" (only those a later step reads: the compiler drops the rest's computation), "auto"
+    # (full on a CPU, live elsewhere). Same observations, rewards and learning either way, up to
+    # float rounding; see rl_jax.wrappers.
+    physics_state: str = "auto"
 
     @property
     def env_steps_per_iteration(self) -> int:
@@ -95,6 +100,8 @@ class SACConfig:
                 f"sac config: buffer_capacity ({self.buffer_capacity}) must hold at least one iteration's "
                 f"num_envs × steps_per_iteration = {self.env_steps_per_iteration} transitions"
             )
+        if self.physics_state not in PHYSICS_STATES:
+            raise ValueError(f"sac config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
         if self.update_gate not in UPDATE_GATES:
             raise ValueError(f"sac config: update_gate must be one of {list(UPDATE_GATES)}, got {self.update_gate!r}")
         if self.activation not in networks.ACTIVATIONS:
@@ -332,7 +339,7 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
     default device's free memory raises ``ValueError`` naming the size.
     """
     config.validate()
-    benv = BatchedEnv(env, config.num_envs)
+    benv = BatchedEnv(env, config.num_envs, physics_state=config.physics_state)
     learner = make_learner(config, env.observation_size, env.action_size)
     obs_size, act_size = env.observation_size, env.action_size
     f32 = jnp.float32

@@ -15,6 +15,26 @@ outcome is kept, so a trainer can bootstrap correctly:
 The reset is skipped at run time (``lax.cond``) on steps where no episode ended (under an outer
 ``vmap``, e.g. over seeds, the cond becomes a select and the reset runs every step: same
 results, more work).
+
+``BatchedEnv(env, num_envs, physics_state="live")`` keeps current only the fields of the physics
+state that a later step reads (the trainers' ``physics_state`` config: ``"auto"`` is ``"live"``
+off the CPU, ``"full"`` on it). A physics engine's state holds many results that
+the next step recomputes from scratch instead of reading (MJX's ``Data``: contacts, constraint
+Jacobians, body velocities, mass matrix...). When a trainer carries the whole state through a
+compiled loop and returns it, the compiler must compute every one of them on every step; a
+``live`` step passes those fields through unchanged from the state it stepped from, so their
+computation is dead code and the compiler drops it. Which fields are read is found once per
+state shape by dead-code elimination on the traced step (a fixed point: a field is live if a
+live output of the step, or the observation, reward, done or info, depends on it). The live
+fields, observation, reward, done and info are the same as the full step's (equal up to float
+rounding, as the compiler may fuse the smaller program differently); the others keep the
+values they had when the state was reset or created. On one H100, PPO's 80-step rollout of
+4096 ``brax:ant`` envs took 325 ms keeping every field and 233 ms when the final state was not
+returned at all (``benchmarks/NOTES.md``). On this project's 2-core CPU the smaller program was
+faster for ``brax:ant`` (64 envs, 20 steps: 250 → 140 ms) but slower for ``brax:halfcheetah``
+(32 envs: 640 → 780 ms, the compiler recomputing fused values that the full program stored),
+hence ``"auto"``. Where the analysis cannot run (a jax without its dead-code pass), the step is
+the full one.
 """
 
 from __future__ import annotations
@@ -24,6 +44,9 @@ import jax.numpy as jnp
 
 from envs.base import Env, EnvState
 from rl_jax.utils import strip_weak_types
+
+
+PHYSICS_STATES = ("full", "live", "auto")
 
 
 def _per_device(env: Env, fn, num_envs: int):
@@ -59,11 +82,15 @@ def _select(mask: jax.Array, on_true, on_false):
 class BatchedEnv:
     """``num_envs`` copies of ``env`` stepped together; see the module docstring."""
 
-    def __init__(self, env: Env, num_envs: int):
+    def __init__(self, env: Env, num_envs: int, physics_state: str = "full"):
         if int(num_envs) <= 0:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if physics_state not in PHYSICS_STATES:
+            raise ValueError(f"physics_state must be one of {list(PHYSICS_STATES)}, got {physics_state!r}")
         self.env = env
         self.num_envs = int(num_envs)
+        self.physics_state = physics_state
+        self._live = {}
         self.observation_size = env.observation_size
         self.action_size = env.action_size
 
@@ -83,7 +110,36 @@ class BatchedEnv:
         return strip_weak_types(state.replace(info=info))
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        """``action`` is ``[num_envs, action_size]``."""
+        """``action`` is ``[num_envs, action_size]``; with ``physics_state="live"`` the physics
+        fields no later step reads are passed through from ``state`` (module docstring)."""
+        nstate = self._full_step(state, action)
+        if not self.live:
+            return nstate
+        live = self.live_physics(state, action)
+        if live is None:
+            return nstate
+        old, treedef = jax.tree_util.tree_flatten(state.physics)
+        new = jax.tree_util.tree_leaves(nstate.physics)
+        return nstate.replace(physics=jax.tree_util.tree_unflatten(
+            treedef, [n if keep else o for n, o, keep in zip(new, old, live)]))
+
+    @property
+    def live(self) -> bool:
+        """Whether steps keep only the live physics fields current (``"auto"``: off the CPU)."""
+        if self.physics_state == "auto":
+            return jax.default_backend() != "cpu"
+        return self.physics_state == "live"
+
+    def live_physics(self, state: EnvState, action: jax.Array) -> list[bool] | None:
+        """Per leaf of ``state.physics`` (flattened order): whether a later step reads it; ``None``
+        where that cannot be found (then every field is kept current)."""
+        spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)), (state, action))
+        key = (jax.tree_util.tree_structure(spec), tuple((x.shape, x.dtype) for x in jax.tree_util.tree_leaves(spec)))
+        if key not in self._live:
+            self._live[key] = _live_physics(self._full_step, *spec)
+        return self._live[key]
+
+    def _full_step(self, state: EnvState, action: jax.Array) -> EnvState:
         own = {k: state.info[k] for k in ("reset_key", "episode_return", "episode_length")}
         inner = state.replace(info={k: v for k, v in state.info.items()
                                     if k not in own and k not in ("final_obs", "final_return", "final_length")})
@@ -120,6 +176,39 @@ class BatchedEnv:
         # info["time_out"] from jnp.where(..., 1.0, 0.0)): weak types that the reset state did
         # not have would make a jitted training step compile again for its own output
         return strip_weak_types(reset_state.replace(info=info))
+
+
+def _live_physics(step, state, action) -> list[bool] | None:
+    """The fixed point of dead-code elimination over ``step``'s traced program: which leaves of
+    ``state.physics`` the step's non-physics outputs and its live physics outputs depend on."""
+    try:
+        from jax._src.interpreters import partial_eval as pe
+
+        closed, out = jax.make_jaxpr(step, return_shape=True)(state, action)
+    except Exception:  # noqa: BLE001 - no analysis: the full step
+        return None
+    flat_in = jax.tree_util.tree_leaves(state)
+    if jax.tree_util.tree_structure(out) != jax.tree_util.tree_structure(state) or any(
+            (a.shape, a.dtype) != (b.shape, b.dtype) for a, b in zip(jax.tree_util.tree_leaves(out), flat_in)):
+        return None  # an output state unlike the input: nothing can be passed through
+    n_phys = len(jax.tree_util.tree_leaves(state.physics))
+    # the physics leaves' position among the flattened state's leaves
+    is_phys = [m is True for m in jax.tree_util.tree_leaves(
+        state.replace(physics=jax.tree_util.tree_map(lambda _: True, state.physics)), is_leaf=lambda x: x is True)]
+    if sum(is_phys) != n_phys or len(is_phys) != len(flat_in) or len(closed.jaxpr.invars) != len(flat_in) + len(
+            jax.tree_util.tree_leaves(action)):
+        return None
+    live = [not p for p in is_phys]
+    try:
+        while True:
+            _, used = pe.dce_jaxpr(closed.jaxpr, live)
+            grown = [keep or u for keep, u in zip(live, used[:len(flat_in)])]
+            if grown == live:
+                break
+            live = grown
+    except Exception:  # noqa: BLE001
+        return None
+    return [keep for keep, p in zip(live, is_phys) if p]
 
 
 def episode_record(state: EnvState) -> dict:
