@@ -4,11 +4,16 @@ ops that take the time in one whole iteration (a ``jax.profiler`` trace summaris
 
     python benchmarks/ppo_stages.py --env brax:inverted_pendulum --num-envs 2048 --rollout-length 80
     python benchmarks/ppo_stages.py --env brax:ant --config ant --trace /tmp/trace --out stages.json
+    python benchmarks/ppo_stages.py --env brax:ant --config ant --ablate --trace /tmp/trace   # what keeping costs
 
 Stages, each ``rollout_length`` steps of ``num_envs`` envs: ``physics_only`` (the env's own step,
 random actions), ``batched_env`` (+ ``BatchedEnv``'s auto-reset and episode bookkeeping),
 ``policy_rollout`` (+ the policy choosing the actions), ``rollout`` (+ the transitions kept, what
 an iteration scans), ``update`` (the learner on that batch), ``iteration`` (all of it).
+``--ablate`` times instead the policy rollout, the rollout and variants keeping less of each
+step (:func:`ablations`), and with ``--trace`` the top GPU ops of the policy rollout and the
+rollout (on one H100 this found that returning the final env state cost 92 ms of 325:
+``benchmarks/NOTES.md``).
 
 ``--config NAME`` takes one of ``ppo_vs_brax.CONFIGS`` (brax's published settings) mapped by
 ``ppo_vs_brax.ours_config``, so the stages are those of the configuration the comparison runs;
@@ -63,6 +68,34 @@ def stage_functions(trainer, env) -> dict:
             "policy_rollout": policy_rollout, "rollout": trainer.rollout}
 
 
+def ablations(trainer) -> dict:
+    """Variants of the rollout that keep less of each step, to find what keeping costs:
+    ``rollout_batch_only`` (the trainer's rollout, only the stacked outputs returned),
+    ``keep_obs`` (the policy rollout stacking only the observations), ``keep_transition``
+    (the whole transition, no episode records), ``keep_no_extras`` (the transition without
+    log-prob, loc and scale)."""
+    learner, benv, T = trainer.learner, trainer.env, trainer.config.rollout_length
+
+    def scanned(keep):
+        def fn(state, key):
+            def body(s, k):
+                a, ex = learner.act(state.learner, s.obs, k)
+                ns = benv.step(s, learner.env_action(a))
+                return ns, keep(s, a, ex, ns)
+            return jax.lax.scan(body, state.env_state, jax.random.split(key, T))[1]
+        return fn
+
+    def transition(s, a, ex, ns, extras=True):
+        d = {"obs": s.obs, "action": a, "reward": ns.reward, "next_obs": ns.info["final_obs"],
+             "done": ns.done, "truncation": ns.info["truncation"]}
+        return {**d, **ex} if extras else d
+
+    return {"rollout_batch_only": lambda state, key: trainer.rollout(state, key)[1],
+            "keep_obs": scanned(lambda s, a, ex, ns: s.obs),
+            "keep_transition": scanned(transition),
+            "keep_no_extras": scanned(lambda s, a, ex, ns: transition(s, a, ex, ns, extras=False))}
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="brax:inverted_pendulum")
@@ -71,6 +104,7 @@ def main():
     p.add_argument("--rollout-length", type=int, default=80)
     p.add_argument("--epochs", type=int, default=4)
     p.add_argument("--minibatches", type=int, default=32)
+    p.add_argument("--ablate", action="store_true", help="time only the rollout and variants that keep less of it")
     p.add_argument("--trace", default=None, help="profile one iteration into this folder and print the top ops")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
@@ -90,6 +124,26 @@ def main():
     T, B = config.rollout_length, config.num_envs
 
     stage = {k: jax.jit(f) for k, f in stage_functions(trainer, env).items()}
+    if args.ablate:
+        res = {}
+        for k, f in {"policy_rollout": stage["policy_rollout"], "rollout": stage["rollout"],
+                     **{k: jax.jit(f) for k, f in ablations(trainer).items()}}.items():
+            res[f"{k}_s"] = timed(f, state, jax.random.key(7))
+            print(f"{k:20s} {res[k + '_s'] * 1e3:9.1f} ms", flush=True)
+        if args.trace:
+            import trace_summary
+
+            for k in ("policy_rollout", "rollout"):
+                with trace_summary.traced(f"{args.trace}/{k}"):
+                    jax.block_until_ready(stage[k](state, jax.random.key(7)))
+                res[f"top_ops_{k}"] = trace_summary.summarize(f"{args.trace}/{k}", top=25)
+                print(f"--- {k}: busy {sum(r['ms'] for r in res[f'top_ops_{k}']):.1f} ms in its top 25 ops")
+                trace_summary.print_rows(res[f"top_ops_{k}"])
+        out = {"args": vars(args), "config": dataclasses.asdict(config), "device": jax.devices()[0].device_kind, **res}
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump(out, f, indent=1)
+        return
     iteration = jax.jit(trainer.iteration)
     batch = stage["rollout"](state, jax.random.key(1))[1][0]
     update = jax.jit(trainer.learner.update)

@@ -116,19 +116,24 @@ def report(machine: str, out_dir: str) -> str:
     files = sorted(glob.glob(os.path.join(out_dir, "*.json")))
     data = {os.path.basename(f)[:-5]: json.load(open(f)) for f in files}
     lines = [f"# Benchmark results: {machine}", ""]
-    described = next((d["machine"] for d in data.values() if "machine" in d), None)
+    described = sorted({d["machine"] for d in data.values() if "machine" in d})
     dates = sorted({d.get("date") for d in data.values() if d.get("date")})
-    lines += [f"Machine: {described or 'not recorded'}. Dates: {', '.join(dates) or 'not recorded'}.", ""]
+    lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}"
+              f"{' (each row names its own)' if len(described) > 1 else ''}. Dates: {', '.join(dates) or 'not recorded'}.", ""]
+    several = len(described) > 1
+
+    def card(v):  # the machine column where the folder holds results of several machines
+        return f" {v.get('machine', '–').split(' (')[0]} |" if several else ""
     comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_")}
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
-                  "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |",
-                  "|---|---|---|---|---|---|"]
+                  "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |"
+                  + (" machine |" if several else ""), "|---|---|---|---|---|---|" + ("---|" if several else "")]
         for k, v in comps.items():
             compile_s = [r.get("compile_s") for r in v["runs"]["rl_jax"] if r.get("compile_s")]
             lines.append(f"| {k} | {v['config']['num_envs']} | {_fmt(v['rl_jax_steady_sps'])} | "
                          f"{_fmt(v['brax_steady_sps'])} | **{v['ratio_rl_jax_over_brax']:.2f}** | "
-                         f"{_fmt(min(compile_s) if compile_s else None)} |")
+                         f"{_fmt(min(compile_s) if compile_s else None)} |{card(v)}")
         lines.append("")
     rets = {k: v for k, v in data.items() if k.startswith("returns_")}
     if rets:
@@ -141,13 +146,14 @@ def report(machine: str, out_dir: str) -> str:
             lines.append(f"| {k} | {_fmt(v['timesteps_per_run'])} | {len(v['runs']['rl_jax'])} | {cell['rl_jax']} | "
                          f"{cell['brax']} |")
         lines.append("")
-    phys = [r for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
+    phys = [(r, v) for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
     if phys:
         lines += ["## Physics ceiling (random actions in a compiled scan)", "",
-                  "| task | physics | num_envs | raw env steps/s | with auto-reset |", "|---|---|---|---|---|"]
-        for r in phys:
+                  "| task | physics | num_envs | raw env steps/s | with auto-reset |" + (" machine |" if several else ""),
+                  "|---|---|---|---|---|" + ("---|" if several else "")]
+        for r, v in phys:
             lines.append(f"| {r['env']} | {r.get('physics', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
-                         f"{_fmt(r['batched_sps'])} |")
+                         f"{_fmt(r['batched_sps'])} |{card(v)}")
         lines.append("")
     native = [r for k, v in data.items() if k.startswith("native_ceiling") for r in v.get("rows", [])]
     if native:

@@ -31,6 +31,14 @@ def test_report_tables_speed_and_returns(tmp_path):
     # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
     assert "| returns_ppo_vs_brax_inverted_pendulum | 1,966,080 | 3 | 990.5 ± 13.4 (971.5–1000.0) | – |" in text
     assert (tmp_path / "SUMMARY.md").read_text() == text
+    # results of a second machine in the same folder: every row then names its own
+    other = dict(speed, machine="NVIDIA H100 80GB HBM3 (gpu), host 16 cores", ratio_rl_jax_over_brax=1.99)
+    with open(tmp_path / "ppo_vs_brax_ant.json", "w") as f:
+        json.dump(other, f)
+    text = _suite().report("gpu", str(tmp_path))
+    assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (each row names its own)." in text
+    assert "| ppo_vs_brax_ant | 2048 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
+    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
 
 
 def test_suite_steps_are_well_formed():
