@@ -29,9 +29,13 @@ SIZES = {
     "quick": dict(env="cartpole", preset="quick", betas=(0.1, 1.0, 10.0), kl_target=0.01, num_timesteps=204_800,
                   seeds=3, segments=10,
                   set=dict(num_envs=16, rollout_length=128, num_epochs=10, num_minibatches=4, learning_rate=1e-3)),
+    # A batch of 2048 env steps, as in the lecture's classic loop, from 128 envs × 16 steps: on a
+    # GPU an MJX halfcheetah step costs about the same from 128 to 640 envs (~21 ms, latency-bound:
+    # benchmarks/results/gpu/physics_full_sizes_h100.json), so the run's length is its number of
+    # sequential steps, 2M / 128 = 15,625 (32 × 64 would need 62,500, ~22 min of physics alone).
     "full": dict(env="halfcheetah", preset="classic", betas=(0.1, 0.3, 1.0, 3.0, 10.0), kl_target=0.01,
                  num_timesteps=2_000_000, seeds=10, segments=20,
-                 set=dict(num_envs=32, rollout_length=64, learning_rate=3e-4)),
+                 set=dict(num_envs=128, rollout_length=16, learning_rate=3e-4)),
 }
 
 

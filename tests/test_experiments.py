@@ -68,3 +68,27 @@ def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path)
         return out
 
     assert scores(whole) and scores(cut) == scores(whole)
+
+
+def _full_specs():
+    yield "is_collapse", is_collapse.spec("full")
+    yield "gae_lambda", gae_lambda.spec("full")
+    for k, s in kl_vs_clip.specs("full").items():
+        yield f"kl_vs_clip/{k}", s
+    for k, s in ppo_vs_sac.specs("full").items():
+        yield f"ppo_vs_sac/{'-'.join(k)}", s
+
+
+def test_full_sizes_are_valid_and_keep_the_lecture_batch():
+    # the --full sizes have never run here (a GPU's size): their configurations must at least
+    # resolve and validate, and the PPO scripts keep the lecture's 2048-step batches
+    from rl_jax import sweep
+
+    for name, s in _full_specs():
+        configs = sweep.expand(sweep.SweepSpec.from_dict(s))
+        assert configs, name
+        for c in configs:
+            if not name.startswith("ppo_vs_sac"):
+                assert c.config.env_steps_per_iteration == 2048, (name, c.params)
+                # sequential env steps per program, what a GPU's time follows (latency-bound physics)
+                assert s["num_timesteps"] // c.config.num_envs <= 50_000, (name, c.params)
