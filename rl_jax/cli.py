@@ -142,6 +142,10 @@ def _check_int(flag: str, value: Any, low: int, high: Optional[int] = None) -> N
         raise UserError(f"{flag} must be {allowed}, got {value!r}")
 
 
+# static fields that change how the program computes, not what: a resumed run may set them anew
+RESUME_MAY_CHANGE = ("physics_state", "update_gate")
+
+
 def _hp_dict(hp) -> Dict[str, Any]:
     return {k: (None if v is None else float(v)) for k, v in dataclasses.asdict(hp).items()}
 
@@ -299,10 +303,11 @@ def plan_run(
         config, hp, env_updates = apply_overrides(saved_config, saved_hp, overrides)
         for f in dataclasses.fields(config):
             old, new = getattr(saved_config, f.name), getattr(config, f.name)
-            if old != new:
+            if old != new and f.name not in RESUME_MAY_CHANGE:
                 raise UserError(
                     f"--resume {resume}: --set {f.name}={new!r} would change the checkpoint's {f.name}={old!r}; "
                     "a resumed run keeps its static config (shapes, networks, schedule); only "
+                    f"{', '.join(RESUME_MAY_CHANGE)} and "
                     f"hyperparameters may change ({', '.join(sorted(_hp_dict(saved_hp)))})"
                 )
         merged = dict(meta["env_overrides"], **env_updates)

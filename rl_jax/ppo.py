@@ -75,8 +75,8 @@ class PPOConfig:
     recompute_advantages: bool = False
     # the physics fields an iteration keeps current in the carried env state: "full" (all),
     # "live" (only those a later step reads: the compiler drops the rest's computation), "auto"
-    # (full on a CPU, live elsewhere). Same observations, rewards and learning either way, up to
-    # float rounding; see rl_jax.wrappers.
+    # (full on a CPU or the native backend, live elsewhere). Each step computes the same
+    # observations and rewards either way, up to float rounding; see rl_jax.wrappers.
     physics_state: str = "auto"
 
     @property

@@ -26,18 +26,23 @@ compiled loop and returns it, the compiler must compute every one of them on eve
 computation is dead code and the compiler drops it. Which fields are read is found once per
 state shape by dead-code elimination on the traced step (a fixed point: a field is live if a
 live output of the step, or the observation, reward, done or info, depends on it). The live
-fields, observation, reward, done and info are the same as the full step's (equal up to float
-rounding, as the compiler may fuse the smaller program differently); the others keep the
-values they had when the state was reset or created. On one H100, PPO's 80-step rollout of
+fields, observation, reward, done and info of each step are those of the full step (equal up to
+float rounding, as the compiler may fuse the smaller program differently, so over a long run
+trajectories may drift apart as after any recompilation); the others keep the values they had
+in the state the loop started from (``BatchedEnv.reset``, or a restored checkpoint): an
+episode's auto-reset does not refresh them. On one H100, PPO's 80-step rollout of
 4096 ``brax:ant`` envs took 325 ms keeping every field and 233 ms when the final state was not
 returned at all (``benchmarks/NOTES.md``). On this project's 2-core CPU the smaller program was
 faster for ``brax:ant`` (64 envs, 20 steps: 250 → 140 ms) but slower for ``brax:halfcheetah``
 (32 envs: 640 → 780 ms, the compiler recomputing fused values that the full program stored),
-hence ``"auto"``. Where the analysis cannot run (a jax without its dead-code pass), the step is
-the full one.
+hence ``"auto"`` (also full for the native backend, whose host callback returns every field at
+once). Where the analysis cannot run (a jax without its dead-code pass), the step is the full
+one, with a warning.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -127,7 +132,9 @@ class BatchedEnv:
     def live(self) -> bool:
         """Whether steps keep only the live physics fields current (``"auto"``: off the CPU)."""
         if self.physics_state == "auto":
-            return jax.default_backend() != "cpu"
+            # the native backend's callback returns every field at once: nothing for XLA to drop
+            native = getattr(getattr(self.env, "unwrapped", self.env), "backend", None) == "native"
+            return jax.default_backend() != "cpu" and not native
         return self.physics_state == "live"
 
     def live_physics(self, state: EnvState, action: jax.Array) -> list[bool] | None:
@@ -136,7 +143,11 @@ class BatchedEnv:
         spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)), (state, action))
         key = (jax.tree_util.tree_structure(spec), tuple((x.shape, x.dtype) for x in jax.tree_util.tree_leaves(spec)))
         if key not in self._live:
-            self._live[key] = _live_physics(self._full_step, *spec)
+            live, why = _live_physics(self._full_step, *spec)
+            if live is None and why:
+                warnings.warn(f"BatchedEnv(physics_state={self.physics_state!r}): the live physics fields could not be "
+                              f"found ({why}); every field is kept current (the full step)", RuntimeWarning, stacklevel=2)
+            self._live[key] = live
         return self._live[key]
 
     def _full_step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -178,37 +189,48 @@ class BatchedEnv:
         return strip_weak_types(reset_state.replace(info=info))
 
 
-def _live_physics(step, state, action) -> list[bool] | None:
-    """The fixed point of dead-code elimination over ``step``'s traced program: which leaves of
-    ``state.physics`` the step's non-physics outputs and its live physics outputs depend on."""
-    try:
-        from jax._src.interpreters import partial_eval as pe
+def _used_inputs(jaxpr, used_outputs: list[bool]) -> list[bool]:
+    """Which of ``jaxpr``'s inputs the outputs flagged in ``used_outputs`` depend on (jax's own
+    dead-code pass, a private API: any failure makes the step the full one)."""
+    from jax._src.interpreters import partial_eval as pe
 
+    return pe.dce_jaxpr(jaxpr, used_outputs)[1]
+
+
+def _live_physics(step, state, action) -> tuple[list[bool] | None, str]:
+    """The fixed point of dead-code elimination over ``step``'s traced program: which leaves of
+    ``state.physics`` the step's non-physics outputs and its live physics outputs depend on.
+    Returns ``(mask, "")``, or ``(None, why)`` where it cannot be found (``why`` empty when the
+    step's output state is unlike its input, so nothing could be passed through anyway)."""
+    try:
         closed, out = jax.make_jaxpr(step, return_shape=True)(state, action)
-    except Exception:  # noqa: BLE001 - no analysis: the full step
-        return None
+    except Exception as e:  # noqa: BLE001 - no analysis: the full step
+        return None, f"{type(e).__name__}: {e}"
     flat_in = jax.tree_util.tree_leaves(state)
     if jax.tree_util.tree_structure(out) != jax.tree_util.tree_structure(state) or any(
             (a.shape, a.dtype) != (b.shape, b.dtype) for a, b in zip(jax.tree_util.tree_leaves(out), flat_in)):
-        return None  # an output state unlike the input: nothing can be passed through
-    n_phys = len(jax.tree_util.tree_leaves(state.physics))
-    # the physics leaves' position among the flattened state's leaves
+        return None, ""  # an output state unlike the input: nothing can be passed through
+    # the physics leaves' position among the flattened state's leaves (every other leaf is a
+    # ShapeDtypeStruct, never True)
     is_phys = [m is True for m in jax.tree_util.tree_leaves(
         state.replace(physics=jax.tree_util.tree_map(lambda _: True, state.physics)), is_leaf=lambda x: x is True)]
-    if sum(is_phys) != n_phys or len(is_phys) != len(flat_in) or len(closed.jaxpr.invars) != len(flat_in) + len(
-            jax.tree_util.tree_leaves(action)):
-        return None
-    live = [not p for p in is_phys]
+    n_in = len(flat_in) + len(jax.tree_util.tree_leaves(action))
+    if (sum(is_phys) != len(jax.tree_util.tree_leaves(state.physics)) or len(is_phys) != len(flat_in)
+            or len(closed.jaxpr.invars) != n_in or len(closed.jaxpr.outvars) != len(flat_in)):
+        return None, "the traced step's inputs and outputs do not line up with the state's leaves"
+    live = [not p for p in is_phys]  # output i is the state's leaf i
     try:
         while True:
-            _, used = pe.dce_jaxpr(closed.jaxpr, live)
+            used = _used_inputs(closed.jaxpr, live)
+            if len(used) != n_in:
+                return None, f"dce_jaxpr returned {len(used)} input flags for {n_in} inputs"
             grown = [keep or u for keep, u in zip(live, used[:len(flat_in)])]
             if grown == live:
                 break
             live = grown
-    except Exception:  # noqa: BLE001
-        return None
-    return [keep for keep, p in zip(live, is_phys) if p]
+    except Exception as e:  # noqa: BLE001
+        return None, f"{type(e).__name__}: {e}"
+    return [keep for keep, p in zip(live, is_phys) if p], ""
 
 
 def episode_record(state: EnvState) -> dict:

@@ -314,3 +314,14 @@ def test_bad_operations_are_refused_with_a_clear_message(argv, message, ref_run,
     assert code == 2, err
     assert message.replace("REF", str(ref_run)) in err
     assert "Traceback" not in err
+
+
+def test_resume_may_change_how_the_program_computes_but_not_what(ref_run, tmp_path):
+    # physics_state (and SAC's update_gate) change the compiled program, not its shapes or
+    # results: a run started on one machine may be resumed with another setting
+    plan = cli.plan_run(resume=str(ref_run), num_timesteps=2 * int(TINY_STEPS), overrides={"physics_state": "live"},
+                        out=str(tmp_path))
+    assert plan.config.physics_state == "live" and plan.start_iteration > 0
+    with pytest.raises(cli.UserError, match="only physics_state, update_gate and hyperparameters may change"):
+        cli.plan_run(resume=str(ref_run), num_timesteps=2 * int(TINY_STEPS), overrides={"num_epochs": 2},
+                     out=str(tmp_path))

@@ -89,3 +89,34 @@ def test_physics_state_is_validated_and_reaches_the_trainers():
     # "auto": full on a CPU (the smaller program was slower there for halfcheetah), live elsewhere
     assert ppo.make_trainer(env, SMALL_CONFIG).env.live == (jax.default_backend() != "cpu")
     assert sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL_SAC_CONFIG, physics_state="live")).env.live
+
+
+def test_live_step_under_vmap_over_seeds():
+    # a sweep vmaps the trainer over seeds: the analysis then sees one seed's shapes
+    env = envs.make("cartpole")
+    full, live = BatchedEnv(env, B), BatchedEnv(env, B, physics_state="live")
+    states = jax.vmap(full.reset)(jax.random.split(jax.random.key(0), 2))
+    action = jnp.tile(jnp.linspace(-1.0, 1.0, B)[None, :, None], (2, 1, env.action_size)).astype(jnp.float32)
+    a, b = jax.vmap(full.step)(states, action), jax.vmap(live.step)(states, action)
+    np.testing.assert_array_equal(np.asarray(a.obs), np.asarray(b.obs))
+    np.testing.assert_array_equal(np.asarray(b.physics.ctrl), np.asarray(states.physics.ctrl))  # passed through
+    assert len(live._live) == 1
+
+
+def test_live_step_falls_back_to_the_full_step_with_a_warning(monkeypatch):
+    from rl_jax import wrappers
+
+    def broken(*args, **kwargs):
+        raise NotImplementedError("no dead-code pass here")
+
+    monkeypatch.setattr(wrappers, "_used_inputs", broken)
+    env = envs.make("cartpole")
+    live = BatchedEnv(env, B, physics_state="live")
+    state = live.reset(jax.random.key(0))
+    action = jnp.full((B, env.action_size), 0.5, jnp.float32)
+    with pytest.warns(RuntimeWarning, match="could not be found .NotImplementedError: no dead-code pass here.; every "
+                                            "field is kept current"):
+        s = live.step(state, action)
+    full = BatchedEnv(env, B).step(state, action)
+    np.testing.assert_array_equal(np.asarray(s.physics.ctrl), np.asarray(full.physics.ctrl))
+    np.testing.assert_array_equal(np.asarray(s.obs), np.asarray(full.obs))
