@@ -34,7 +34,8 @@ episode's auto-reset does not refresh them. On one H100, PPO's 80-step rollout o
 4096 ``brax:ant`` envs took 325 ms keeping every field and 233 ms when the final state was not
 returned at all (``benchmarks/NOTES.md``). On this project's 2-core CPU the smaller program was
 faster for ``brax:ant`` (64 envs, 20 steps: 250 → 140 ms) but slower for ``brax:halfcheetah``
-(32 envs: 640 → 780 ms, the compiler recomputing fused values that the full program stored),
+(32 envs: 636 → 776 ms; most likely the compiler recomputing inside fusions values that the
+full program stored once, not checked op by op),
 hence ``"auto"`` (also full for the native backend, whose host callback returns every field at
 once). Where the analysis cannot run (a jax without its dead-code pass), the step is the full
 one, with a warning.

@@ -33,6 +33,8 @@ def test_live_step_equals_full_step_on_mjx():
     kept = {n for n, m in zip(names, mask) if m}
     # what the next step integrates from is live; most of MJX's Data is recomputed, not read
     assert {".qpos", ".qvel"} <= kept and len(kept) < len(names) / 4, kept
+    # "auto": live off the CPU for MJX (on this CPU the smaller program was slower for halfcheetah)
+    assert BatchedEnv(env, B, physics_state="auto").live == (jax.default_backend() != "cpu")
 
     def scan(benv):
         def body(s, k):
@@ -66,6 +68,7 @@ def test_live_step_on_the_native_backend():
     mask = live.live_physics(state, jnp.zeros((B, env.action_size)))
     kept = {n for n, m in zip(_names(state.physics), mask) if m}
     assert ".full_state" in kept and ".time" not in kept and ".ctrl" not in kept, kept
+    assert not BatchedEnv(env, B, physics_state="auto").live  # the callback computes every field anyway
     a, b = state, state
     for t in range(4):
         action = jnp.full((B, env.action_size), 0.5 - 0.3 * t, jnp.float32)
@@ -84,11 +87,11 @@ def test_physics_state_is_validated_and_reaches_the_trainers():
         ppo.make_trainer(env, dataclasses.replace(SMALL_CONFIG, physics_state="lean"))
     with pytest.raises(ValueError, match=r"sac config: physics_state must be one of \['full', 'live', 'auto'\]"):
         sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL_SAC_CONFIG, physics_state=True))
-    assert ppo.make_trainer(env, dataclasses.replace(SMALL_CONFIG, physics_state="live")).env.live
-    assert not ppo.make_trainer(env, dataclasses.replace(SMALL_CONFIG, physics_state="full")).env.live
-    # "auto": full on a CPU (the smaller program was slower there for halfcheetah), live elsewhere
-    assert ppo.make_trainer(env, SMALL_CONFIG).env.live == (jax.default_backend() != "cpu")
-    assert sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL_SAC_CONFIG, physics_state="live")).env.live
+    for mode in ("full", "live"):
+        assert ppo.make_trainer(env, dataclasses.replace(SMALL_CONFIG, physics_state=mode)).env.physics_state == mode
+        sac_trainer = sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL_SAC_CONFIG, physics_state=mode))
+        assert sac_trainer.env.live == (mode == "live")
+    assert ppo.make_trainer(env, SMALL_CONFIG).env.physics_state == "auto"  # the default
 
 
 def test_live_step_under_vmap_over_seeds():
