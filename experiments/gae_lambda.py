@@ -30,9 +30,9 @@ SIZES = {
                   set=dict(num_envs=32, rollout_length=64, num_epochs=4, num_minibatches=4, learning_rate=1e-3)),
     # 2048-step batches from 64 envs × 32 steps: GAE then looks 32 steps ahead before it
     # bootstraps (λ = 1 is a 32-step return, not a whole-episode one). More envs would shorten the
-    # run further (a GPU steps 64 or 640 hopper envs in about the same time) but also that horizon;
-    # 3M / 64 = 46,875 sequential steps, against 93,750 at 32 × 64.
-    "full": dict(env="hopper", preset="classic", num_timesteps=3_000_000, seeds=10, segments=20,
+    # run further (a GPU steps 64 or 640 hopper envs in about the same time) but also that horizon.
+    # 1M env steps per run, the PPO paper's MuJoCo budget: 1M / 64 = 15,625 sequential steps.
+    "full": dict(env="hopper", preset="classic", num_timesteps=1_000_000, seeds=10, segments=20,
                  set=dict(num_envs=64, rollout_length=32, learning_rate=3e-4)),
 }
 

@@ -32,8 +32,9 @@ SIZES = {
     # A batch of 2048 env steps, as in the lecture's classic loop, from 128 envs × 16 steps: on a
     # GPU an MJX halfcheetah step costs about the same from 128 to 640 envs (~21 ms, latency-bound:
     # benchmarks/results/gpu/physics_full_sizes_h100.json), so the run's length is its number of
-    # sequential steps, 2M / 128 = 15,625 (32 × 64 would need 62,500, ~22 min of physics alone).
-    "full": dict(env="halfcheetah", preset="classic", steps=(1, 5, 50), minibatches=1, num_timesteps=2_000_000,
+    # sequential steps: 1M env steps (the PPO paper's MuJoCo budget) / 128 = 7,812. The six
+    # (objective, steps) variants fuse into one program there (rl_jax.sweep.fuse).
+    "full": dict(env="halfcheetah", preset="classic", steps=(1, 5, 50), minibatches=1, num_timesteps=1_000_000,
                  seeds=10, segments=20,
                  set=dict(num_envs=128, rollout_length=16, learning_rate=3e-4)),
 }

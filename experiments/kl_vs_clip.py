@@ -32,24 +32,27 @@ SIZES = {
     # A batch of 2048 env steps, as in the lecture's classic loop, from 128 envs × 16 steps: on a
     # GPU an MJX halfcheetah step costs about the same from 128 to 640 envs (~21 ms, latency-bound:
     # benchmarks/results/gpu/physics_full_sizes_h100.json), so the run's length is its number of
-    # sequential steps, 2M / 128 = 15,625 (32 × 64 would need 62,500, ~22 min of physics alone).
+    # sequential steps: 1M env steps (the PPO paper's MuJoCo budget) / 128 = 7,812.
     "full": dict(env="halfcheetah", preset="classic", betas=(0.1, 0.3, 1.0, 3.0, 10.0), kl_target=0.01,
-                 num_timesteps=2_000_000, seeds=10, segments=20,
+                 num_timesteps=1_000_000, seeds=10, segments=20,
                  set=dict(num_envs=128, rollout_length=16, learning_rate=3e-4)),
 }
 
 
-def specs(size: str, seeds: int | None = None) -> dict:
+def spec(size: str, seeds: int | None = None) -> dict:
+    """One sweep, its grid a union of three: the fixed βs, adaptive β and clipping. Where the
+    sweep fuses programs (``--fuse``, by default off the CPU) the fixed-β and clipped runs are one
+    program (both are ``clip_kl``: ε = ∞ for the penalty, β = 0 for clipping); the adaptive one
+    is its own."""
     s = dict(SIZES[size])
     betas, target = s.pop("betas"), s.pop("kl_target")
     if seeds:
         s["seeds"] = seeds
-    base = dict(s, set=dict(s["set"], kl_target=target))
-    return {
-        "kl_fixed": dict(base, set=dict(base["set"], objective="kl_fixed"), grid={"kl_beta": list(betas)}),
-        "kl_adaptive": dict(base, set=dict(base["set"], objective="kl_adaptive", kl_beta=1.0)),
-        "clip": dict(base, set=dict(base["set"], objective="clip", clip_eps=0.2)),
-    }
+    s["set"] = dict(s["set"], kl_target=target)
+    s["grid"] = [{"objective": ["kl_fixed"], "kl_beta": list(betas)},
+                 {"objective": ["kl_adaptive"], "kl_beta": [1.0]},
+                 {"objective": ["clip"], "clip_eps": [0.2]}]
+    return s
 
 
 def ceiling_note(summary: dict) -> str:
@@ -66,16 +69,17 @@ def main(argv=None) -> str:
     started = time.time()
     out, data = common.folders(NAME, args)
     log = common.Log(max_seconds=args.max_seconds)
-    sp = specs(args.size, args.seeds)
-    target = sp["kl_adaptive"]["set"]["kl_target"]
-    results = {name: common.run(s, f"{data}/{name}", log) for name, s in sp.items()}
+    sp = spec(args.size, args.seeds)
+    target = sp["set"]["kl_target"]
+    result = common.run(sp, data, log)
+    fixed_confs = [c for c in result.configurations if c.params["objective"] == "kl_fixed"]
+    clip_conf = common.find(result, objective="clip")
 
     variants = []  # (label, metrics per seed)
-    for c in results["kl_fixed"].configurations:
-        variants.append((f"KL penalty, β = {c.params['kl_beta']:g}", common.metrics(results["kl_fixed"], c)))
-    variants.append((f"adaptive β (target KL {target:g})",
-                     common.metrics(results["kl_adaptive"], results["kl_adaptive"].configurations[0])))
-    variants.append(("clipped, ε = 0.2", common.metrics(results["clip"], results["clip"].configurations[0])))
+    for c in fixed_confs:
+        variants.append((f"KL penalty, β = {c.params['kl_beta']:g}", common.metrics(result, c)))
+    variants.append((f"adaptive β (target KL {target:g})", common.metrics(result, common.find(result, objective="kl_adaptive"))))
+    variants.append(("clipped, ε = 0.2", common.metrics(result, clip_conf)))
 
     fig, axes = common.figure(3)
     summary = {}
@@ -103,8 +107,7 @@ def main(argv=None) -> str:
     tbl = common.table(["variant", "final return ± std", "final IQM", "mean over training", "drop from peak",
                         "median KL", "90th pct KL"], rows)
 
-    fixed = [(c.params["kl_beta"], summary[f"KL penalty, β = {c.params['kl_beta']:g}"])
-             for c in results["kl_fixed"].configurations]
+    fixed = [(c.params["kl_beta"], summary[f"KL penalty, β = {c.params['kl_beta']:g}"]) for c in fixed_confs]
     fixed.sort(key=lambda t: t[0])
     s_ad = summary[variants[-2][0]]
     s_clip = summary[variants[-1][0]]
@@ -136,15 +139,19 @@ def main(argv=None) -> str:
                      s_clip["kl_median"] < 0.05, f"median KL {common.fmt(s_clip['kl_median'], 4)}; "
                      f"fraction of clipped ratios {common.fmt(s_clip['clip_fraction'], 3)}."),
     ]
-    c0 = results["clip"].configurations[0].config
+    c0 = clip_conf.config
+    row0 = next(r for r in result.rows if r["config_id"] == clip_conf.config_id)
+    fused = bool(clip_conf.fused)
     body = (
-        f"Task `{sp['clip']['env']}`, preset `{sp['clip']['preset']}` with {c0.num_envs} envs × {c0.rollout_length} "
+        f"Task `{sp['env']}`, preset `{sp['preset']}` with {c0.num_envs} envs × {c0.rollout_length} "
         f"steps = {c0.batch_size} env steps per batch, {c0.num_epochs} epochs × {c0.num_minibatches} minibatches, "
-        f"learning rate {sp['clip']['set'].get('learning_rate', 'of the preset')}, "
-        f"{results['clip'].rows[0]['env_steps']:,} env steps per run, {len(results['clip'].rows[0]['per_seed_score'])} seeds. "
-        "The fixed-β runs are one vmapped program (β is a traced hyperparameter); the adaptive and the clipped "
-        "objectives are programs of their own.\n\n"
-        f"![return, KL and beta]({fig_name})\n\n{tbl}\n\n"
+        f"learning rate {sp['set'].get('learning_rate', 'of the preset')}, "
+        f"{row0['env_steps']:,} env steps per run, {len(row0['per_seed_score'])} seeds. "
+        + ("The fixed-β and the clipped runs are one vmapped program (the objective `clip_kl` with ε = ∞ for "
+           "the penalty and β = 0 for clipping, both traced); adaptive β is a program of its own.\n\n" if fused else
+           "The fixed-β runs are one vmapped program (β is a traced hyperparameter); the adaptive and the clipped "
+           "objectives are programs of their own.\n\n")
+        + f"![return, KL and beta]({fig_name})\n\n{tbl}\n\n"
         + ceiling_note(summary) +
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )

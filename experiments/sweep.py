@@ -49,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "chunk's state (resume later, inside the chunk); e.g. a time-limited GPU session")
     p.add_argument("--checkpoint-every", type=int,
                    help="save a running chunk's state every N compiled calls (0: only when --max-seconds stops it)")
+    p.add_argument("--fuse", choices=["auto", "all", "none"],
+                   help="PPO: train runs that differ only in objective or num_epochs in one program "
+                        "(auto: off the CPU, where it saves time; see rl_jax.sweep.fuse)")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--out", help="results folder (default runs/sweeps/<algo>-<env>)")
     return p
@@ -67,7 +70,7 @@ def _pairs(items: List[str], flag: str):
 def spec_from_args(args) -> SweepSpec:
     d = load_spec(args.spec) if args.spec else {}
     for name in ("algo", "env", "preset", "num_timesteps", "num_samples", "search_seed", "eval_episodes",
-                 "segments", "chunk_size", "devices", "checkpoint_every"):
+                 "segments", "chunk_size", "devices", "checkpoint_every", "fuse"):
         v = getattr(args, name)
         if v is not None:
             d[name] = v
@@ -78,7 +81,11 @@ def spec_from_args(args) -> SweepSpec:
     if args.no_tensorboard:
         d["tensorboard"] = False
     d["set"] = dict(d.get("set") or {}, **_pairs(args.set, "--set"))
-    d["grid"] = dict(d.get("grid") or {}, **_pairs(args.grid, "--grid"))
+    if isinstance(d.get("grid"), list):  # a union of grids from the spec file
+        if args.grid:
+            raise SweepError("--grid cannot extend a spec file whose grid is a list of grids; edit the file")
+    else:
+        d["grid"] = dict(d.get("grid") or {}, **_pairs(args.grid, "--grid"))
     d["random"] = dict(d.get("random") or {}, **_pairs(args.random, "--random"))
     if d["random"] and "num_samples" not in d:
         raise SweepError("--random needs --num-samples N")

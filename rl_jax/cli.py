@@ -317,9 +317,11 @@ def plan_run(
                 f"{meta['env_overrides']}; a resumed run keeps its task"
             )
         env_updates = merged
+        defaults = _hp_dict(hp_cls())  # for a field newer than the checkpoint
         for k, v in _hp_dict(hp).items():
-            if v != meta["hyperparams"][k]:
-                notes.append(f"note: {k} changes from {meta['hyperparams'][k]} to {v} at iteration {start}; "
+            was = meta["hyperparams"].get(k, defaults[k])
+            if v != was:
+                notes.append(f"note: {k} changes from {was} to {v} at iteration {start}; "
                              "the run no longer replays an uninterrupted one")
 
     try:
@@ -342,6 +344,8 @@ def plan_run(
                 f"(at most {2**31 - 1:,}); split the run and resume it"
             )
         config.validate()
+        if algo == "ppo":
+            ppo.check_active_epochs(config, hp)
     except UserError:
         raise
     except ValueError as e:

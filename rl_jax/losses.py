@@ -7,7 +7,11 @@ Objectives (``objective``):
   with β fixed, or adapted between iterations toward a target KL (see ``adapt_kl_beta``);
 * ``"is"``: the plain importance-sampled surrogate  -E[ρ A]  with no constraint at all. It is
   the lecture's starting point: correct for the first step, but nothing stops many steps on
-  one batch from moving π far from π_old, where ρ-weighted estimates are useless.
+  one batch from moving π far from π_old, where ρ-weighted estimates are useless;
+* ``"clip_kl"``: both constraints, -E[min(ρ A, clip(ρ, 1-ε, 1+ε) A)] + β E[KL(π_old || π)].
+  The other objectives (but the adaptive β) are its special cases in the traced values alone:
+  ``clip`` is β = 0, ``kl_fixed`` is ε = ∞ (``clip`` then leaves ρ as it is), ``is`` is both.
+  A sweep uses this to train runs of different objectives in one compiled program.
 
 Here ρ = π(a|s) / π_old(a|s), and the KL is exact (both policies are diagonal Gaussians).
 """
@@ -19,7 +23,11 @@ from typing import Dict, Tuple
 import jax
 import jax.numpy as jnp
 
-OBJECTIVES = ("clip", "kl_fixed", "kl_adaptive", "is")
+OBJECTIVES = ("clip", "kl_fixed", "kl_adaptive", "is", "clip_kl")
+
+# how each objective but kl_adaptive is ``clip_kl`` with some of its traced values replaced
+AS_CLIP_KL = {"clip": {"kl_beta": 0.0}, "kl_fixed": {"clip_eps": float("inf")},
+              "is": {"clip_eps": float("inf"), "kl_beta": 0.0}, "clip_kl": {}}
 
 
 def policy_objective(
@@ -36,9 +44,11 @@ def policy_objective(
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     ratio = jnp.exp(logp - logp_old)
     surrogate = ratio * advantages
-    if objective == "clip":
+    if objective in ("clip", "clip_kl"):
         clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
         loss = -jnp.mean(jnp.minimum(surrogate, clipped))
+        if objective == "clip_kl":
+            loss = loss + kl_beta * jnp.mean(kl)
     elif objective == "is":
         loss = -jnp.mean(surrogate)
     else:

@@ -160,14 +160,21 @@ class PPOHyperparams:
     vf_coef: Any = 0.5
     max_grad_norm: Any = 0.5
     reward_scale: Any = 1.0
+    # how many of the config's num_epochs epochs an update runs (a whole number from 1 to
+    # num_epochs); the later ones are skipped (lax.cond: under vmap every run computes them and
+    # keeps its own result). None (the default): all of them, with no cond in the program. A
+    # sweep sets it to train runs of different num_epochs in one compiled program.
+    active_epochs: Any = None
 
     def validate(self) -> "PPOHyperparams":
         """Checks concrete values (scalars or arrays); raises ``ValueError`` naming the field."""
         import numpy as np
 
+        may_be_inf = ("max_grad_norm", "clip_eps")
+
         def check(name, ok, allowed):
             v = np.asarray(getattr(self, name), dtype=np.float64)
-            if not np.all(np.isfinite(v)) and name != "max_grad_norm":
+            if not np.all(np.isfinite(v)) and name not in may_be_inf:
                 raise ValueError(f"ppo hyperparameter {name} must be finite, got {v}")
             if not np.all(ok(v)):
                 raise ValueError(f"ppo hyperparameter {name} must be {allowed}, got {v}")
@@ -175,7 +182,9 @@ class PPOHyperparams:
         check("learning_rate", lambda v: v > 0, "> 0")
         check("gamma", lambda v: (v >= 0) & (v <= 1), "in [0, 1]")
         check("gae_lambda", lambda v: (v >= 0) & (v <= 1), "in [0, 1]")
-        check("clip_eps", lambda v: v > 0, "> 0")
+        check("clip_eps", lambda v: v > 0, "> 0 (inf: no clipping)")
+        if self.active_epochs is not None:
+            check("active_epochs", lambda v: (v >= 1) & (v == np.round(v)), "a whole number >= 1 (or None: all epochs)")
         check("value_clip_eps", lambda v: v > 0, "> 0")
         check("kl_beta", lambda v: v >= 0, ">= 0")
         check("kl_target", lambda v: v > 0, "> 0")
@@ -184,6 +193,18 @@ class PPOHyperparams:
         check("max_grad_norm", lambda v: v > 0, "> 0 (inf disables clipping)")
         check("reward_scale", lambda v: v > 0, "> 0")
         return self
+
+
+def check_active_epochs(config: PPOConfig, hp: PPOHyperparams) -> None:
+    """``active_epochs`` (where set and concrete) must not exceed ``config.num_epochs``."""
+    import numpy as np
+
+    v = hp.active_epochs
+    if v is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(v)):
+        return
+    if np.any(np.asarray(v, np.float64) > config.num_epochs):
+        raise ValueError(f"ppo hyperparameter active_epochs must be at most num_epochs ({config.num_epochs}): "
+                         f"the update's loop has that many epochs, got {np.asarray(v)}")
 
 
 @struct.dataclass
@@ -469,10 +490,23 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, (shuffled, k_ent))
             return _EpochCarry(sgd, key), metrics
 
-        final, metrics = jax.lax.scan(
-            epoch_step, _EpochCarry(_SGDCarry(state.params, state.opt_state), key), None, length=config.num_epochs
-        )
-        metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+        carry0 = _EpochCarry(_SGDCarry(state.params, state.opt_state), key)
+        if hp.active_epochs is None:
+            final, metrics = jax.lax.scan(epoch_step, carry0, None, length=config.num_epochs)
+            metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+        else:
+            # epochs from active_epochs on keep the carry as it is; an epoch's keys do not depend
+            # on how many follow, so the result is that of num_epochs = active_epochs
+            def maybe_epoch(carry, i):
+                active = i < hp.active_epochs
+                zeros = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(epoch_step, carry, None)[1])
+                new, ms = jax.lax.cond(active, lambda c: epoch_step(c, None), lambda c: (c, zeros), carry)
+                return new, (ms, active)
+
+            final, (metrics, active) = jax.lax.scan(maybe_epoch, carry0, jnp.arange(config.num_epochs))
+            w = active.astype(jnp.float32) / jnp.maximum(jnp.sum(active), 1)  # [E]: mean over the epochs run
+            metrics = jax.tree_util.tree_map(
+                lambda x: jnp.sum(jnp.mean(x.reshape(x.shape[0], -1), axis=1) * w), metrics)
         # KL between the policy before and after this update, over the whole batch.
         new_loc, new_scale = policy_net.apply(final.sgd.params["policy"], obs)
         policy_kl = jnp.mean(distributions.kl(batch.loc, batch.scale, new_loc, new_scale))
@@ -533,6 +567,7 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
 
     def init(key: jax.Array, hp: PPOHyperparams) -> TrainState:
         validate_if_concrete(hp)  # eager calls: refused before anything is compiled
+        check_active_epochs(config, hp)
         k_learner, k_env, k_run = jax.random.split(key, 3)
         state = TrainState(
             learner=learner.init(k_learner, hp),

@@ -9,7 +9,9 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    ``num_epochs`` or ``objective``, and task fields ``env.<name>``): those change array shapes or
    program structure, so each group is its own compiled program. Within a group every
    **traced** hyperparameter (fields of ``PPOHyperparams`` / ``SACHyperparams``) and the seed are
-   batched: the runs of a group train side by side under one ``jax.vmap``;
+   batched: the runs of a group train side by side under one ``jax.vmap``. With ``fuse`` (by
+   default off the CPU), PPO runs that differ only in ``objective`` (but ``kl_adaptive``) or
+   ``num_epochs`` share a group: see :func:`fuse`;
 3. splits a group into chunks of at most ``chunk_size`` runs, and places each chunk's runs
    across ``devices`` local devices (default: all): the stacked train states, the batched
    hyperparameters and the metrics have their leading run axis split over a 1-D device mesh
@@ -79,7 +81,9 @@ class SweepError(ValueError):
 
 @dataclasses.dataclass
 class SweepSpec:
-    """What to run. ``grid`` maps a field to a list of values; ``random`` maps a field to a
+    """What to run. ``grid`` maps a field to a list of values (or is a list of such mappings:
+    the union of their products, for points that are not one product, such as a KL penalty at
+    several β beside clipping at one ε); ``random`` maps a field to a
     distribution (``"loguniform(1e-4, 1e-2)"``, ``"uniform(0.9, 1)"``, ``"choice(1, 5, 50)"``,
     ``"randint(2, 8)"``) sampled ``num_samples`` times. Grid and random search combine as a
     product. Fields are any ``--set`` key of ``rl-jax train``: a config field, a hyperparameter
@@ -91,7 +95,7 @@ class SweepSpec:
     num_timesteps: int = 100_000
     seeds: Tuple[int, ...] = (0,)
     set: Dict[str, Any] = dataclasses.field(default_factory=dict)
-    grid: Dict[str, List[Any]] = dataclasses.field(default_factory=dict)
+    grid: Any = dataclasses.field(default_factory=dict)  # Dict[str, List] or a list of them
     random: Dict[str, Any] = dataclasses.field(default_factory=dict)
     num_samples: int = 0
     search_seed: int = 0
@@ -104,6 +108,9 @@ class SweepSpec:
     # save a running chunk's whole state every this many compiled calls (0: never), so that a
     # sweep stopped mid-chunk (a killed job, a run_sweep max_seconds budget) resumes inside it
     checkpoint_every: int = 0
+    # train PPO runs that differ only in objective or num_epochs in one compiled program:
+    # "auto" (off the CPU), "all" or "none"; see ``fuse``
+    fuse: str = "auto"
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "SweepSpec":
@@ -116,18 +123,34 @@ class SweepSpec:
             d["seeds"] = parse_seeds(d["seeds"])
         if "memory_budget" in d and d["memory_budget"] is not None:
             d["memory_budget"] = parse_bytes(d["memory_budget"])
-        for key in ("set", "grid", "random"):
+        for key in ("set", "random"):
             if key in d and d[key] is None:
                 d[key] = {}
             if key in d and not isinstance(d[key], dict):
                 raise SweepError(f"sweep field {key!r} must be a mapping of field -> value(s), got {d[key]!r}")
         d["set"] = {k: literal(v) for k, v in d.get("set", {}).items()}
-        grid = {}
-        for k, v in d.get("grid", {}).items():
-            values = split_values(v) if isinstance(v, str) else list(v if isinstance(v, (list, tuple)) else [v])
-            grid[k] = [literal(x) for x in values]
-        d["grid"] = grid
+        if "grid" in d and d["grid"] is None:
+            d["grid"] = {}
+        raw = d.get("grid", {})
+        if isinstance(raw, (list, tuple)):
+            if not raw or not all(isinstance(g, dict) for g in raw):
+                raise SweepError(f"sweep field 'grid' must be a mapping of field -> values or a non-empty list of "
+                                 f"such mappings, got {raw!r}")
+            d["grid"] = [_parse_grid(g) for g in raw]
+        else:
+            d["grid"] = _parse_grid(raw)
         return cls(**d).validate()
+
+    @property
+    def grids(self) -> List[Dict[str, List[Any]]]:
+        """``grid`` as a list of mappings (one for a plain grid)."""
+        return list(self.grid) if isinstance(self.grid, (list, tuple)) else [self.grid]
+
+    @property
+    def varied(self) -> List[str]:
+        """Every field a grid or the random search varies, in order."""
+        names = [k for g in self.grids for k in g] + list(self.random)
+        return list(dict.fromkeys(names))
 
     def validate(self) -> "SweepSpec":
         if self.algo not in ALGOS:
@@ -147,11 +170,18 @@ class SweepSpec:
                              f"checkpoints; 0: none), got {self.checkpoint_every!r}")
         if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size <= 0):
             raise SweepError(f"sweep chunk_size must be a positive integer, got {self.chunk_size!r}")
+        self.validate_fuse()
         self.num_devices()
-        for k, v in self.grid.items():
-            if not isinstance(v, list) or not v:
-                raise SweepError(f"sweep grid {k!r} must be a non-empty list of values, got {v!r}")
-        both = sorted(set(self.grid) & set(self.random))
+        if not isinstance(self.grid, (dict, list, tuple)) or (not isinstance(self.grid, dict) and not self.grid):
+            raise SweepError(f"sweep grid must be a mapping of field -> values or a non-empty list of them, "
+                             f"got {self.grid!r}")
+        for g in self.grids:
+            if not isinstance(g, dict):
+                raise SweepError(f"each grid of a list of grids must be a mapping of field -> values, got {g!r}")
+            for k, v in g.items():
+                if not isinstance(v, list) or not v:
+                    raise SweepError(f"sweep grid {k!r} must be a non-empty list of values, got {v!r}")
+        both = sorted({k for g in self.grids for k in g} & set(self.random))
         if both:
             raise SweepError(f"sweep fields {both} are in both grid and random; give each field one of them")
         if self.random and (not isinstance(self.num_samples, int) or self.num_samples <= 0):
@@ -159,6 +189,10 @@ class SweepSpec:
         for k, v in self.random.items():
             _parse_distribution(k, v)
         return self
+
+    def validate_fuse(self) -> None:
+        if self.fuse not in FUSE:
+            raise SweepError(f"sweep fuse must be one of {list(FUSE)} (auto: fuse off the CPU), got {self.fuse!r}")
 
     def num_devices(self) -> int:
         """The number of devices the sweep runs on: ``devices``, or every local device."""
@@ -174,6 +208,16 @@ class SweepSpec:
 
     def to_json(self) -> Dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=_jsonable))
+
+
+def _parse_grid(raw: Any) -> Dict[str, List[Any]]:
+    if not isinstance(raw, dict):
+        raise SweepError(f"sweep field 'grid' must be a mapping of field -> value(s), got {raw!r}")
+    grid = {}
+    for k, v in raw.items():
+        values = split_values(v) if isinstance(v, str) else list(v if isinstance(v, (list, tuple)) else [v])
+        grid[k] = [literal(x) for x in values]
+    return grid
 
 
 def literal(raw: Any) -> Any:
@@ -323,10 +367,24 @@ class Configuration:
     hp: Any  # PPOHyperparams / SACHyperparams with plain floats
     env_updates: Dict[str, Any]
     num_iterations: int
+    # what its compiled program trains: ``config`` and ``hp`` themselves unless the sweep fused
+    # this configuration's program with others' (see ``fuse``); results are reported against
+    # ``config`` and ``hp``
+    program_config: Any = None
+    program_hp: Any = None
+    fused: Tuple[str, ...] = ()  # the static fields traced in its program
+
+    def __post_init__(self):
+        if self.program_config is None:
+            self.program_config = self.config
+        if self.program_hp is None:
+            self.program_hp = self.hp
 
     @property
     def static_key(self) -> str:
-        return json.dumps([dataclasses.asdict(self.config), self.env_updates], sort_keys=True, default=_jsonable)
+        """What shapes this configuration's compiled program: runs with the same key share it."""
+        return json.dumps([dataclasses.asdict(self.program_config), self.env_updates], sort_keys=True,
+                          default=_jsonable)
 
 
 def _jsonable(x):
@@ -353,8 +411,7 @@ def expand(spec: SweepSpec) -> List[Configuration]:
         base_config, base_hp = presets.get(spec.algo, spec.preset)
     except ValueError as e:
         raise SweepError(str(e)) from None
-    keys = list(spec.grid)
-    points = [dict(zip(keys, values)) for values in itertools.product(*(spec.grid[k] for k in keys))]
+    points = [dict(zip(g, values)) for g in spec.grids for values in itertools.product(*g.values())]
     if spec.random:
         rng = np.random.default_rng(spec.search_seed)
         dists = {k: _parse_distribution(k, v) for k, v in spec.random.items()}
@@ -388,7 +445,10 @@ def expand(spec: SweepSpec) -> List[Configuration]:
         payload = {
             "algo": spec.algo, "env": spec.env, "preset": spec.preset, "num_timesteps": spec.num_timesteps,
             "eval_episodes": spec.eval_episodes, "config": dataclasses.asdict(config),
-            "hp": dataclasses.asdict(hp), "env_updates": env_updates,
+            # (active_epochs left unset is left out, so configuration ids stay those of sweeps
+            # written before the field existed)
+            "hp": {k: v for k, v in dataclasses.asdict(hp).items() if not (k == "active_epochs" and v is None)},
+            "env_updates": env_updates,
         }
         digest = hashlib.sha1(json.dumps(payload, sort_keys=True, default=_jsonable).encode()).hexdigest()[:10]
         if digest in seen:
@@ -398,8 +458,79 @@ def expand(spec: SweepSpec) -> List[Configuration]:
     return out
 
 
+FUSE = ("auto", "all", "none")
+
+
+def fuse_enabled(spec: "SweepSpec") -> bool:
+    """``fuse`` resolved: ``auto`` fuses off the CPU backend only. A fused program computes all
+    its runs' epochs (the most any run has) and every objective's terms: on a GPU, whose step
+    time hardly grows with the number of runs, one program instead of several saves most of
+    the time; on a CPU, whose time grows with the work, it costs more than the compiles it saves."""
+    import jax
+
+    if spec.fuse == "auto":
+        return jax.default_backend() != "cpu"
+    return spec.fuse == "all"
+
+
+def fuse(spec: "SweepSpec", configs: List[Configuration]) -> List[Configuration]:
+    """Trains PPO configurations that differ only in ``objective`` and/or ``num_epochs`` in one
+    compiled program (``spec.fuse``; rewritten in place, each keeping its own ``config``/``hp``):
+
+    * objectives: ``clip``, ``kl_fixed``, ``is`` and ``clip_kl`` are all ``clip_kl`` with some
+      traced values set (``rl_jax.losses.AS_CLIP_KL``: ε = ∞ turns clipping off, β = 0 the
+      penalty), so the program trains ``clip_kl`` and each run carries its own ε and β.
+      ``kl_adaptive`` (β changes between iterations) keeps a program of its own;
+    * ``num_epochs``: the program loops over the largest, and each run's ``active_epochs`` skips
+      the epochs after its own (its result is that of its own ``num_epochs``: an epoch's random
+      keys do not depend on how many epochs follow). Not with a learning-rate schedule, whose
+      length counts epochs.
+
+    A fused run trains as its own program would, up to float rounding, except metrics that
+    name the program's objective (``clip_fraction`` is 0 where ε = ∞, ``kl_beta`` 0 where β = 0).
+    """
+    from rl_jax import losses
+
+    if spec.algo != "ppo" or not fuse_enabled(spec):
+        return configs
+
+    def neutral(c: Configuration):
+        cfg = c.config
+        fusable = []
+        if cfg.objective in losses.AS_CLIP_KL:
+            fusable.append("objective")
+        if cfg.lr_schedule == "constant":
+            fusable.append("num_epochs")
+        blank = dataclasses.replace(cfg, **{k: None for k in fusable})
+        return json.dumps([dataclasses.asdict(blank), c.env_updates, c.num_iterations, fusable], sort_keys=True,
+                          default=_jsonable)
+
+    groups: Dict[str, List[Configuration]] = {}
+    for c in configs:
+        groups.setdefault(neutral(c), []).append(c)
+    for members in groups.values():
+        objectives = {c.config.objective for c in members}
+        epochs = {c.config.num_epochs for c in members}
+        fuse_objective = len(objectives) > 1 and objectives <= set(losses.AS_CLIP_KL)
+        fuse_epochs = len(epochs) > 1 and all(c.config.lr_schedule == "constant" for c in members)
+        for c in members:
+            cfg, hp, fused = c.config, c.hp, []
+            if fuse_objective:
+                hp = hp.replace(**losses.AS_CLIP_KL[cfg.objective])
+                cfg = dataclasses.replace(cfg, objective="clip_kl")
+                fused.append("objective")
+            if fuse_epochs:
+                hp = hp.replace(active_epochs=float(cfg.num_epochs))
+                cfg = dataclasses.replace(cfg, num_epochs=max(epochs))
+                fused.append("num_epochs")
+            c.program_config, c.program_hp, c.fused = cfg, hp, tuple(fused)
+    return configs
+
+
 def _valid_ints(config) -> bool:
     try:
+        if getattr(config, "lr_schedule", "constant") != "constant":  # its length is set from the run below
+            config = dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations))
         config.validate()
         return True
     except ValueError:
@@ -412,7 +543,7 @@ def classify_fields(spec: SweepSpec) -> Dict[str, List[str]]:
 
     _, hp = presets.get(spec.algo, spec.preset)
     hp_names = {f.name for f in dataclasses.fields(hp)}
-    varied = list(spec.grid) + list(spec.random)
+    varied = spec.varied
     return {"traced": [k for k in varied if k in hp_names], "static": [k for k in varied if k not in hp_names]}
 
 
@@ -555,7 +686,11 @@ def _batched_hp(algo: str, hps: Sequence[Any], action_size: int):
     if algo == "sac":
         hps = [h.replace(target_entropy=-float(action_size)) if h.target_entropy is None else h for h in hps]
     fields = [f.name for f in dataclasses.fields(hps[0])]
-    return hps[0].replace(**{k: jnp.asarray(np.array([float(getattr(h, k)) for h in hps], np.float32)) for k in fields})
+    unset = {k for k in fields if getattr(hps[0], k) is None}  # e.g. PPO's active_epochs: all runs alike
+    if any((getattr(h, k) is None) != (k in unset) for h in hps for k in fields):
+        raise ValueError("the runs of one program must all set, or all leave unset, each optional hyperparameter")
+    return hps[0].replace(**{k: jnp.asarray(np.array([float(getattr(h, k)) for h in hps], np.float32))
+                             for k in fields if k not in unset})
 
 
 def _keys(seeds: Sequence[int], stream: int):
@@ -574,7 +709,7 @@ _INITS: Dict[Any, Callable] = {}
 def _init_function(spec: SweepSpec, conf: Configuration, trainer) -> Callable:
     import jax
 
-    fields = dataclasses.asdict(conf.config)
+    fields = dataclasses.asdict(conf.program_config)
     if spec.algo == "ppo":
         fields = {k: v for k, v in fields.items() if k not in _PPO_UPDATE_ONLY}
     key = (spec.algo, spec.env, json.dumps([fields, conf.env_updates], sort_keys=True, default=_jsonable))
@@ -632,8 +767,8 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
             return program
         t0 = time.perf_counter()
         env = _make_env(spec.env, conf.env_updates)
-        trainer = _module(spec.algo).make_trainer(env, conf.config)
-        hp = _batched_hp(spec.algo, [conf.hp] * chunk, env.action_size)
+        trainer = _module(spec.algo).make_trainer(env, conf.program_config)
+        hp = _batched_hp(spec.algo, [conf.program_hp] * chunk, env.action_size)
         keys = _keys(range(chunk), 0)
         # Runs are initialised one by one and stacked: jit(vmap(init)) of the PPO trainer hung
         # (never finished, 0 % CPU) on jax 0.10.2 CPU for 3 runs × 16 cartpole envs.
@@ -763,7 +898,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
 
     spec.validate()
     num_devices = spec.num_devices()
-    configs = expand(spec)
+    configs = fuse(spec, expand(spec))
     os.makedirs(out, exist_ok=True)
     atomic_write_json(os.path.join(out, "sweep.json"), dict(spec.to_json(), devices=num_devices))
     kinds = classify_fields(spec)
@@ -773,10 +908,14 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     groups: Dict[str, List[Tuple[Configuration, int]]] = {}
     for c, s in pending:
         groups.setdefault(c.static_key, []).append((c, s))
+    fused = sorted({f for c in configs for f in c.fused})
+    # a field stays static where some of its values cannot fuse (kl_adaptive's objective)
+    static = [k for k in kinds["static"] if not all(k in c.fused for c in configs)]
     log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}), {len(configs)} configurations × "
-        f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {kinds['static'] or 'none'}, "
-        f"traced (vmapped): {kinds['traced'] or 'none'} and the seed; runs split over {num_devices} "
-        f"{jax.default_backend()} device{'s' if num_devices > 1 else ''}")
+        f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {static or 'none'}, "
+        f"traced (vmapped): {kinds['traced'] + fused or 'none'} and the seed"
+        + (f" ({', '.join(fused)} fused into shared programs)" if fused else "")
+        + f"; runs split over {num_devices} {jax.default_backend()} device{'s' if num_devices > 1 else ''}")
     if skipped:
         log(f"resuming in {out}: {len(skipped)} runs already finished, {len(pending)} to run")
     for c in configs:
@@ -788,6 +927,8 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 "env_steps": c.num_iterations * c.config.env_steps_per_iteration,
                 "config": dataclasses.asdict(c.config), "hyperparams": dataclasses.asdict(c.hp),
                 "env_overrides": c.env_updates,
+                **({"fused": list(c.fused), "program_config": dataclasses.asdict(c.program_config),
+                    "program_hyperparams": dataclasses.asdict(c.program_hp)} if c.fused else {}),
             })
     budget = spec.memory_budget or default_memory_budget(num_devices)  # per device
     ran: List[Tuple[str, int]] = []
@@ -809,19 +950,23 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                     f"a multiple of {num_devices} devices")
         else:
             env = _make_env(spec.env, conf0.env_updates)
-            trainer = _module(spec.algo).make_trainer(env, conf0.config)
-            hp1 = _batched_hp(spec.algo, [conf0.hp], env.action_size)
+            trainer = _module(spec.algo).make_trainer(env, conf0.program_config)
+            hp1 = _batched_hp(spec.algo, [conf0.program_hp], env.action_size)
             hp1 = jax.tree_util.tree_map(lambda x: x[0], hp1)
-            run_bytes = estimate_run_bytes(spec.algo, trainer, conf0.config, hp1, seg)
+            run_bytes = estimate_run_bytes(spec.algo, trainer, conf0.program_config, hp1, seg)
             chunk = plan_chunk_size(len(members), run_bytes, budget, num_devices)
             log(f"group {gi + 1}/{len(groups)}: one run needs about {run_bytes / 2**20:.2f} MiB; budget "
                 f"{budget / 2**20:.0f} MiB per device × {num_devices} -> chunks of {chunk} runs")
         program = _get_program(spec, conf0, chunk, seg, budget, log, num_devices)
         chunk = program.chunk
-        programs.append({"static": {k: conf0.params[k] for k in kinds["static"] if k in conf0.params},
+        programs.append({"static": {k: conf0.params[k] for k in static if k in conf0.params and k not in conf0.fused},
+                         "fused": {f: sorted({c.params[f] for c, _ in members if f in c.params}, key=str)
+                                   for f in conf0.fused},
                          "runs": len(members), "chunk": chunk, "devices": num_devices,
                          "compile_seconds": program.compile_seconds, "measured_bytes": program.measured_bytes})
-        log(f"group {gi + 1}/{len(groups)} {programs[-1]['static'] or ''}: {len(members)} runs in "
+        label = " ".join(str(x) for x in (programs[-1]["static"], programs[-1]["fused"] and
+                                           f"fused {programs[-1]['fused']}") if x)
+        log(f"group {gi + 1}/{len(groups)} {label}: {len(members)} runs in "
             f"{math.ceil(len(members) / chunk)} chunks of {chunk} ({chunk // num_devices} per device on "
             f"{num_devices} devices); {num_it} iterations in {num_it // seg} calls of {seg}; program ready in "
             f"{program.compile_seconds:.1f} s")
@@ -853,7 +998,7 @@ def _segment_length(num_iterations: int, segments: int) -> int:
 def _partial_dir(out: str, padded, program: "Program", num_iterations: int) -> str:
     """Where a running chunk's checkpoint lives: named by its runs and program shape."""
     ident = json.dumps([[c.config_id, s] for c, s in padded] + [program.chunk, program.segment_iterations,
-                                                                 num_iterations])
+                                                                 num_iterations, padded[0][0].static_key])
     return os.path.join(out, "partial", hashlib.sha1(ident.encode()).hexdigest()[:16])
 
 
@@ -896,7 +1041,7 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
 
     chunk = program.chunk
     padded = list(part) + [part[-1]] * (chunk - len(part))
-    hp = _batched_hp(spec.algo, [c.hp for c, _ in padded], program.env.action_size)
+    hp = _batched_hp(spec.algo, [c.program_hp for c, _ in padded], program.env.action_size)
     seeds = [s for _, s in padded]
     t0 = time.perf_counter()
     keys = _keys(seeds, 0)

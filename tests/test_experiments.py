@@ -73,8 +73,7 @@ def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path)
 def _full_specs():
     yield "is_collapse", is_collapse.spec("full")
     yield "gae_lambda", gae_lambda.spec("full")
-    for k, s in kl_vs_clip.specs("full").items():
-        yield f"kl_vs_clip/{k}", s
+    yield "kl_vs_clip", kl_vs_clip.spec("full")
     for k, s in ppo_vs_sac.specs("full").items():
         yield f"ppo_vs_sac/{'-'.join(k)}", s
 
@@ -92,3 +91,17 @@ def test_full_sizes_are_valid_and_keep_the_lecture_batch():
                 assert c.config.env_steps_per_iteration == 2048, (name, c.params)
                 # sequential env steps per program, what a GPU's time follows (latency-bound physics)
                 assert s["num_timesteps"] // c.config.num_envs <= 50_000, (name, c.params)
+
+
+def test_full_programs_fuse_on_a_gpu():
+    """Off the CPU (fuse auto) the six is_collapse variants train in one program and
+    kl_vs_clip's in two (adaptive β alone): the --full sizes fit a time-limited GPU session."""
+    from rl_jax import sweep
+
+    def programs(s):
+        spec = sweep.SweepSpec.from_dict(dict(s, fuse="all"))
+        return {c.static_key for c in sweep.fuse(spec, sweep.expand(spec))}
+
+    assert len(programs(is_collapse.spec("full"))) == 1
+    assert len(programs(kl_vs_clip.spec("full"))) == 2
+    assert len(programs(gae_lambda.spec("full"))) == 1

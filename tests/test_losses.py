@@ -94,3 +94,24 @@ def test_gaussian_kl_log_prob_entropy():
     # log N(1; 0, 1) + log N(1; 1, 0.5) = (-0.5 - ½log2π) + (-log 0.5 - ½log2π)
     np.testing.assert_allclose(distributions.log_prob(x, loc_p, scale_p), -0.5 + np.log(2) - np.log(2 * np.pi), rtol=1e-6)
     np.testing.assert_allclose(distributions.entropy(scale_p), 1.0 + np.log(2 * np.pi) + np.log(0.5), rtol=1e-6)
+
+
+def test_clip_kl_hand_computed_and_its_special_cases():
+    """clip_kl = clipped surrogate + β KL; with β = 0 it is clip, with ε = ∞ kl_fixed, with both is:
+    the same loss and the same gradient (what lets a sweep train them in one program)."""
+    loss, _ = losses.policy_objective(LOGP, LOGP_OLD, ADV, KL, "clip_kl", 0.2, 3.0)
+    np.testing.assert_allclose(loss, 0.35 + 0.75, rtol=1e-5)
+
+    def grad(objective, eps, beta):
+        f = lambda logp: losses.policy_objective(logp, LOGP_OLD, ADV, KL * jnp.exp(logp), objective, eps, beta)[0]
+        return jax.value_and_grad(f)(LOGP)
+
+    for objective, (eps, beta) in {"clip": (0.2, 1.7), "kl_fixed": (0.2, 1.7), "is": (0.2, 1.7)}.items():
+        over = losses.AS_CLIP_KL[objective]
+        want = grad(objective, eps, beta)
+        got = grad("clip_kl", over.get("clip_eps", eps), over.get("kl_beta", beta))
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-6, err_msg=objective)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-6, atol=1e-7, err_msg=objective)
+    # and the gradients of the special cases do differ: the equalities above are not vacuous
+    assert not np.allclose(grad("clip", 0.2, 0.0)[1], grad("is", 0.2, 0.0)[1])
+    assert not np.allclose(grad("kl_fixed", 0.2, 1.7)[1], grad("is", 0.2, 0.0)[1])

@@ -421,3 +421,53 @@ def test_lecun_uniform_init_is_brax_s_in_every_layer():
     assert float(jnp.max(jnp.abs(head))) < 0.02  # orthogonal with gain 0.01
     with pytest.raises(ValueError, match=r"kernel_init must be one of \['orthogonal', 'lecun_uniform'\]"):
         ppo.PPOConfig(kernel_init="xavier").validate()
+
+
+def test_active_epochs_and_clip_kl_train_as_their_own_programs():
+    """One update program with num_epochs = 3 and objective clip_kl, vmapped over runs whose
+    active_epochs and (ε, β) differ, gives each run the update of its own program (num_epochs =
+    active_epochs, its own objective): what a fused sweep relies on."""
+    from rl_jax import losses
+
+    T, B, D, A = 8, 4, 3, 2
+    batch = _walk_batch(T, B, D, A)
+    base = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=3, num_minibatches=2, policy_hidden=(8,),
+                         value_hidden=(8,), objective="clip_kl")
+    hp = ppo.PPOHyperparams(learning_rate=3e-2, clip_eps=0.1, kl_beta=0.5)
+    fused = ppo.make_learner(base, D, A)
+    s0 = fused.init(jax.random.key(0), hp)
+    cases = [("is", 1), ("clip", 3), ("kl_fixed", 2)]
+    hps = [hp.replace(active_epochs=float(e), **losses.AS_CLIP_KL[o]) for o, e in cases]
+    stack = lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs])
+    stacked = jax.tree_util.tree_map(stack, *hps)
+    # each run starts from its own hyperparameters, as a sweep's runs do (the state's β comes from them)
+    states = jax.tree_util.tree_map(stack, *[fused.init(jax.random.key(0), h) for h in hps])
+    key = jax.random.key(1)
+    got, got_m = jax.jit(jax.vmap(lambda s, h: fused.update(s, batch, h, key)))(states, stacked)
+    for i, (objective, epochs) in enumerate(cases):
+        own = ppo.make_learner(dataclasses.replace(base, objective=objective, num_epochs=epochs), D, A)
+        want, want_m = jax.jit(own.update)(s0, batch, hp, key)
+        mine = jax.tree_util.tree_map(lambda x: x[i], got)
+        _params_close(mine.params, want.params, rtol=1e-4, atol=1e-6)
+        for k in ("loss", "value_loss", "policy_kl", "entropy", "grad_norm"):
+            np.testing.assert_allclose(got_m[k][i], want_m[k], rtol=1e-4, atol=1e-6, err_msg=f"{objective} {k}")
+    # unvmapped, the skipped epochs are a real cond: active_epochs = 1 is one epoch's update
+    one, _ = jax.jit(fused.update)(fused.init(jax.random.key(0), hps[0]), batch, hps[0], key)
+    _params_close(one.params, jax.tree_util.tree_map(lambda x: x[0], got).params, rtol=1e-4, atol=1e-6)
+    # the runs differ from each other (the comparison above is not vacuous)
+    leaves = jax.tree_util.tree_leaves(got.params)
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        assert max(float(jnp.max(jnp.abs(x[i] - x[j]))) for x in leaves) > 1e-4
+
+
+def test_active_epochs_is_checked_against_num_epochs():
+    cfg = ppo.PPOConfig(num_envs=4, rollout_length=8, num_epochs=2, num_minibatches=2, policy_hidden=(8,),
+                        value_hidden=(8,))
+    with pytest.raises(ValueError, match=r"active_epochs must be a whole number >= 1"):
+        ppo.PPOHyperparams(active_epochs=0.5).validate()
+    with pytest.raises(ValueError, match=r"active_epochs must be at most num_epochs \(2\)"):
+        ppo.check_active_epochs(cfg, ppo.PPOHyperparams(active_epochs=3))
+    ppo.check_active_epochs(cfg, ppo.PPOHyperparams(active_epochs=2))
+    ppo.PPOHyperparams(clip_eps=float("inf")).validate()  # inf: no clipping
+    with pytest.raises(ValueError, match="clip_eps must be > 0"):
+        ppo.PPOHyperparams(clip_eps=0.0).validate()

@@ -236,6 +236,74 @@ def test_random_search_and_field_kinds():
     assert len({c.static_key for c in confs}) <= 2
 
 
+def test_a_grid_may_be_a_union_of_grids_and_fusion_is_planned_before_compiling():
+    spec = sw.SweepSpec.from_dict(dict(
+        algo="ppo", env="cartpole", preset="quick", num_timesteps=4096, seeds=2, fuse="all",
+        grid=[{"objective": "kl_fixed", "kl_beta": "0.1,1"}, {"objective": ["kl_adaptive"]},
+              {"objective": ["clip", "is"], "num_epochs": [1, 5]}]))
+    confs = sw.fuse(spec, sw.expand(spec))
+    assert [c.params for c in confs] == [
+        {"objective": "kl_fixed", "kl_beta": 0.1}, {"objective": "kl_fixed", "kl_beta": 1.0},
+        {"objective": "kl_adaptive"}, {"objective": "clip", "num_epochs": 1}, {"objective": "clip", "num_epochs": 5},
+        {"objective": "is", "num_epochs": 1}, {"objective": "is", "num_epochs": 5}]
+    assert sw.classify_fields(spec) == {"traced": ["kl_beta"], "static": ["objective", "num_epochs"]}
+    # two programs: adaptive β alone; the others as clip_kl looping over 5 epochs (the most of the
+    # grid's and the preset's 4, kl_fixed's) with each run's ε, β and active epochs traced
+    keys = {c.static_key for c in confs}
+    assert len(keys) == 2
+    adaptive = next(c for c in confs if c.config.objective == "kl_adaptive")
+    assert adaptive.program_config == adaptive.config and not adaptive.fused
+    for c in confs:
+        if c is adaptive:
+            continue
+        assert c.program_config.objective == "clip_kl" and c.program_config.num_epochs == 5
+        assert c.program_hp.active_epochs == c.config.num_epochs and c.fused == ("objective", "num_epochs")
+        want = {"clip": (0.2, 0.0), "is": (np.inf, 0.0), "kl_fixed": (np.inf, c.hp.kl_beta)}[c.config.objective]
+        assert (c.program_hp.clip_eps, c.program_hp.kl_beta) == want
+        assert c.config.objective == c.params["objective"]  # reported as what it is
+    # on this CPU, "auto" fuses nothing (the fused program would compute every run's 5 epochs)
+    auto = sw.SweepSpec.from_dict(dict(spec.to_json(), fuse="auto"))
+    assert all(c.program_config == c.config and c.program_hp == c.hp for c in sw.fuse(auto, sw.expand(auto)))
+    # a learning-rate schedule counts epochs: num_epochs then stays static
+    sched = sw.SweepSpec.from_dict(dict(spec.to_json(), set={"lr_schedule": "linear"}))
+    assert {c.program_config.num_epochs for c in sw.fuse(sched, sw.expand(sched))} == {1, 4, 5}
+
+
+def test_a_fused_sweep_is_one_program_and_trains_each_run_as_its_own(swept, tmp_path):
+    """objective {is, clip} × num_epochs {1, 2} as one program (fuse=all): the (clip, 2) runs
+    equal those of the unfused module sweep (its program is the conftest's), and the runs of
+    one epoch differ from those of two."""
+    out0, result0, _ = swept
+    spec = tiny_spec(grid={"objective": ["is", "clip"], "num_epochs": [1, 2]}, set=dict(TINY_SET, learning_rate=LRS[0]),
+                     fuse="all", chunk_size=8, eval_episodes=0)
+    out = str(tmp_path / "fused")
+    lines = []
+    result = sw.run_sweep(spec, out, log=lines.append)
+    assert len(result.programs) == 1 and result.programs[0]["runs"] == 8
+    assert result.programs[0]["fused"] == {"objective": ["clip", "is"], "num_epochs": [1, 2]}
+    assert "(num_epochs, objective fused into shared programs)" in lines[0]
+    assert len(result.rows) == 4
+    clip2 = next(c for c in result.configurations if c.params == {"objective": "clip", "num_epochs": 2})
+    meta = json.load(open(os.path.join(sw.config_dir(out, clip2.config_id), "config.json")))
+    assert meta["config"]["objective"] == "clip" and meta["program_config"]["objective"] == "clip_kl"
+    assert meta["fused"] == ["objective", "num_epochs"]
+    ref = next(c for c in result0.configurations if c.params["learning_rate"] == LRS[0])
+    kls = {}
+    for seed in SEEDS:
+        mine = sw.load_run_metrics(sw.run_dir(out, clip2.config_id, seed))
+        theirs = sw.load_run_metrics(sw.run_dir(out0, ref.config_id, seed))
+        for key in ("policy_loss", "value_loss", "policy_kl", "reward_mean", "entropy", "clip_fraction"):
+            np.testing.assert_allclose(mine[key], theirs[key], rtol=2e-3, atol=1e-5, err_msg=key)
+    for c in result.configurations:
+        kls[tuple(c.params.values())] = sw.load_run_metrics(sw.run_dir(out, c.config_id, 0))["policy_kl"]
+    # one epoch or two: different updates; is and clip coincide here, where no ratio leaves
+    # [0.8, 1.2] (tests/test_ppo.py has them differ, fused, where clipping acts)
+    for objective in ("is", "clip"):
+        assert not np.allclose(kls[objective, 1], kls[objective, 2])
+    clip2_fraction = sw.load_run_metrics(sw.run_dir(out, clip2.config_id, 0))["clip_fraction"]
+    assert np.all(clip2_fraction == 0) and np.allclose(kls["is", 2], kls["clip", 2], rtol=1e-4)
+
+
 def test_chunk_size_from_the_footprint(small_trainer):
     batched = sw._batched_hp("ppo", [sw.expand(tiny_spec())[0].hp], small_trainer.env.action_size)
     hp = jax.tree_util.tree_map(lambda x: x[0], batched)
@@ -267,8 +335,23 @@ def test_chunk_size_from_the_footprint(small_trainer):
     (dict(chunks=3), "unknown sweep field"),
     (dict(devices=0), r"sweep devices \(--devices\) must be an integer in \[1, "),
     (dict(checkpoint_every=-1), "checkpoint_every must be an integer >= 0"),
+    (dict(fuse="yes"), r"fuse must be one of \['auto', 'all', 'none'\]"),
+    (dict(grid=[]), "must be a mapping of field -> values or a non-empty list"),
+    (dict(grid=[{"kl_beta": [1.0]}, "clip"]), "must be a mapping of field -> values or a non-empty list"),
+    (dict(grid=[{"kl_beta": []}]), "grid 'kl_beta' must be a non-empty list"),
 ])
 def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
     with pytest.raises(sw.SweepError, match=message):
         sw.run_sweep(sw.SweepSpec.from_dict(dict(dict(env="cartpole", num_timesteps=4096), **spec)), str(tmp_path))
     assert not os.path.exists(tmp_path / "runs")  # nothing was started
+
+
+@pytest.mark.parametrize("name", sorted(os.listdir(os.path.join(os.path.dirname(__file__), "..", "experiments", "specs"))))
+def test_the_example_spec_files_resolve(name):
+    """Every spec file the README points to loads, validates and plans its programs (no compile)."""
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "specs", name)
+    spec = sw.SweepSpec.from_dict(dict(sw.load_spec(path), fuse="all"))
+    confs = sw.fuse(spec, sw.expand(spec))
+    assert confs
+    if name == "cartpole_objectives.yaml":  # 2 + 1 + 4 configurations in 2 programs
+        assert len(confs) == 7 and len({c.static_key for c in confs}) == 2
