@@ -70,6 +70,7 @@ class Log:
         self.quiet = quiet
         self.deadline = None if max_seconds is None else time.perf_counter() + max_seconds
         self.resumed = 0  # runs found finished in the data folder
+        self.trained = False  # whether a sweep of this invocation trained a chunk
         self.earlier: List[str] = []  # layout lines of the invocations that trained them
 
     def __call__(self, line: str) -> None:
@@ -85,7 +86,9 @@ def run(spec: Dict[str, Any], data: str, log: Log) -> sweeplib.SweepResult:
     t0 = time.time()
     left = None if log.deadline is None else max(0.0, log.deadline - time.perf_counter())
     sweep_spec = sweeplib.SweepSpec.from_dict(spec)
-    result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left)
+    # past the deadline, a later sweep of the script starts nothing (an earlier one trained)
+    result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left, start_late=not log.trained)
+    log.trained = log.trained or bool(result.ran)
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
     path = os.path.join(data, "layout.log")
     if result.ran:
@@ -95,7 +98,7 @@ def run(spec: Dict[str, Any], data: str, log: Log) -> sweeplib.SweepResult:
     total = len(result.configurations) * len(sweep_spec.seeds)
     if len(result.ran) + len(result.skipped) < total:
         raise SystemExit(f"stopped at --max-seconds with {total - len(result.ran) - len(result.skipped)} of {total} "
-                         f"runs of {data} unfinished (the running chunk's state is saved): run the same command "
+                         f"runs of {data} unfinished (a chunk stopped while running saved its state): run the same command "
                          "again to resume; no report was written")
     if result.skipped:
         log.resumed += len(result.skipped)
@@ -121,6 +124,14 @@ def metrics(result: sweeplib.SweepResult, conf: sweeplib.Configuration) -> List[
     """Per seed, the run's metrics ``{name: [iterations]}``."""
     seeds = json.load(open(os.path.join(result.out, "sweep.json")))["seeds"]
     return [sweeplib.load_run_metrics(sweeplib.run_dir(result.out, conf.config_id, s)) for s in seeds]
+
+
+def trained_fused(result: sweeplib.SweepResult, conf: sweeplib.Configuration) -> bool:
+    """Whether any seed of ``conf`` trained in a fused program (its ``result.json`` says so: a
+    resumed sweep may have trained it in an earlier call, fused or not)."""
+    seeds = json.load(open(os.path.join(result.out, "sweep.json")))["seeds"]
+    return any(json.load(open(os.path.join(sweeplib.run_dir(result.out, conf.config_id, s), "result.json"))).get("fused")
+               for s in seeds)
 
 
 def stacked(ms: List[Dict[str, np.ndarray]], key: str, fill: bool = False) -> np.ndarray:

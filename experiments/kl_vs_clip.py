@@ -89,7 +89,9 @@ def main(argv=None) -> str:
         common.band(axes[0, 1], x, common.stacked(ms, "policy_kl"), label, logy=True)
         kl = common.stacked(ms, "policy_kl")
         summary[label] = dict(common.returns_summary(ms), kl_median=float(np.median(kl)),
-                              kl_p90=float(np.percentile(kl, 90)), clip_fraction=float(np.mean(common.stacked(ms, "clip_fraction"))))
+                              kl_p90=float(np.percentile(kl, 90)))
+        if label.startswith("clipped"):  # (a fused penalty run trains with ε = ∞: its clip_fraction is 0)
+            summary[label]["clip_fraction"] = float(np.mean(common.stacked(ms, "clip_fraction")))
     ad = variants[-2][1]
     common.band(axes[0, 2], ad[0]["env_steps"], common.stacked(ad, "kl_beta"), "β after each update", logy=True)
     axes[0, 1].axhline(target, color="k", ls=":", lw=1, label="adaptive target")
@@ -141,7 +143,7 @@ def main(argv=None) -> str:
     ]
     c0 = clip_conf.config
     row0 = next(r for r in result.rows if r["config_id"] == clip_conf.config_id)
-    fused = bool(clip_conf.fused)
+    fused = common.trained_fused(result, clip_conf)
     body = (
         f"Task `{sp['env']}`, preset `{sp['preset']}` with {c0.num_envs} envs × {c0.rollout_length} "
         f"steps = {c0.batch_size} env steps per batch, {c0.num_epochs} epochs × {c0.num_minibatches} minibatches, "

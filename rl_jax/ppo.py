@@ -205,6 +205,9 @@ def check_active_epochs(config: PPOConfig, hp: PPOHyperparams) -> None:
     if np.any(np.asarray(v, np.float64) > config.num_epochs):
         raise ValueError(f"ppo hyperparameter active_epochs must be at most num_epochs ({config.num_epochs}): "
                          f"the update's loop has that many epochs, got {np.asarray(v)}")
+    if config.lr_schedule != "constant" and np.any(np.asarray(v, np.float64) < config.num_epochs):
+        raise ValueError(f"ppo hyperparameter active_epochs must be num_epochs ({config.num_epochs}) or unset with "
+                         f"lr_schedule {config.lr_schedule!r}, whose length counts every epoch; got {np.asarray(v)}")
 
 
 @struct.dataclass

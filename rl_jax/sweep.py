@@ -382,9 +382,15 @@ class Configuration:
 
     @property
     def static_key(self) -> str:
-        """What shapes this configuration's compiled program: runs with the same key share it."""
-        return json.dumps([dataclasses.asdict(self.program_config), self.env_updates], sort_keys=True,
+        """What shapes this configuration's compiled program: runs with the same key share it.
+        (Hyperparameters left unset, such as PPO's ``active_epochs``, are no argument of it.)"""
+        unset = sorted(k for k, v in dataclasses.asdict(self.program_hp).items() if v is None and k not in _FILLED)
+        return json.dumps([dataclasses.asdict(self.program_config), self.env_updates, unset], sort_keys=True,
                           default=_jsonable)
+
+
+# optional hyperparameters every run gets a value for when batched (SAC's target entropy: -|A|)
+_FILLED = ("target_entropy",)
 
 
 def _jsonable(x):
@@ -423,6 +429,10 @@ def expand(spec: SweepSpec) -> List[Configuration]:
         try:
             config, hp, env_updates = apply_overrides(base_config, base_hp, overrides)
             hp.validate()
+            if spec.algo == "ppo":
+                from rl_jax import ppo
+
+                ppo.check_active_epochs(config, hp)
         except (UserError, ValueError) as e:
             raise SweepError(f"configuration {params}: {e}") from None
         per_iteration = config.env_steps_per_iteration if _valid_ints(config) else None
@@ -512,7 +522,8 @@ def fuse(spec: "SweepSpec", configs: List[Configuration]) -> List[Configuration]
         objectives = {c.config.objective for c in members}
         epochs = {c.config.num_epochs for c in members}
         fuse_objective = len(objectives) > 1 and objectives <= set(losses.AS_CLIP_KL)
-        fuse_epochs = len(epochs) > 1 and all(c.config.lr_schedule == "constant" for c in members)
+        fuse_epochs = len(epochs) > 1 and all(c.config.lr_schedule == "constant" and c.hp.active_epochs is None
+                                              for c in members)  # (a run's own active_epochs: left static)
         for c in members:
             cfg, hp, fused = c.config, c.hp, []
             if fuse_objective:
@@ -525,6 +536,11 @@ def fuse(spec: "SweepSpec", configs: List[Configuration]) -> List[Configuration]
                 fused.append("num_epochs")
             c.program_config, c.program_hp, c.fused = cfg, hp, tuple(fused)
     return configs
+
+
+def _finite_or_str(d: Dict[str, Any]) -> Dict[str, Any]:
+    """inf as the string "inf" (strict JSON has no Infinity)."""
+    return {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 def _valid_ints(config) -> bool:
@@ -882,14 +898,18 @@ class SweepResult:
 
 
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
-              max_chunks: Optional[int] = None, max_seconds: Optional[float] = None) -> SweepResult:
+              max_chunks: Optional[int] = None, max_seconds: Optional[float] = None,
+              start_late: bool = True) -> SweepResult:
     """Runs (or resumes) ``spec`` into the folder ``out``; see the module docstring.
 
     ``max_chunks`` stops after that many compiled chunks, ``max_seconds`` after the first
     compiled call that ends past that many seconds of this call (a budgeted job, e.g. one
     time-limited GPU session, resumes later). A chunk stopped by ``max_seconds`` saves its
     state first (``<out>/partial/``, as ``checkpoint_every`` does), and the next call goes on
-    inside it from that point: the same results as an uninterrupted sweep."""
+    inside it from that point: the same results as an uninterrupted sweep. Once past
+    ``max_seconds`` no further chunk is compiled or started, except a first one when
+    ``start_late`` (so every call makes progress; a caller running several sweeps passes False
+    once an earlier one trained)."""
     t_start = time.perf_counter()
     deadline = None if max_seconds is None else t_start + max_seconds
     import jax
@@ -928,15 +948,24 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 "config": dataclasses.asdict(c.config), "hyperparams": dataclasses.asdict(c.hp),
                 "env_overrides": c.env_updates,
                 **({"fused": list(c.fused), "program_config": dataclasses.asdict(c.program_config),
-                    "program_hyperparams": dataclasses.asdict(c.program_hp)} if c.fused else {}),
+                    "program_hyperparams": _finite_or_str(dataclasses.asdict(c.program_hp))} if c.fused else {}),
             })
     budget = spec.memory_budget or default_memory_budget(num_devices)  # per device
     ran: List[Tuple[str, int]] = []
     programs: List[Dict[str, Any]] = []
     chunks_done = 0
     stop = False
+    started = False  # a chunk of this call has started
+
+    def too_late() -> bool:
+        if deadline is None or time.perf_counter() < deadline or (start_late and not started):
+            return False
+        left = len(pending) - len(ran)
+        log(f"stopping: max_seconds ({max_seconds:g} s) reached before {left} more runs started; run again to resume")
+        return True
+
     for gi, members in enumerate(groups.values()):
-        if stop:
+        if stop or too_late():
             break
         conf0 = members[0][0]
         num_it = conf0.num_iterations
@@ -976,6 +1005,10 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 log(f"stopping after {chunks_done} chunks (max_chunks); run again to resume")
                 break
             part = members[start:start + chunk]
+            if too_late():
+                stop = True
+                break
+            started = True
             if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline):
                 stop = True
                 log(f"stopping: max_seconds ({max_seconds:g} s) reached inside a chunk, whose state is saved; "
@@ -997,8 +1030,11 @@ def _segment_length(num_iterations: int, segments: int) -> int:
 
 def _partial_dir(out: str, padded, program: "Program", num_iterations: int) -> str:
     """Where a running chunk's checkpoint lives: named by its runs and program shape."""
+    conf0 = padded[0][0]
+    # a fused program's state has other shapes than its runs' own programs would: its own folder
+    # (an unfused chunk keeps the name earlier versions gave it)
     ident = json.dumps([[c.config_id, s] for c, s in padded] + [program.chunk, program.segment_iterations,
-                                                                 num_iterations, padded[0][0].static_key])
+                                                                 num_iterations] + ([conf0.static_key] if conf0.fused else []))
     return os.path.join(out, "partial", hashlib.sha1(ident.encode()).hexdigest()[:16])
 
 
@@ -1102,6 +1138,8 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
             "max_return": float(np.nanmax(returns)) if np.isfinite(returns).any() else float("nan"),
             "train_seconds_chunk": train_s, "init_seconds_chunk": init_s, "runs_in_chunk": len(part),
             "chunk_size": chunk, "devices": program.num_devices,
+            # how it trained: in a program fused with other configurations' (see fuse), or its own
+            "fused": list(c.fused),
         }
         if ev is not None:
             result["eval_return"] = float(np.mean(ev["return"][i]))

@@ -168,6 +168,12 @@ def test_a_sweep_stopped_inside_a_chunk_resumes_there(swept, tmp_path):
     out, result, _ = swept
     cut = str(tmp_path / "cut")
     lines = []
+    # past the budget, a call that may not start late (an earlier sweep of its script trained)
+    # compiles and starts nothing
+    none = sw.run_sweep(tiny_spec(), cut, log=lines.append, max_seconds=0, start_late=False)
+    assert not none.ran and not os.path.exists(os.path.join(cut, "partial"))
+    assert any("max_seconds (0 s) reached before 4 more runs started" in ln for ln in lines)
+    lines = []
     first = sw.run_sweep(tiny_spec(), cut, log=lines.append, max_seconds=0)
     assert not first.ran and any("max_seconds (0 s) reached inside a chunk" in ln for ln in lines)
     partial = os.path.join(cut, "partial")
@@ -286,8 +292,15 @@ def test_a_fused_sweep_is_one_program_and_trains_each_run_as_its_own(swept, tmp_
     clip2 = next(c for c in result.configurations if c.params == {"objective": "clip", "num_epochs": 2})
     meta = json.load(open(os.path.join(sw.config_dir(out, clip2.config_id), "config.json")))
     assert meta["config"]["objective"] == "clip" and meta["program_config"]["objective"] == "clip_kl"
-    assert meta["fused"] == ["objective", "num_epochs"]
+    assert meta["fused"] == ["objective", "num_epochs"] and meta["program_hyperparams"]["kl_beta"] == 0.0
+    # each run records how it trained (a resumed sweep may mix calls that fused and calls that did not)
+    assert json.load(open(os.path.join(sw.run_dir(out, clip2.config_id, 0), "result.json")))["fused"] == \
+        ["objective", "num_epochs"]
+    is1 = next(c for c in result.configurations if c.params == {"objective": "is", "num_epochs": 1})
+    is1_meta = json.load(open(os.path.join(sw.config_dir(out, is1.config_id), "config.json")))
+    assert is1_meta["program_hyperparams"]["clip_eps"] == "inf" and is1_meta["program_hyperparams"]["active_epochs"] == 1
     ref = next(c for c in result0.configurations if c.params["learning_rate"] == LRS[0])
+    assert json.load(open(os.path.join(sw.run_dir(out0, ref.config_id, 0), "result.json")))["fused"] == []
     kls = {}
     for seed in SEEDS:
         mine = sw.load_run_metrics(sw.run_dir(out, clip2.config_id, seed))
@@ -355,3 +368,21 @@ def test_the_example_spec_files_resolve(name):
     assert confs
     if name == "cartpole_objectives.yaml":  # 2 + 1 + 4 configurations in 2 programs
         assert len(confs) == 7 and len({c.static_key for c in confs}) == 2
+
+
+def test_fusion_edge_cases_are_refused_or_kept_apart():
+    base = dict(algo="ppo", env="cartpole", preset="quick", num_timesteps=4096, seeds=1, fuse="all")
+    # a run's own active_epochs is checked against its num_epochs before anything compiles
+    with pytest.raises(sw.SweepError, match=r"active_epochs must be at most num_epochs \(2\)"):
+        sw.expand(sw.SweepSpec.from_dict(dict(base, set={"num_epochs": 2, "active_epochs": 3})))
+    with pytest.raises(sw.SweepError, match=r"active_epochs must be num_epochs \(4\) or unset with lr_schedule 'linear'"):
+        sw.expand(sw.SweepSpec.from_dict(dict(base, set={"lr_schedule": "linear", "active_epochs": 2})))
+    # runs that set active_epochs and runs that leave it unset are different programs (one argument
+    # more), so a program cache never serves one to the other
+    spec = sw.SweepSpec.from_dict(dict(base, grid=[{"active_epochs": [2]}, {"learning_rate": [3e-3]}]))
+    confs = sw.fuse(spec, sw.expand(spec))
+    assert len({c.static_key for c in confs}) == 2
+    # a user's own active_epochs is kept: num_epochs then stays static
+    spec = sw.SweepSpec.from_dict(dict(base, set={"active_epochs": 1}, grid={"num_epochs": [1, 2]}))
+    confs = sw.fuse(spec, sw.expand(spec))
+    assert [c.program_hp.active_epochs for c in confs] == [1, 1] and len({c.static_key for c in confs}) == 2
