@@ -36,10 +36,15 @@ SIZES = {
               "cartpole": dict(ppo=dict(preset="quick", num_timesteps=204_800, set={}),
                                sac=dict(preset="quick", num_timesteps=16_000, set={})),
               "_common": dict(seeds=5, segments=20)},
-    "full": {"halfcheetah": dict(ppo=dict(preset="parallel", num_timesteps=20_000_000, set={}),
-                                 sac=dict(preset="parallel", num_timesteps=1_000_000, set={})),
-             "hopper": dict(ppo=dict(preset="parallel", num_timesteps=20_000_000, set={}),
-                            sac=dict(preset="parallel", num_timesteps=1_000_000, set={})),
+    # Sized so that each (task, algorithm) sweep, 5 seeds in one program, ends inside one 10-minute
+    # GPU call (its state, a replay buffer of 5 × 1M transitions for SAC, is too large to carry to
+    # the next): PPO 10M env steps = 4,883 sequential steps of 2048 envs per seed, SAC 500k =
+    # 3,906 steps of 128 envs with 8 updates each. Run with --max-seconds, the script stops
+    # between sweeps and the same command goes on with the next.
+    "full": {"halfcheetah": dict(ppo=dict(preset="parallel", num_timesteps=10_000_000, set={}),
+                                 sac=dict(preset="parallel", num_timesteps=500_000, set={})),
+             "hopper": dict(ppo=dict(preset="parallel", num_timesteps=10_000_000, set={}),
+                            sac=dict(preset="parallel", num_timesteps=500_000, set={})),
              "_common": dict(seeds=5, segments=40)},
 }
 
