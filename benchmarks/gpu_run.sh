@@ -46,7 +46,7 @@ case "$mode" in
   full:*)
     # one lecture script at its --full size, for as long as a call allows; the data folder comes
     # back in $OUT and must be carried into the next call (run(carry=[".whl",
-    # "runs/experiments/<name>-full"])) to resume inside the running chunk (not yet run on a device)
+    # "runs/experiments/<name>-full"])) to resume; a script stops between programs past MAX_SECONDS
     name=${mode#full:}
     timeout 560 python3 -m experiments."$name" --full --max-seconds "${MAX_SECONDS:-420}" 2>&1 | grep -v -i warn | tee "$OUT/full_$name.log"
     mkdir -p "$OUT/runs/experiments" && cp -r "runs/experiments/$name-full" "$OUT/runs/experiments/" 2>/dev/null
