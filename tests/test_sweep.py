@@ -386,3 +386,14 @@ def test_fusion_edge_cases_are_refused_or_kept_apart():
     spec = sw.SweepSpec.from_dict(dict(base, set={"active_epochs": 1}, grid={"num_epochs": [1, 2]}))
     confs = sw.fuse(spec, sw.expand(spec))
     assert [c.program_hp.active_epochs for c in confs] == [1, 1] and len({c.static_key for c in confs}) == 2
+
+
+def test_the_launcher_passes_fuse_and_refuses_grid_flags_on_a_list_of_grids(tmp_path):
+    args = sweep_cli.build_parser().parse_args(["--algo", "ppo", "--env", "cartpole", "--grid", "num_epochs=1,2",
+                                                "--fuse", "all"])
+    assert sweep_cli.spec_from_args(args).fuse == "all"
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "specs", "cartpole_objectives.yaml")
+    args = sweep_cli.build_parser().parse_args(["--spec", path, "--grid", "learning_rate=1e-3"])
+    with pytest.raises(sw.SweepError, match="--grid cannot extend a spec file whose grid is a list of grids"):
+        sweep_cli.spec_from_args(args)
+    assert sweep_cli.spec_from_args(sweep_cli.build_parser().parse_args(["--spec", path])).fuse == "auto"
