@@ -7,7 +7,7 @@
 #   bash benchmarks/gpu_run.sh compile # PPO ant: compile time of each part of the trainer's program
 #   bash benchmarks/gpu_run.sh physics_state # PPO ant / SAC halfcheetah with physics_state full, then live
 #   bash benchmarks/gpu_run.sh ablate # PPO ant: the rollout keeping less of each step (what keeping costs)
-#   bash benchmarks/gpu_run.sh full:is_collapse  # a lecture script at --full, resumable across calls (--max-seconds)
+#   bash benchmarks/gpu_run.sh full:is_collapse full:gae_lambda  # lecture scripts at --full in what the call has left, resumable
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
 # .whl/ (git-ignored) must hold, for Python 3.12 manylinux x86_64 (pip download --no-deps, see the
 # device tool's README): mujoco, mujoco-core and mujoco-studio 4.0.1, mujoco-mjx 3.17.0,
@@ -44,11 +44,15 @@ case "$mode" in
     timeout 280 python3 benchmarks/compile_time.py --config ant --flags=--xla_gpu_autotune_level=0 \
       --out "$OUT/compile_ppo_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/compile.log" ;;
   full:*)
-    # one lecture script at its --full size, for as long as a call allows; the data folder comes
-    # back in $OUT and must be carried into the next call (run(carry=[".whl",
-    # "runs/experiments/<name>-full"])) to resume; a script stops between programs past MAX_SECONDS
+    # one lecture script at its --full size, for what is left of the call (CALL_SECONDS, default
+    # 560, counted from this script's start; training stops MARGIN seconds before, default 120,
+    # saving the running chunk), so several can follow each other in one call; the data folders
+    # come back in $OUT/runs/experiments and must be carried into the next call (run(carry=[".whl",
+    # "runs/experiments/<name>-full"])) to resume there, inside the running chunk
     name=${mode#full:}
-    timeout 560 python3 -m experiments."$name" --full --max-seconds "${MAX_SECONDS:-420}" 2>&1 | grep -v -i warn | tee "$OUT/full_$name.log"
+    left=$(( ${CALL_SECONDS:-560} - SECONDS ))
+    if [ "$left" -le "${MARGIN:-120}" ]; then echo "skipping $name: ${left} s left in this call" | tee -a "$OUT/skipped.log"; continue; fi
+    timeout "$left" python3 -m experiments."$name" --full --max-seconds "$(( left - ${MARGIN:-120} ))" 2>&1 | grep -v -i warn | tee "$OUT/full_$name.log"
     mkdir -p "$OUT/runs/experiments" && cp -r "runs/experiments/$name-full" "$OUT/runs/experiments/" 2>/dev/null
     [ -d "experiments/reports/$name-full" ] && cp -r "experiments/reports/$name-full" "$OUT/" ;;
   multi)
