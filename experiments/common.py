@@ -79,14 +79,20 @@ class Log:
             print(line, flush=True)
 
 
-def run(spec: Dict[str, Any], data: str, log: Log) -> sweeplib.SweepResult:
+def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sweeplib.SweepResult:
     """Runs (or resumes) one sweep. The program layout lines of the invocation that trained are
-    kept in ``<data>/layout.log``, so a report written from resumed data still shows them."""
+    kept in ``<data>/layout.log``, so a report written from resumed data still shows them.
+
+    With a deadline (``--max-seconds``), a sweep past it starts nothing once an earlier sweep of
+    the script trained. ``resumable=False`` (a state too large to carry from one time-limited
+    call to the next, such as SAC's replay buffers) runs such a sweep only as the first to train
+    in this invocation, and then to its end, never stopped inside a chunk."""
     start = len(log.lines)
     t0 = time.time()
     left = None if log.deadline is None else max(0.0, log.deadline - time.perf_counter())
+    if left is not None and not resumable:
+        left = 0.0 if log.trained else None
     sweep_spec = sweeplib.SweepSpec.from_dict(spec)
-    # past the deadline, a later sweep of the script starts nothing (an earlier one trained)
     result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left, start_late=not log.trained)
     log.trained = log.trained or bool(result.ran)
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
@@ -97,9 +103,11 @@ def run(spec: Dict[str, Any], data: str, log: Log) -> sweeplib.SweepResult:
             f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.0f} s)"]) + "\n")
     total = len(result.configurations) * len(sweep_spec.seeds)
     if len(result.ran) + len(result.skipped) < total:
+        how = {"inside_chunk": "the chunk stopped while running saved its state",
+               "not_started": "the rest had not started"}.get(result.stopped, result.stopped or "")
         raise SystemExit(f"stopped at --max-seconds with {total - len(result.ran) - len(result.skipped)} of {total} "
-                         f"runs of {data} unfinished (a chunk stopped while running saved its state): run the same command "
-                         "again to resume; no report was written")
+                         f"runs of {data} unfinished ({how}): run the same command again to resume; no report was "
+                         "written")
     if result.skipped:
         log.resumed += len(result.skipped)
         if os.path.exists(path):

@@ -70,7 +70,9 @@ def main(argv=None) -> str:
     out, data = common.folders(NAME, args)
     log = common.Log(max_seconds=args.max_seconds)
     sp = specs(args.size, args.seeds)
-    results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log) for key, s in sp.items()}
+    # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
+    results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log, resumable=key[1] != "sac")
+               for key, s in sp.items()}
     compile_s = {key: sum(p["compile_seconds"] for p in r.programs) for key, r in results.items()}
     tasks = list(dict.fromkeys(t for t, _ in sp))
 

@@ -895,6 +895,9 @@ class SweepResult:
     skipped: List[Tuple[str, int]]  # already finished before this call
     programs: List[Dict[str, Any]]
     configurations: List[Configuration]
+    # why it stopped early: "inside_chunk" (max_seconds; the chunk's state saved), "not_started"
+    # (max_seconds passed before the next chunk), "max_chunks"; None: it ran to the end
+    stopped: Optional[str] = None
 
 
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
@@ -956,12 +959,16 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     chunks_done = 0
     stop = False
     started = False  # a chunk of this call has started
+    stopped = None
 
     def too_late() -> bool:
+        nonlocal stopped
         if deadline is None or time.perf_counter() < deadline or (start_late and not started):
             return False
         left = len(pending) - len(ran)
-        log(f"stopping: max_seconds ({max_seconds:g} s) reached before {left} more runs started; run again to resume")
+        log(f"stopping: this call's time budget ({max_seconds:g} s of this sweep) was spent before {left} more "
+            "runs started; run again to resume")
+        stopped = "not_started"
         return True
 
     for gi, members in enumerate(groups.values()):
@@ -1001,7 +1008,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
             f"{program.compile_seconds:.1f} s")
         for start in range(0, len(members), chunk):
             if max_chunks is not None and chunks_done >= max_chunks:
-                stop = True
+                stop, stopped = True, "max_chunks"
                 log(f"stopping after {chunks_done} chunks (max_chunks); run again to resume")
                 break
             part = members[start:start + chunk]
@@ -1010,7 +1017,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 break
             started = True
             if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline):
-                stop = True
+                stop, stopped = True, "inside_chunk"
                 log(f"stopping: max_seconds ({max_seconds:g} s) reached inside a chunk, whose state is saved; "
                     "run again to resume")
                 break
@@ -1019,7 +1026,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
             for c in {c.config_id: c for c, _ in part}.values():
                 _write_config_result(spec, out, c)
     rows, best = write_tables(spec, out, configs)
-    return SweepResult(out, rows, best, ran, skipped, programs, configs)
+    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped)
 
 
 def _segment_length(num_iterations: int, segments: int) -> int:

@@ -105,3 +105,19 @@ def test_full_programs_fuse_on_a_gpu():
     assert len(programs(is_collapse.spec("full"))) == 1
     assert len(programs(kl_vs_clip.spec("full"))) == 2
     assert len(programs(gae_lambda.spec("full"))) == 1
+
+
+def test_a_sweep_whose_state_cannot_be_carried_runs_whole_or_not_at_all(tmp_path):
+    """ppo_vs_sac at --max-seconds 0: PPO (resumable) stops inside its chunk; the next call
+    finishes it and does not start SAC (its replay buffers would not fit a carry between calls);
+    the call after runs SAC first, to its end, never stopped inside a chunk, and writes the report."""
+    import glob
+
+    argv = ["--tiny", "--out", str(tmp_path / "report"), "--data", str(tmp_path / "data"), "--max-seconds", "0"]
+    with pytest.raises(SystemExit, match=r"the chunk stopped while running saved its state"):
+        ppo_vs_sac.main(argv)
+    with pytest.raises(SystemExit, match=r"sac.* unfinished \(the rest had not started\)"):
+        ppo_vs_sac.main(argv)
+    assert not glob.glob(str(tmp_path / "data" / "*sac" / "partial" / "*"))
+    assert ppo_vs_sac.main(argv) == str(tmp_path / "report" / "report.md")
+    assert not glob.glob(str(tmp_path / "data" / "*" / "partial" / "*"))

@@ -172,10 +172,12 @@ def test_a_sweep_stopped_inside_a_chunk_resumes_there(swept, tmp_path):
     # compiles and starts nothing
     none = sw.run_sweep(tiny_spec(), cut, log=lines.append, max_seconds=0, start_late=False)
     assert not none.ran and not os.path.exists(os.path.join(cut, "partial"))
-    assert any("max_seconds (0 s) reached before 4 more runs started" in ln for ln in lines)
+    assert any("time budget (0 s of this sweep) was spent before 4 more runs started" in ln for ln in lines)
+    assert none.stopped == "not_started"
     lines = []
     first = sw.run_sweep(tiny_spec(), cut, log=lines.append, max_seconds=0)
     assert not first.ran and any("max_seconds (0 s) reached inside a chunk" in ln for ln in lines)
+    assert first.stopped == "inside_chunk"
     partial = os.path.join(cut, "partial")
     assert len(os.listdir(partial)) == 1
     assert not any(os.path.exists(os.path.join(sw.run_dir(cut, c.config_id, s), "result.json"))
