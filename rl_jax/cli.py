@@ -146,6 +146,14 @@ def _check_int(flag: str, value: Any, low: int, high: Optional[int] = None) -> N
 RESUME_MAY_CHANGE = ("physics_state", "update_gate")
 
 
+def validate_before_length(config) -> None:
+    """``config.validate()`` before the run's length is known: a learning-rate schedule whose
+    length is left at 0 counts as set (it becomes the run's number of iterations)."""
+    if getattr(config, "lr_schedule", "constant") != "constant":
+        config = dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations))
+    config.validate()
+
+
 def _hp_dict(hp) -> Dict[str, Any]:
     return {k: (None if v is None else float(v)) for k, v in dataclasses.asdict(hp).items()}
 
@@ -327,8 +335,7 @@ def plan_run(
     try:
         hp.validate()
         scheduled = getattr(config, "lr_schedule", "constant") != "constant"
-        (dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations))
-         if scheduled else config).validate()
+        validate_before_length(config)
         per_iteration = config.env_steps_per_iteration
         num_iterations = num_timesteps // per_iteration
         if num_iterations == 0:

@@ -500,9 +500,12 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         else:
             # epochs from active_epochs on keep the carry as it is; an epoch's keys do not depend
             # on how many follow, so the result is that of num_epochs = active_epochs
+            # a skipped epoch's metrics: zeros (weighted out below)
+            zeros = jax.tree_util.tree_map(lambda m: jnp.zeros(m.shape, m.dtype),
+                                           jax.eval_shape(epoch_step, carry0, None)[1])
+
             def maybe_epoch(carry, i):
                 active = i < hp.active_epochs
-                zeros = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(epoch_step, carry, None)[1])
                 new, ms = jax.lax.cond(active, lambda c: epoch_step(c, None), lambda c: (c, zeros), carry)
                 return new, (ms, active)
 

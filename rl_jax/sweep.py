@@ -544,10 +544,10 @@ def _finite_or_str(d: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def _valid_ints(config) -> bool:
+    from rl_jax.cli import validate_before_length
+
     try:
-        if getattr(config, "lr_schedule", "constant") != "constant":  # its length is set from the run below
-            config = dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations))
-        config.validate()
+        validate_before_length(config)  # (a schedule's length is set from the run below)
         return True
     except ValueError:
         return False
