@@ -27,7 +27,7 @@ from rl_jax import sweep as sweeplib
 TINY_PPO = dict(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4,
                 policy_hidden=(16, 16), value_hidden=(16, 16))
 TINY_TIMESTEPS = 512  # 4 iterations of TINY_PPO
-TINY_COMMON = dict(seeds=2, segments=2, chunk_size=4, tensorboard=False)
+TINY_COMMON = dict(seeds=2, segments=2, chunk_size=4)
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -44,6 +44,10 @@ def parser(description: str) -> argparse.ArgumentParser:
                    help="stop training after the first compiled call that ends past this many seconds, saving the "
                         "running chunk's state, and exit without a report; the same command resumes (for "
                         "time-limited machines: leave room for one compiled call and the report)")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write TensorBoard event files for each run (off: the report and each run's "
+                        "metrics.jsonl/metrics.csv hold the same numbers, and writing events for 60 runs of 500 "
+                        "iterations takes minutes)")
     return p
 
 
@@ -65,8 +69,9 @@ class Log:
     ``max_seconds``, :func:`run` stops the sweeps once that much time has passed since the Log
     was made."""
 
-    def __init__(self, quiet: bool = False, max_seconds: float | None = None):
+    def __init__(self, quiet: bool = False, max_seconds: float | None = None, tensorboard: bool = False):
         self.lines: List[str] = []
+        self.tensorboard = tensorboard  # the sweeps' default for SweepSpec.tensorboard
         self.quiet = quiet
         self.deadline = None if max_seconds is None else time.perf_counter() + max_seconds
         self.resumed = 0  # runs found finished in the data folder
@@ -92,7 +97,7 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
     left = None if log.deadline is None else max(0.0, log.deadline - time.perf_counter())
     if left is not None and not resumable:
         left = 0.0 if log.trained else None
-    sweep_spec = sweeplib.SweepSpec.from_dict(spec)
+    sweep_spec = sweeplib.SweepSpec.from_dict({"tensorboard": log.tensorboard, **spec})
     result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left, start_late=not log.trained)
     log.trained = log.trained or bool(result.ran)
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]

@@ -54,7 +54,7 @@ def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
     out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds)
+    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
     sp = spec(args.size, args.seeds)
     result = common.run(sp, data, log)
     mb = sp["set"]["num_minibatches"]

@@ -68,7 +68,7 @@ def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
     out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds)
+    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
     sp = spec(args.size, args.seeds)
     target = sp["set"]["kl_target"]
     result = common.run(sp, data, log)

@@ -68,7 +68,7 @@ def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
     out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds)
+    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
     sp = specs(args.size, args.seeds)
     # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
     results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log, resumable=key[1] != "sac")

@@ -33,7 +33,9 @@ class RunLogger:
         if tensorboard:
             from tensorboardX import SummaryWriter
 
-            self._tb = SummaryWriter(os.path.join(out_dir, "tb"), purge_step=purge_step)
+            # a queue long enough for a chunk's rows: tensorboardX's default of 10 events makes each
+            # add_scalar wait on the writer thread (4 s for 500 rows of 27 scalars; 2 s with this)
+            self._tb = SummaryWriter(os.path.join(out_dir, "tb"), purge_step=purge_step, max_queue=4096)
 
     def log_chunk(self, metrics: Dict[str, np.ndarray], extra: Dict[str, np.ndarray] | None = None) -> None:
         """``metrics`` holds arrays ``[n]`` stacked over the chunk's iterations."""

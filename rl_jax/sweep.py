@@ -1105,6 +1105,9 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
             f"(checkpoint in {partial})")
     t_train = time.perf_counter() - (times[-1] if times else 0.0)
     calls = num_iterations // seg
+    latest = np.full(len(part), np.nan)
+    for p in pieces:  # a resumed chunk's progress line starts from its saved calls' episodes
+        latest = _latest_returns(latest, p, len(part))
     for j in range(first, calls):
         state, metrics = program.run(state, hp)
         metrics = jax.device_get(metrics)
@@ -1115,11 +1118,12 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
             _save_partial(partial, state, pieces, times)
         if late:
             return False
-        done = np.asarray(metrics["episodes"])[: len(part)] > 0
-        rets = np.where(done, np.asarray(metrics["episode_return"])[: len(part)], np.nan)
-        last = np.nanmean(rets[:, -1]) if np.isfinite(rets[:, -1]).any() else float("nan")
+        latest = _latest_returns(latest, metrics, len(part))
+        shown = (f"mean return {np.nanmean(latest):.1f} (latest finished episodes of "
+                 f"{int(np.isfinite(latest).sum())}/{len(part)} runs)" if np.isfinite(latest).any()
+                 else "no episode finished yet")
         log(f"  [{len(part)} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
-            f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: mean return {last:.1f} ({times[-1]:.1f} s)")
+            f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: {shown} ({times[-1]:.1f} s)")
     train_s = times[-1]
     metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
     # wall-clock seconds at the end of each iteration, interpolated within each compiled call
@@ -1157,6 +1161,17 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
     if os.path.exists(partial):
         shutil.rmtree(partial)  # the chunk's runs are finished
     return True
+
+
+def _latest_returns(latest: np.ndarray, metrics: Dict[str, Any], n: int) -> np.ndarray:
+    """Each run's return over the episodes of its last iteration that finished any, in this call's
+    metrics (iterations on axis 1), else ``latest``: the progress line's figure. Long episodes
+    (1000 steps in halfcheetah) finish in few iterations, so the last iteration alone is mostly empty."""
+    done = np.asarray(metrics["episodes"])[:n] > 0
+    rets = np.asarray(metrics["episode_return"])[:n]
+    any_done = done.any(axis=1)
+    last = done.shape[1] - 1 - np.argmax(done[:, ::-1], axis=1)
+    return np.where(any_done, rets[np.arange(n), last], latest)
 
 
 def _write_config_result(spec: SweepSpec, out: str, c: Configuration) -> Optional[Dict[str, Any]]:

@@ -43,6 +43,10 @@ def test_script_runs_end_to_end(name, tmp_path):
     # its sweeps wrote complete result folders
     results = [os.path.join(d, "results.json") for d, _, fs in os.walk(data) if "results.json" in fs]
     assert results and all(json.load(open(r))["complete"] for r in results)
+    # each run's metrics as rows, and no TensorBoard events unless --tensorboard asks for them
+    walked = list(os.walk(data))
+    assert any("metrics.jsonl" in fs for _, _, fs in walked)
+    assert not any(os.path.basename(d) == "tb" for d, _, _ in walked)
 
 
 def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path):
@@ -51,7 +55,8 @@ def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path)
     import glob
 
     whole = tmp_path / "whole"
-    is_collapse.main(["--tiny", "--out", str(whole / "report"), "--data", str(whole / "data")])
+    is_collapse.main(["--tiny", "--out", str(whole / "report"), "--data", str(whole / "data"), "--tensorboard"])
+    assert glob.glob(str(whole / "data" / "runs" / "*" / "seed*" / "tb" / "events.*"))
     cut = tmp_path / "cut"
     argv = ["--tiny", "--out", str(cut / "report"), "--data", str(cut / "data")]
     with pytest.raises(SystemExit, match=r"stopped at --max-seconds with \d+ of \d+ runs .* unfinished"):

@@ -399,3 +399,18 @@ def test_the_launcher_passes_fuse_and_refuses_grid_flags_on_a_list_of_grids(tmp_
     with pytest.raises(sw.SweepError, match="--grid cannot extend a spec file whose grid is a list of grids"):
         sweep_cli.spec_from_args(args)
     assert sweep_cli.spec_from_args(sweep_cli.build_parser().parse_args(["--spec", path])).fuse == "auto"
+
+
+def test_the_progress_line_shows_each_runs_latest_finished_episodes():
+    """Long episodes finish in few iterations: the progress line keeps each run's return from the
+    last iteration of a call that finished any, and carries it over calls that finished none."""
+    import numpy as np
+
+    from rl_jax.sweep import _latest_returns
+
+    m = {"episodes": np.array([[0, 2, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0]]),
+         "episode_return": np.array([[9.0, 7.0, 5.0, 3.0], [1.0, 2.0, 3.0, 4.0], [6.0, 0.0, 0.0, 0.0]])}
+    got = _latest_returns(np.array([np.nan, 4.0, np.nan]), m, 3)
+    np.testing.assert_array_equal(got, [5.0, 4.0, 6.0])
+    none = {k: v[:, :0 + 1] * 0 for k, v in m.items()}
+    np.testing.assert_array_equal(_latest_returns(got, none, 3), got)
