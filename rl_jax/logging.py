@@ -33,8 +33,8 @@ class RunLogger:
         if tensorboard:
             from tensorboardX import SummaryWriter
 
-            # a queue long enough for a chunk's rows: tensorboardX's default of 10 events makes each
-            # add_scalar wait on the writer thread (4 s for 500 rows of 27 scalars; 2 s with this)
+            # a queue long enough for a chunk's rows: with tensorboardX's default of 10 events each
+            # write waits on the writer thread
             self._tb = SummaryWriter(os.path.join(out_dir, "tb"), purge_step=purge_step, max_queue=4096)
 
     def log_chunk(self, metrics: Dict[str, np.ndarray], extra: Dict[str, np.ndarray] | None = None) -> None:
@@ -51,16 +51,23 @@ class RunLogger:
             self.rows.append(row)
             self._jsonl.write(json.dumps(row) + "\n")
             if self._tb is not None:
-                step = int(row.get("env_steps", len(self.rows)))
-                for k, v in row.items():
-                    if math.isfinite(v):
-                        self._tb.add_scalar(f"train/{k}", v, step)
+                self._add_scalars("train", row, int(row.get("env_steps", len(self.rows))))
         self._jsonl.flush()
+
+    def _add_scalars(self, prefix: str, values: Dict[str, float], step: int) -> None:
+        """One TensorBoard event per step holding all its scalars (the finite ones), where
+        ``add_scalar`` writes one event per value: 27 times fewer events, and a sweep's 60 runs
+        of 500 iterations write theirs in seconds instead of minutes."""
+        from tensorboardX.proto.summary_pb2 import Summary
+
+        summary = Summary(value=[Summary.Value(tag=f"{prefix}/{k}", simple_value=float(v))
+                                 for k, v in values.items() if math.isfinite(v)])
+        # (through the writer's own file writer, so purge_step applies as for add_scalar)
+        self._tb._get_file_writer().add_summary(summary, step)
 
     def log_scalars(self, prefix: str, values: Dict[str, float], step: int) -> None:
         if self._tb is not None:
-            for k, v in values.items():
-                self._tb.add_scalar(f"{prefix}/{k}", float(v), step)
+            self._add_scalars(prefix, {k: float(v) for k, v in values.items()}, step)
 
     def close(self) -> None:
         self._jsonl.close()
