@@ -67,7 +67,7 @@ class RunLogger:
 
     def log_scalars(self, prefix: str, values: Dict[str, float], step: int) -> None:
         if self._tb is not None:
-            self._add_scalars(prefix, {k: float(v) for k, v in values.items()}, step)
+            self._add_scalars(prefix, values, step)
 
     def close(self) -> None:
         self._jsonl.close()

@@ -412,5 +412,5 @@ def test_the_progress_line_shows_each_runs_latest_finished_episodes():
          "episode_return": np.array([[9.0, 7.0, 5.0, 3.0], [1.0, 2.0, 3.0, 4.0], [6.0, 0.0, 0.0, 0.0]])}
     got = _latest_returns(np.array([np.nan, 4.0, np.nan]), m, 3)
     np.testing.assert_array_equal(got, [5.0, 4.0, 6.0])
-    none = {k: v[:, :0 + 1] * 0 for k, v in m.items()}
+    none = {k: np.zeros_like(v[:, :1]) for k, v in m.items()}  # a call that ended no episode
     np.testing.assert_array_equal(_latest_returns(got, none, 3), got)
