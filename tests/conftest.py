@@ -1,4 +1,19 @@
-"""Shared, session-scoped compiled functions: JAX compiles are the slow part of this suite."""
+"""Shared, session-scoped compiled functions: JAX compiles are the slow part of this suite.
+
+Compile mode. The suite is compile-bound on a small CPU, so by default it compiles with most of
+XLA's optimisations off (``jax_disable_most_optimizations``; also set in the environment, so the
+subprocesses it starts inherit it). On the 2-core CPU that cut the contract, CLI and multi-device
+tests' time by 14 % (benchmarks/NOTES.md, "The test suite's time"). Such programs run a little slower
+and round a little differently; what the tests check does not depend on it: shapes, plumbing,
+exact resume, and the agreement of two programs, which are both compiled the same way. Learning
+tests are marked ``@pytest.mark.optimized`` and compile as a user's training does: a different
+rounding takes unstable training elsewhere (seed 0 of the quick cartpole PPO evaluated 284
+instead of 478), and a learning test must check the program users run. ``RL_JAX_TEST_OPTIMIZED=1``
+compiles the whole suite the default way.
+"""
+
+import contextlib
+import os
 
 import jax
 import pytest
@@ -6,6 +21,46 @@ import pytest
 import envs
 from rl_jax import ppo, sac
 from rl_jax.utils import as_float_arrays
+
+FAST_COMPILE_FLAG = "jax_disable_most_optimizations"
+FAST_COMPILE_ENV = FAST_COMPILE_FLAG.upper()
+
+
+def fast_compile_on() -> bool:
+    return os.environ.get("RL_JAX_TEST_OPTIMIZED", "") in ("", "0")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "optimized: compiled with XLA's default optimisations, as a user's "
+                                       "training is (learning tests); the rest of the suite compiles fast")
+    if fast_compile_on():
+        os.environ[FAST_COMPILE_ENV] = "1"
+        jax.config.update(FAST_COMPILE_FLAG, True)
+
+
+@contextlib.contextmanager
+def default_compile():
+    """What compiles inside this block (here or in a subprocess started here) gets XLA's default
+    optimisations. The flag is read when XLA compiles, not when a function is traced, and is not
+    part of jit's cache key."""
+    flag, env = jax.config.values[FAST_COMPILE_FLAG], os.environ.pop(FAST_COMPILE_ENV, None)
+    jax.config.update(FAST_COMPILE_FLAG, False)
+    try:
+        yield
+    finally:
+        jax.config.update(FAST_COMPILE_FLAG, flag)
+        if env is not None:
+            os.environ[FAST_COMPILE_ENV] = env
+
+
+@pytest.fixture(autouse=True)
+def _compile_mode(request):
+    if request.node.get_closest_marker("optimized") is None:
+        yield
+    else:
+        with default_compile():
+            yield
+
 
 # A tiny PPO on cartpole: enough to exercise every stage, fast to compile and run.
 SMALL_CONFIG = ppo.PPOConfig(num_envs=8, rollout_length=16, num_epochs=2, num_minibatches=4,

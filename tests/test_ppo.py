@@ -139,6 +139,7 @@ def test_learning_rate_schedule_anneals(small_trainer):
     np.testing.assert_allclose([mult(0), mult(total // 2), mult(total)], [1.0, 0.5, 0.0], atol=1e-6)
 
 
+@pytest.mark.optimized
 def test_ppo_solves_cartpole():
     """Learning test: the README's main job (quick preset) balances the pole.
 
@@ -259,6 +260,7 @@ def test_tanh_normal_policy_squashes_actions_and_its_ratio_is_exact():
         ppo.PPOConfig(policy_distribution="beta").validate()
 
 
+@pytest.mark.optimized
 def test_tanh_normal_ppo_solves_cartpole():
     """Learning test for the squashed policy: the quick preset with brax's policy distribution.
     It learns slower than the Gaussian at this preset (179 at 300k steps against ≥ 400); seeds

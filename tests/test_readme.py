@@ -3,6 +3,8 @@
 import os
 import re
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -11,6 +13,7 @@ def _python_blocks():
     return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
+@pytest.mark.optimized
 def test_embedding_example_runs_and_learns():
     block = next(b for b in _python_blocks() if "make_learner" in b)
     namespace = {}
@@ -27,6 +30,7 @@ def test_readme_commands_match_ci():
     assert 'pip install -e ".[cpu,dev]"' in text and 'pip install -q -e ".[cpu,dev]"' in ci
 
 
+@pytest.mark.optimized
 def test_vmapped_sweep_example_runs():
     block = next(b for b in _python_blocks() if "batch_axes(sweep)" in b)
     namespace = {}

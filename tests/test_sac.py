@@ -111,6 +111,7 @@ def test_buffer_too_large_is_refused_before_compiling():
         sac.make_trainer(envs.make("pendulum"), cfg)
 
 
+@pytest.mark.optimized
 def test_sac_solves_pendulum_with_fewer_env_steps_than_ppo():
     """The lecture's data-efficiency claim, checked: at 12k env steps (60 episodes) SAC swings
     the pendulum up and holds it (a good policy scores about -150 to -200, a random one about
