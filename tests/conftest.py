@@ -2,14 +2,19 @@
 
 Compile mode. The suite is compile-bound on a small CPU, so by default it compiles with most of
 XLA's optimisations off (``jax_disable_most_optimizations``; also set in the environment, so the
-subprocesses it starts inherit it). On the 2-core CPU that cut the contract, CLI and multi-device
-tests' time by 14 % (benchmarks/NOTES.md, "The test suite's time"). Such programs run a little slower
-and round a little differently; what the tests check does not depend on it: shapes, plumbing,
-exact resume, and the agreement of two programs, which are both compiled the same way. Learning
-tests are marked ``@pytest.mark.optimized`` and compile as a user's training does: a different
-rounding takes unstable training elsewhere (seed 0 of the quick cartpole PPO evaluated 284
-instead of 478), and a learning test must check the program users run. ``RL_JAX_TEST_OPTIMIZED=1``
-compiles the whole suite the default way.
+subprocesses it starts inherit it). On the 2-core CPU that cut the time of 156 contract, CLI
+and multi-device tests by 14 %, measured in a version where only they compiled fast; the whole
+suite's time with it is not yet measured on an undisturbed machine (benchmarks/NOTES.md, "The test
+suite's time"). Such programs run slower (20 humanoid steps: 2.4×) and round differently. The
+tests that compile fast check shapes, plumbing, exact resume and the agreement of two programs
+compiled the same way. Those against Gymnasium's or MuJoCo's own numbers keep their tolerances,
+and passed in one run where everything compiled fast. Learning tests are marked
+``@pytest.mark.optimized`` and compile as a user's training does: a different rounding takes
+unstable training elsewhere (seed 0 of the quick cartpole PPO evaluated 284 instead of 478), and
+a learning test must check the program users run. A marked test builds its own programs. A
+session fixture it uses keeps the mode the fixture compiled in; so does everything a higher-scoped
+fixture compiled or ran during its setup. ``RL_JAX_TEST_OPTIMIZED=1`` compiles the whole suite the
+default way.
 """
 
 import contextlib
@@ -27,23 +32,36 @@ FAST_COMPILE_ENV = FAST_COMPILE_FLAG.upper()
 
 
 def fast_compile_on() -> bool:
-    return os.environ.get("RL_JAX_TEST_OPTIMIZED", "") in ("", "0")
+    value = os.environ.get("RL_JAX_TEST_OPTIMIZED", "").strip().lower()
+    if value in ("", "0", "false", "no"):
+        return True
+    if value in ("1", "true", "yes"):
+        return False
+    raise pytest.UsageError(f"RL_JAX_TEST_OPTIMIZED must be one of 1, true, yes, 0, false, no or empty, got {value!r}")
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "optimized: compiled with XLA's default optimisations, as a user's "
                                        "training is (learning tests); the rest of the suite compiles fast")
-    if fast_compile_on():
+    fast = fast_compile_on()
+    if fast:
         os.environ[FAST_COMPILE_ENV] = "1"
-        jax.config.update(FAST_COMPILE_FLAG, True)
+    else:
+        os.environ.pop(FAST_COMPILE_ENV, None)  # one the caller's environment set, too
+    jax.config.update(FAST_COMPILE_FLAG, fast)
 
 
 @contextlib.contextmanager
 def default_compile():
     """What compiles inside this block (here or in a subprocess started here) gets XLA's default
     optimisations. The flag is read when XLA compiles, not when a function is traced, and is not
-    part of jit's cache key."""
+    part of jit's cache key: a program already compiled and cached keeps the mode it was
+    compiled in. So rl_jax.sweep's program cache is set aside for the block and put back after."""
+    from rl_jax import sweep
+
     flag, env = jax.config.values[FAST_COMPILE_FLAG], os.environ.pop(FAST_COMPILE_ENV, None)
+    programs, inits = dict(sweep._PROGRAMS), dict(sweep._INITS)
+    sweep.clear_program_cache()
     jax.config.update(FAST_COMPILE_FLAG, False)
     try:
         yield
@@ -51,6 +69,9 @@ def default_compile():
         jax.config.update(FAST_COMPILE_FLAG, flag)
         if env is not None:
             os.environ[FAST_COMPILE_ENV] = env
+        sweep.clear_program_cache()
+        sweep._PROGRAMS.update(programs)
+        sweep._INITS.update(inits)
 
 
 @pytest.fixture(autouse=True)

@@ -4,6 +4,8 @@ import importlib.util
 import json
 import os
 
+import pytest
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -53,6 +55,7 @@ def test_suite_steps_are_well_formed():
     assert suite.steps_for("gpu", 4, False)[0][0] == "returns_ppo_vs_brax_ant"
 
 
+@pytest.mark.optimized  # a profile of the program users run: which fused ops take the time
 def test_trace_summary_names_the_ops_that_take_the_time(tmp_path):
     import jax
     import jax.numpy as jnp
