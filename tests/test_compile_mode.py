@@ -10,7 +10,7 @@ import pytest
 
 from tests.conftest import FAST_COMPILE_ENV, FAST_COMPILE_FLAG, fast_compile_on
 
-CHILD = "import jax; from jax._src import compiler; print(compiler._DISABLE_MOST_OPTIMIZATIONS.value)"
+CHILD = f"import jax; print(jax.config.values[{FAST_COMPILE_FLAG!r}])"
 
 
 def _child_flag() -> str:
