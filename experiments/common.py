@@ -77,6 +77,7 @@ class Log:
         self.resumed = 0  # runs found finished in the data folder
         self.trained = False  # whether a sweep of this invocation trained a chunk
         self.earlier: List[str] = []  # layout lines of the invocations that trained them
+        self.physics: Dict[str, str] = {}  # task -> the physics that stepped it (the report's header)
 
     def __call__(self, line: str) -> None:
         self.lines.append(line)
@@ -99,6 +100,7 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
         left = 0.0 if log.trained else None
     sweep_spec = sweeplib.SweepSpec.from_dict({"tensorboard": log.tensorboard, **spec})
     result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left, start_late=not log.trained)
+    log.physics[sweep_spec.env] = result.physics
     log.trained = log.trained or bool(result.ran)
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
     path = os.path.join(data, "layout.log")
@@ -232,10 +234,12 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
     layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
                "(resumed from its data folder; their layout is quoted at the end)." if log.resumed else "")
+    # `auto` physics: MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU
+    physics = "".join(f"- physics of `{k}`: {v}\n" for k, v in log.physics.items())
     header = (
         f"# {title}\n\n"
         f"- size: `{size}`; command: `{args.command}`\n"
-        f"- machine: {machine()}\n"
+        f"- machine: {machine()}\n{physics}"
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; the whole script took {elapsed / 60:.1f} min "
         f"(compilation included).{resumed}\n\n"
     )

@@ -901,6 +901,9 @@ class SweepResult:
     # why it stopped early: "inside_chunk" (max_seconds; the chunk's state saved), "not_started"
     # (max_seconds passed before the next chunk), "max_chunks"; None: it ran to the end
     stopped: Optional[str] = None
+    # the physics that stepped the envs (envs.describe_backend), e.g. "native (MuJoCo 4.1.0 C
+    # engine, 2 threads)": `auto` picks MuJoCo's C engine on a CPU and MJX elsewhere
+    physics: str = ""
 
 
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
@@ -937,7 +940,10 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     fused = sorted({f for c in configs for f in c.fused})
     # a field stays static where some of its values cannot fuse (num_epochs under a schedule)
     static = [k for k in kinds["static"] if not all(k in c.fused for c in configs)]
-    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}), {len(configs)} configurations × "
+    import envs
+
+    physics = envs.describe_backend(_make_env(spec.env, configs[0].env_updates))
+    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}; physics {physics}), {len(configs)} configurations × "
         f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {static or 'none'}, "
         f"traced (vmapped): {kinds['traced'] + fused or 'none'} and the seed"
         + (f" ({', '.join(fused)} fused into shared programs)" if fused else "")
@@ -1029,7 +1035,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
             for c in {c.config_id: c for c, _ in part}.values():
                 _write_config_result(spec, out, c)
     rows, best = write_tables(spec, out, configs)
-    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped)
+    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped, physics)
 
 
 def _segment_length(num_iterations: int, segments: int) -> int:

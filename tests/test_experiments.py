@@ -40,6 +40,13 @@ def test_script_runs_end_to_end(name, tmp_path):
     assert f"{sum(c['matches'] for c in checks)} of {len(checks)} of the lecture's expectations held" in text
     assert numbers["size"] == "tiny" and "## How it ran" in text
     assert f"command: `python -m experiments.{name} --tiny --out" in text
+    # the physics `auto` picked is named (MuJoCo's C engine here, on the CPU), once per task swept
+    import envs
+
+    tasks = {json.load(open(os.path.join(d, "sweep.json")))["env"] for d, _, fs in os.walk(data) if "sweep.json" in fs}
+    assert tasks
+    for task in tasks:
+        assert f"- physics of `{task}`: {envs.describe_backend(envs.make(task))}\n" in text
     # its sweeps wrote complete result folders
     results = [os.path.join(d, "results.json") for d, _, fs in os.walk(data) if "results.json" in fs]
     assert results and all(json.load(open(r))["complete"] for r in results)
