@@ -14,6 +14,7 @@ import datetime
 import json
 import os
 import platform
+import re
 import sys
 import time
 from typing import Any, Callable, Dict, List, Sequence
@@ -77,7 +78,9 @@ class Log:
         self.resumed = 0  # runs found finished in the data folder
         self.trained = False  # whether a sweep of this invocation trained a chunk
         self.earlier: List[str] = []  # layout lines of the invocations that trained them
-        self.physics: Dict[str, str] = {}  # task -> the physics that stepped it (the report's header)
+        # task -> [{"machine", "physics"}, ...]: what trained its runs (the report's header), as
+        # recorded in each sweep's data folder when it trained (machine.json)
+        self.trained_on: Dict[str, List[Dict[str, Any]]] = {}
 
     def __call__(self, line: str) -> None:
         self.lines.append(line)
@@ -100,7 +103,10 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
         left = 0.0 if log.trained else None
     sweep_spec = sweeplib.SweepSpec.from_dict({"tensorboard": log.tensorboard, **spec})
     result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left, start_late=not log.trained)
-    log.physics[sweep_spec.env] = result.physics
+    entries = log.trained_on.setdefault(sweep_spec.env, [])
+    for e in record_machine(data, result.physics if result.ran else None):
+        if e not in entries:
+            entries.append(e)
     log.trained = log.trained or bool(result.ran)
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
     path = os.path.join(data, "layout.log")
@@ -198,6 +204,31 @@ def machine() -> str:
             f"({cpu}), Python {platform.python_version()}")
 
 
+def record_machine(data: str, physics: str | None) -> List[Dict[str, Any]]:
+    """The machines and physics that trained the sweep in ``data`` (``data/machine.json``), with
+    this machine added when ``physics`` is given (it trained runs here). A sweep resumed on
+    another machine, or only reported on one, keeps the record of where it trained; data from
+    before the record existed reads ``[{"machine": None, "physics": None}]`` (not recorded)."""
+    path = os.path.join(data, "machine.json")
+    entries = json.load(open(path)) if os.path.exists(path) else []
+    if physics is not None:
+        entry = {"machine": machine(), "physics": physics}
+        if entry not in entries:
+            entries.append(entry)
+            sweeplib.atomic_write_json(path, entries)
+    return entries or [{"machine": None, "physics": None}]
+
+
+def compile_seconds(result: sweeplib.SweepResult, data: str) -> float | None:
+    """Seconds the sweep's programs took to compile: this invocation's, or, for a sweep whose
+    runs were all trained by an earlier one, those its layout.log quotes (None if none does)."""
+    if result.programs:
+        return float(sum(p["compile_seconds"] for p in result.programs))
+    path = os.path.join(data, "layout.log")
+    found = re.findall(r"program ready in ([0-9.]+) s", open(path).read()) if os.path.exists(path) else []
+    return float(sum(map(float, found))) if found else None
+
+
 def fmt(x: float, digits: int = 1) -> str:
     if x is None or not np.isfinite(x):
         return "n/a"
@@ -234,12 +265,19 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
     layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
                "(resumed from its data folder; their layout is quoted at the end)." if log.resumed else "")
-    # `auto` physics: MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU
-    physics = "".join(f"- physics of `{k}`: {v}\n" for k, v in log.physics.items())
+    # where the runs trained (recorded with the data), and the physics `auto` picked there:
+    # MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU
+    here = machine()
+    entries = [e for es in log.trained_on.values() for e in es]
+    trained = list(dict.fromkeys(e["machine"] or "(not recorded)" for e in entries)) or [here]
+    where = (f"- machine: {here}\n" if trained == [here] else
+             f"- trained on: {'; '.join(trained)}\n- this report written on: {here}\n")
+    physics = "".join(f"- physics of `{k}`: {'; '.join(dict.fromkeys(e['physics'] or '(not recorded)' for e in es))}\n"
+                      for k, es in log.trained_on.items())
     header = (
         f"# {title}\n\n"
         f"- size: `{size}`; command: `{args.command}`\n"
-        f"- machine: {machine()}\n{physics}"
+        f"{where}{physics}"
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; the whole script took {elapsed / 60:.1f} min "
         f"(compilation included).{resumed}\n\n"
     )

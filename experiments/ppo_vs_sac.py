@@ -64,6 +64,21 @@ def reach(x: np.ndarray, y: np.ndarray, level: float) -> float:
     return float(x[hit[0]]) if len(hit) else float("inf")
 
 
+def return_at(x: float, xs: np.ndarray, ym: np.ndarray) -> tuple[float, int | None]:
+    """The mean curve ``ym`` (over ``xs`` env steps) at ``x``, interpolated where it is finite,
+    and None; or, when ``x`` comes before its first finite point, that first value and where it
+    is. Before any episode has finished there is no return yet (PPO's 2048 envs on a task that
+    never terminates finish their first episodes only after 1000 steps each), so the comparison
+    at equal env steps takes the first return the curve has: a later one, which can only favour
+    the algorithm that had none. NaN if the curve has no finite point."""
+    ok = np.isfinite(ym)
+    if not ok.any():
+        return float("nan"), None
+    if x < xs[ok][0]:
+        return float(ym[ok][0]), int(xs[ok][0])
+    return float(np.interp(x, xs[ok], ym[ok])), None
+
+
 def main(argv=None) -> str:
     args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
     started = time.time()
@@ -73,7 +88,7 @@ def main(argv=None) -> str:
     # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
     results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log, resumable=key[1] != "sac")
                for key, s in sp.items()}
-    compile_s = {key: sum(p["compile_seconds"] for p in r.programs) for key, r in results.items()}
+    compile_s = {key: common.compile_seconds(r, f"{data}/{key[0]}-{key[1]}") for key, r in results.items()}
     tasks = list(dict.fromkeys(t for t, _ in sp))
 
     fig, axes = common.figure(2, len(tasks))
@@ -90,7 +105,7 @@ def main(argv=None) -> str:
             curves[algo] = (x_steps, x_wall, np.nanmean(common.smooth(y), axis=0))
             s = common.returns_summary(ms)
             s.update(env_steps=int(x_steps[-1]), train_seconds=float(x_wall[-1]),
-                     compile_seconds=compile_s.get((task, algo)) or 0.0,
+                     compile_seconds=compile_s[(task, algo)],
                      steps_per_second=float(x_steps[-1] / x_wall[-1]))
             summary[f"{task}/{algo}"] = s
         axes[row, 0].set_xscale("log")
@@ -123,14 +138,19 @@ def main(argv=None) -> str:
             f"{common.fmt(p['steps_to_level'], 0)}" + (f" ({p['steps_to_level'] / s['steps_to_level']:.0f}× as many)"
                                                        if np.isfinite(p["steps_to_level"]) and np.isfinite(s["steps_to_level"]) else "") + "."))
         budget = min(p["env_steps"], s["env_steps"])
-        at_budget = {algo: float(np.interp(budget, curves[algo][0], curves[algo][2])) for algo in curves}
+        at_budget, later = {}, {}
+        for algo, (xs, _, ym) in curves.items():
+            at_budget[algo], first = return_at(budget, xs, ym)
+            if first is not None:
+                later[algo] = first
         p["return_at_equal_steps"], s["return_at_equal_steps"] = at_budget["ppo"], at_budget["sac"]
+        note = "".join(f" ({algo.upper()} had no finished episode by then: its first return, at {x:,} env steps)"
+                       for algo, x in later.items())
         checks.append(common.check(
             f"{task}: at the same number of env steps ({budget:,}, the smaller budget) SAC's return is higher",
             at_budget["sac"] > at_budget["ppo"],
             f"smoothed mean return at {budget:,} env steps: SAC {common.fmt(at_budget['sac'])}, "
-            f"PPO {common.fmt(at_budget['ppo'])}" + (" (PPO's first iteration ends later: its first value)"
-                                                     if curves['ppo'][0][0] > budget else "") + "."))
+            f"PPO {common.fmt(at_budget['ppo'])}{note}."))
         checks.append(common.check(
             f"{task}: with cheap simulated data PPO is competitive in wall-clock time (reaches the level no later than SAC)",
             p["seconds_to_level"] <= s["seconds_to_level"],
@@ -156,7 +176,8 @@ def main(argv=None) -> str:
         "*level*: 80 % of the way from the initial return to the better of the two final returns; *to level*: "
         "where the seed-averaged (smoothed) curve first reaches it (n/a: never). Wall-clock seconds are of "
         "training alone, with all seeds of one algorithm running together in one program, measured on the "
-        "machine above" + (" while other jobs shared its 2 CPU cores" if args.size != "full" else "") + ".\n\n"
+        "machine that trained them (above)" + (" while other jobs shared its 2 CPU cores" if args.size != "full" else "")
+        + ".\n\n"
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
     path = common.write_report(out, "PPO against SAC: data efficiency and wall-clock", args, started, body,

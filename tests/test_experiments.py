@@ -91,8 +91,9 @@ def _full_specs():
 
 
 def test_full_sizes_are_valid_and_keep_the_lecture_batch():
-    # the --full sizes have never run here (a GPU's size): their configurations must at least
-    # resolve and validate, and the PPO scripts keep the lecture's 2048-step batches
+    # the --full sizes are too long for the suite (experiments/reports/*-full ran on an H200 and on
+    # this CPU): their configurations must resolve and validate, and the PPO scripts keep the
+    # lecture's 2048-step batches
     from rl_jax import sweep
 
     for name, s in _full_specs():
@@ -133,3 +134,48 @@ def test_a_sweep_whose_state_cannot_be_carried_runs_whole_or_not_at_all(tmp_path
     assert not glob.glob(str(tmp_path / "data" / "*sac" / "partial" / "*"))
     assert ppo_vs_sac.main(argv) == str(tmp_path / "report" / "report.md")
     assert not glob.glob(str(tmp_path / "data" / "*" / "partial" / "*"))
+
+
+def test_a_report_names_the_machine_and_physics_that_trained_its_runs(tmp_path):
+    """Each sweep's data folder records where it trained (machine.json); a report written from
+    data trained elsewhere (a GPU's runs carried back) names that machine and its physics, and
+    the one that wrote it."""
+    import envs
+
+    argv = ["--tiny", "--out", str(tmp_path / "report"), "--data", str(tmp_path / "data")]
+    text = open(is_collapse.main(argv)).read()
+    record = tmp_path / "data" / "machine.json"
+    here = {"machine": common.machine(), "physics": envs.describe_backend(envs.make("cartpole"))}
+    assert json.load(open(record)) == [here]
+    assert f"- machine: {here['machine']}\n" in text and "trained on" not in text
+    gpu = {"machine": "jax 0.11.2 on gpu (NVIDIA H200), 16 CPU cores (x86_64), Python 3.12.3", "physics": "mjx"}
+    json.dump([gpu], open(record, "w"))
+    text = open(is_collapse.main(argv)).read()  # every run resumed: only the report is written here
+    assert f"- trained on: {gpu['machine']}\n- this report written on: {here['machine']}\n" in text
+    assert "- physics of `cartpole`: mjx\n" in text and "native" not in text.split("## How it ran")[0]
+    assert json.load(open(record)) == [gpu]  # writing a report adds nothing to the record
+    os.remove(record)  # data from before the record existed
+    text = open(is_collapse.main(argv)).read()
+    assert "- trained on: (not recorded)\n" in text and "- physics of `cartpole`: (not recorded)\n" in text
+
+
+def test_compile_time_of_a_resumed_sweep_comes_from_its_layout_log(tmp_path):
+    data = str(tmp_path / "data")
+    first = common.run(is_collapse.spec("tiny"), data, common.Log(quiet=True))
+    again = common.run(is_collapse.spec("tiny"), data, common.Log(quiet=True))
+    assert first.programs and not again.programs and again.skipped
+    # layout.log quotes each program's time to 0.1 s
+    assert common.compile_seconds(again, data) == pytest.approx(common.compile_seconds(first, data), abs=0.05 * len(first.programs))
+    assert common.compile_seconds(again, str(tmp_path / "elsewhere")) is None
+
+
+def test_return_at_equal_env_steps_takes_the_first_return_of_a_curve_that_has_none_yet():
+    import numpy as np
+
+    nan = float("nan")
+    xs = np.array([1e5, 2e5, 3e5, 4e5])
+    assert ppo_vs_sac.return_at(2.5e5, xs, np.array([1.0, 2.0, 3.0, 4.0])) == (2.5, None)
+    assert ppo_vs_sac.return_at(1.5e5, xs, np.array([nan, nan, 3.0, 4.0])) == (3.0, 300_000)
+    assert ppo_vs_sac.return_at(3.5e5, xs, np.array([nan, nan, 3.0, 4.0])) == (3.5, None)
+    value, first = ppo_vs_sac.return_at(2e5, xs, np.full(4, nan))
+    assert np.isnan(value) and first is None
