@@ -901,8 +901,9 @@ class SweepResult:
     # why it stopped early: "inside_chunk" (max_seconds; the chunk's state saved), "not_started"
     # (max_seconds passed before the next chunk), "max_chunks"; None: it ran to the end
     stopped: Optional[str] = None
-    # the physics that stepped the envs (envs.describe_backend), e.g. "native (MuJoCo 4.1.0 C
-    # engine, 2 threads)": `auto` picks MuJoCo's C engine on a CPU and MJX elsewhere
+    # the physics this call steps its pending runs with (envs.describe_backend), e.g. "native
+    # (MuJoCo 4.1.0 C engine, 2 threads)": `auto` picks MuJoCo's C engine on a CPU and MJX
+    # elsewhere; "" when every run had finished before (runs trained elsewhere are not described)
     physics: str = ""
 
 
@@ -942,8 +943,9 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     static = [k for k in kinds["static"] if not all(k in c.fused for c in configs)]
     import envs
 
-    physics = envs.describe_backend(_make_env(spec.env, configs[0].env_updates))
-    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}; physics {physics}), {len(configs)} configurations × "
+    physics = envs.describe_backend(_make_env(spec.env, pending[0][0].env_updates)) if pending else ""
+    on = f"; physics {physics}" if physics else ""
+    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}{on}), {len(configs)} configurations × "
         f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {static or 'none'}, "
         f"traced (vmapped): {kinds['traced'] + fused or 'none'} and the seed"
         + (f" ({', '.join(fused)} fused into shared programs)" if fused else "")

@@ -153,6 +153,8 @@ def test_a_report_names_the_machine_and_physics_that_trained_its_runs(tmp_path):
     text = open(is_collapse.main(argv)).read()  # every run resumed: only the report is written here
     assert f"- trained on: {gpu['machine']}\n- this report written on: {here['machine']}\n" in text
     assert "- physics of `cartpole`: mjx\n" in text and "native" not in text.split("## How it ran")[0]
+    # nor does this call's layout name this machine's physics: it stepped none of the runs
+    assert "native" not in text.split("# this invocation:")[1]
     assert json.load(open(record)) == [gpu]  # writing a report adds nothing to the record
     os.remove(record)  # data from before the record existed
     text = open(is_collapse.main(argv)).read()
