@@ -88,6 +88,16 @@ class Log:
             print(line, flush=True)
 
 
+def cli(main) -> None:
+    """A lecture script's command line: a bad spec or a refused resume (``SweepError``, raised
+    before anything compiles) prints its message and exits with status 2, without a traceback."""
+    try:
+        main()
+    except sweeplib.SweepError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
 def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sweeplib.SweepResult:
     """Runs (or resumes) one sweep. The program layout lines of the invocation that trained are
     kept in ``<data>/layout.log``, so a report written from resumed data still shows them.

@@ -34,7 +34,9 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    file exists), and each finished configuration's ``result.json``; a sweep started again in the
    same folder skips every finished run, so an interrupted sweep resumes where it stopped;
    inside a chunk, ``checkpoint_every`` (and a ``run_sweep(max_seconds=...)`` budget running out)
-   saves the chunk's whole state under ``partial/``, and the next call goes on from it;
+   saves the chunk's whole state under ``partial/``, and the next call goes on from it (on the
+   same physics backend only: a chunk saved on one backend is refused on another, see
+   ``_check_partials``);
 5. writes the table ``results.csv`` / ``results.json`` (per configuration: mean, standard
    deviation and interquartile mean across seeds), ``best.json`` and ``curves.png`` (mean
    return against env steps with a band of ± one standard deviation across seeds).
@@ -943,7 +945,12 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     static = [k for k in kinds["static"] if not all(k in c.fused for c in configs)]
     import envs
 
-    physics = envs.describe_backend(_make_env(spec.env, pending[0][0].env_updates)) if pending else ""
+    physics = ""
+    if pending:
+        first_env = _make_env(spec.env, pending[0][0].env_updates)
+        physics = envs.describe_backend(first_env)
+        # before anything compiles: a chunk saved part way by a call under other physics
+        _check_partials(out, _physics_record(first_env), log)
     on = f"; physics {physics}" if physics else ""
     log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}{on}), {len(configs)} configurations × "
         f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {static or 'none'}, "
@@ -1056,10 +1063,50 @@ def _partial_dir(out: str, padded, program: "Program", num_iterations: int) -> s
     return os.path.join(out, "partial", hashlib.sha1(ident.encode()).hexdigest()[:16])
 
 
-def _save_partial(path: str, state, pieces, times) -> None:
+PHYSICS_FILE = "physics.json"
+
+
+def _physics_record(env) -> Dict[str, str]:
+    """What steps ``env``: its backend (``native``, ``mjx``, ``brax``, ...) and its one-line description."""
+    import envs
+
+    inner = env.unwrapped
+    return {"backend": str(getattr(inner, "backend", "") or type(inner).__name__),
+            "physics": envs.describe_backend(env)}
+
+
+def _check_partials(out: str, record: Dict[str, str], log) -> None:
+    """Refuses to resume a chunk saved part way (``<out>/partial/``) under another physics backend
+    than this call's: MuJoCo's float64 C engine on a CPU and MJX's float32 on a GPU are different
+    dynamics, and a run trained half on each belongs to neither experiment. A description that
+    differs within one backend (thread count, MuJoCo version) is logged, not refused."""
+    root = os.path.join(out, "partial")
+    if not os.path.isdir(root):
+        return
+    for name in sorted(os.listdir(root)):
+        path = os.path.join(root, name)
+        if not os.path.isdir(path):
+            continue
+        saved = _read_json(os.path.join(path, PHYSICS_FILE))
+        if saved is None:
+            log(f"note: {path} was saved by an rl_jax that did not record its physics; resuming it under "
+                f"{record['physics']}")
+        elif saved.get("backend") != record["backend"]:
+            raise SweepError(
+                f"{path} holds a chunk saved part way under physics {saved.get('physics')!r} (backend "
+                f"{saved.get('backend')!r}); this call steps {record['physics']!r} (backend {record['backend']!r}). "
+                "A run trained half on each belongs to neither experiment: resume it where its backend runs, or "
+                f"delete {path} to train that chunk again from its start here")
+        elif saved.get("physics") != record["physics"]:
+            log(f"note: resuming {path}, saved under {saved.get('physics')}, under {record['physics']}")
+
+
+def _save_partial(path: str, state, pieces, times, physics: Optional[Dict[str, str]] = None) -> None:
     from rl_jax.checkpoint import RunCheckpoints
 
     os.makedirs(path, exist_ok=True)
+    if physics is not None:
+        atomic_write_json(os.path.join(path, PHYSICS_FILE), physics)
     # the metrics of the calls so far first (atomically), then the state: a state on disk
     # always has its metrics beside it
     tmp = os.path.join(path, "metrics.tmp.npz")
@@ -1126,7 +1173,7 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         pieces.append(metrics)
         late = deadline is not None and time.perf_counter() >= deadline and j + 1 < calls
         if late or (spec.checkpoint_every and (j + 1) % spec.checkpoint_every == 0 and j + 1 < calls):
-            _save_partial(partial, state, pieces, times)
+            _save_partial(partial, state, pieces, times, _physics_record(program.env))
         if late:
             return False
         latest = _latest_returns(latest, metrics, len(part))

@@ -181,3 +181,13 @@ def test_return_at_equal_env_steps_takes_the_first_return_of_a_curve_that_has_no
     assert ppo_vs_sac.return_at(3.5e5, xs, np.array([nan, nan, 3.0, 4.0])) == (3.5, None)
     value, first = ppo_vs_sac.return_at(2e5, xs, np.full(4, nan))
     assert np.isnan(value) and first is None
+
+
+def test_a_refused_sweep_ends_a_lecture_script_with_its_message_not_a_traceback(capsys):
+    def main():
+        raise common.sweeplib.SweepError("partial/x holds a chunk saved under physics 'native'")
+
+    with pytest.raises(SystemExit) as ended:
+        common.cli(main)
+    assert ended.value.code == 2
+    assert "error: partial/x holds a chunk saved under physics 'native'" in capsys.readouterr().err

@@ -8,6 +8,7 @@ compiled calls) is run once for the module; the other tests read its folder or r
 import csv
 import json
 import os
+import re
 import shutil
 
 import jax
@@ -182,8 +183,28 @@ def test_a_sweep_stopped_inside_a_chunk_resumes_there(swept, tmp_path):
     assert len(os.listdir(partial)) == 1
     assert not any(os.path.exists(os.path.join(sw.run_dir(cut, c.config_id, s), "result.json"))
                    for c in result.configurations for s in SEEDS)
+    # the saved chunk records the physics that stepped it
+    saved_at = os.path.join(partial, os.listdir(partial)[0])
+    record = json.load(open(os.path.join(saved_at, sw.PHYSICS_FILE)))
+    assert record["backend"] and record["physics"]
+    # resumed under another physics backend (a chunk saved on a CPU's native MuJoCo carried to a
+    # GPU's MJX): refused before anything compiles, naming both and the folder, which is kept
+    moved = str(tmp_path / "moved")
+    shutil.copytree(cut, moved)
+    moved_at = os.path.join(moved, "partial", os.listdir(partial)[0])
+    with open(os.path.join(moved_at, sw.PHYSICS_FILE), "w") as f:
+        json.dump({"backend": "elsewhere", "physics": "elsewhere (float16 abacus)"}, f)
+    compiled = []
+    with pytest.raises(sw.SweepError, match=r"elsewhere \(float16 abacus\).*" + re.escape(record["physics"])) as err:
+        sw.run_sweep(tiny_spec(), moved, log=compiled.append)
+    assert "delete " + moved_at in str(err.value)
+    assert not any(ln.startswith("group ") for ln in compiled) and os.path.isdir(moved_at)
+    # the same backend described otherwise (thread count, MuJoCo version) resumes, with a note
+    with open(os.path.join(saved_at, sw.PHYSICS_FILE), "w") as f:
+        json.dump(dict(record, physics=record["physics"] + ", 64 threads"), f)
     lines = []
     second = sw.run_sweep(tiny_spec(), cut, log=lines.append)
+    assert any(ln.startswith("note: resuming " + saved_at) for ln in lines)
     assert sorted(second.ran) == sorted((c.config_id, s) for c in result.configurations for s in SEEDS)
     assert any("resuming inside the chunk at call 1/2" in ln for ln in lines)
     assert not os.path.exists(partial) or not os.listdir(partial)
