@@ -17,7 +17,7 @@ import platform
 import re
 import sys
 import time
-from typing import Any, Callable, Dict, List, Sequence
+from typing import Any, Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 
@@ -201,6 +201,7 @@ def returns_summary(ms: List[Dict[str, np.ndarray]]) -> Dict[str, float]:
         "drop_mean": float(np.mean(drop)), "drop_max": float(np.max(drop)),
         "auc": float(np.nanmean(r)),  # mean return over training: higher = learned sooner
         "auc_std": float(np.std(np.nanmean(r, axis=1))),
+        "seeds": int(len(ms)),
         "ceiling": bool(np.all(final == np.nanmax(r))),  # every seed ended at the best return seen
     }
 
@@ -253,17 +254,46 @@ def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return "\n".join(lines)
 
 
-def check(claim: str, ok: bool, evidence: str) -> Dict[str, Any]:
-    return {"claim": claim, "matches": bool(ok), "evidence": evidence}
+def check(claim: str, ok: bool, evidence: str, separated: bool | None = None) -> Dict[str, Any]:
+    """One of the lecture's expectations against the run. ``separated`` (from :func:`difference`),
+    for a check that compares two configurations' means over seeds: False where the difference
+    is within twice its standard error, so that these seeds do not tell the two apart whichever
+    way the verdict went."""
+    c = {"claim": claim, "matches": bool(ok), "evidence": evidence}
+    if separated is not None:
+        c["separated"] = bool(separated)
+    return c
+
+
+def difference(a: Dict[str, float], b: Dict[str, float], key: str = "final") -> Tuple[bool, str]:
+    """``(separated, text)`` for the difference of two :func:`returns_summary` means over seeds,
+    ``key`` ``"final"`` (final return) or ``"auc"`` (mean return over training): separated when
+    it exceeds twice its standard error (the seeds' sample variances, each over its seeds)."""
+    mean_a, mean_b = (a["final_mean"], b["final_mean"]) if key == "final" else (a["auc"], b["auc"])
+    std_a, std_b = (a["final_std"], b["final_std"]) if key == "final" else (a["auc_std"], b["auc_std"])
+    n_a, n_b = a.get("seeds", 1), b.get("seeds", 1)
+    if min(n_a, n_b) < 2:
+        return False, "one seed: no standard error"
+    # population std (np.std) -> the sample variance of the mean: std² / (n - 1)
+    se = float(np.sqrt(std_a ** 2 / (n_a - 1) + std_b ** 2 / (n_b - 1)))
+    d = mean_a - mean_b
+    ok = abs(d) > 2 * se
+    return ok, (f"difference {fmt(d)}, standard error {fmt(se)} over {n_a} and {n_b} seeds"
+                + ("" if ok else ": within the noise"))
 
 
 def checks_markdown(checks: List[Dict[str, Any]]) -> str:
     lines = []
     for c in checks:
         verdict = "**matches**" if c["matches"] else "**does not match**"
+        if c.get("separated") is False:
+            verdict += " (not separated by these seeds)"
         lines.append(f"- {c['claim']}: {verdict}. {c['evidence']}")
     n_ok = sum(c["matches"] for c in checks)
-    lines.append(f"\n{n_ok} of {len(checks)} of the lecture's expectations held in this run.")
+    weak = sum(c["matches"] and c.get("separated") is False for c in checks)
+    lines.append(f"\n{n_ok} of {len(checks)} of the lecture's expectations held in this run"
+                 + (f"; {weak} of them by less than twice the standard error of the difference across seeds, "
+                    "which these seeds cannot tell from chance." if weak else "."))
     return "\n".join(lines)
 
 
@@ -273,8 +303,11 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
     elapsed = time.time() - started
     now = [ln.strip() for ln in log.lines if ln.startswith(("sweep:", "group ", "resuming"))]
     layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
+    # the training time of the invocations that trained the resumed runs (their layout.log lines)
+    earlier_s = sum(float(m.group(1)) for ln in log.earlier for m in [re.search(r"^\(trained \d+ runs in ([\d.]+) s\)", ln)] if m)
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
-               "(resumed from its data folder; their layout is quoted at the end)." if log.resumed else "")
+               f"(resumed from its data folder; their layout is quoted at the end"
+               + (f"; that training took {earlier_s / 60:.1f} min" if earlier_s else "") + ")." if log.resumed else "")
     # where the runs trained (recorded with the data), and the physics `auto` picked there:
     # MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU
     here = machine()

@@ -86,6 +86,10 @@ def main(argv=None) -> str:
     med = [summary[lam]["adv_var_median"] for lam in lams]
     mids = [lam for lam in lams if 0 < lam < 1]
     best_mid = max(mids, key=lambda lam: summary[lam]["final_mean"])
+    best_end = max((0.0, 1.0), key=lambda lam: summary[lam]["final_mean"])
+    sep_final, diff_final = common.difference(summary[best_mid], summary[best_end])
+    fastest_mid = max(mids, key=lambda lam: summary[lam]["auc"])
+    sep_auc, diff_auc = common.difference(summary[fastest_mid], summary[1.0], "auc")
     checks = [
         common.check("the variance of the advantage estimates grows with λ (first 10 % of training, same early policies)",
                      all(a < b for a, b in zip(early, early[1:])),
@@ -95,12 +99,14 @@ def main(argv=None) -> str:
         common.check("an intermediate λ does at least as well as both extremes (λ = 0: biased, λ = 1: high variance)",
                      summary[best_mid]["final_mean"] >= max(summary[0.0]["final_mean"], summary[1.0]["final_mean"]),
                      f"best intermediate λ {best_mid:g}: {common.fmt(summary[best_mid]['final_mean'])}; λ 0: "
-                     f"{common.fmt(summary[0.0]['final_mean'])}; λ 1: {common.fmt(summary[1.0]['final_mean'])}."),
+                     f"{common.fmt(summary[0.0]['final_mean'])}; λ 1: {common.fmt(summary[1.0]['final_mean'])}; "
+                     f"against λ {best_end:g}: {diff_final}.", sep_final),
         common.check("λ = 1 (Monte Carlo advantages) pays for its variance: it learns more slowly than the best "
                      "intermediate λ (mean return over training)",
                      summary[1.0]["auc"] < max(summary[lam]["auc"] for lam in mids),
                      f"λ 1: {common.fmt(summary[1.0]['auc'])}; intermediate: "
-                     + ", ".join(f"λ {lam:g}: {common.fmt(summary[lam]['auc'])}" for lam in mids) + "."),
+                     + ", ".join(f"λ {lam:g}: {common.fmt(summary[lam]['auc'])}" for lam in mids)
+                     + f"; λ {fastest_mid:g} against λ 1: {diff_auc}.", sep_auc),
         common.check("λ = 0.95 (the common default) is within one std of the best λ",
                      summary[0.95]["final_mean"] >= max(s["final_mean"] for s in summary.values()) - max(
                          summary[0.95]["final_std"], max(summary.values(), key=lambda s: s["final_mean"])["final_std"]),

@@ -105,9 +105,11 @@ def main(argv=None) -> str:
         f"{common.fmt(s_is[lo]['final_mean'])} (drop {common.fmt(s_is[lo]['drop_mean'], 2)} of the gain)."))
     if len(steps) >= 3:
         mid = steps[1]
+        sep, diff = common.difference(s_is[mid], s_is[lo], "auc")
         checks.append(common.check(
             f"unconstrained, {mid} steps: faster than {lo} step", s_is[mid]["auc"] > s_is[lo]["auc"],
-            f"mean return over training {common.fmt(s_is[mid]['auc'])} against {common.fmt(s_is[lo]['auc'])}."))
+            f"mean return over training {common.fmt(s_is[mid]['auc'])} against {common.fmt(s_is[lo]['auc'])} "
+            f"({diff}).", sep))
         checks.append(common.check(
             f"unconstrained, {mid} steps: some instability (a larger drop from the peak than at {lo} step)",
             s_is[mid]["drop_max"] > s_is[lo]["drop_max"],

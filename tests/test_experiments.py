@@ -35,7 +35,8 @@ def test_script_runs_end_to_end(name, tmp_path):
     # the report states a verdict for each of the lecture's expectations, from the numbers
     numbers = json.load(open(out / "numbers.json"))
     checks = numbers["checks"]
-    assert checks and all(set(c) == {"claim", "matches", "evidence"} for c in checks)
+    assert checks and all({"claim", "matches", "evidence"} <= set(c) <= {"claim", "matches", "evidence", "separated"}
+                          for c in checks)
     assert text.count("**matches**") + text.count("**does not match**") == len(checks)
     assert f"{sum(c['matches'] for c in checks)} of {len(checks)} of the lecture's expectations held" in text
     assert numbers["size"] == "tiny" and "## How it ran" in text
@@ -191,3 +192,20 @@ def test_a_refused_sweep_ends_a_lecture_script_with_its_message_not_a_traceback(
         common.cli(main)
     assert ended.value.code == 2
     assert "error: partial/x holds a chunk saved under physics 'native'" in capsys.readouterr().err
+
+
+def test_a_difference_within_twice_its_standard_error_is_reported_as_not_separated():
+    a = dict(final_mean=110.0, final_std=30.0, auc=50.0, auc_std=1.0, seeds=10)
+    b = dict(final_mean=100.0, final_std=30.0, auc=40.0, auc_std=1.0, seeds=10)
+    # final: 10 against a standard error of sqrt(2 * 30² / 9) = 14.1 -> within the noise
+    sep, text = common.difference(a, b)
+    assert not sep and "difference 10.0, standard error 14.1 over 10 and 10 seeds: within the noise" == text
+    # mean over training: 10 against sqrt(2 / 9) = 0.47 -> separated
+    sep, text = common.difference(a, b, "auc")
+    assert sep and text == "difference 10.0, standard error 0.5 over 10 and 10 seeds"
+    assert not common.difference(dict(a, seeds=1), b)[0]
+    md = common.checks_markdown([common.check("A beats B", True, "e1.", False), common.check("C", True, "e2.", True),
+                                 common.check("D", False, "e3.")])
+    assert "- A beats B: **matches** (not separated by these seeds). e1." in md
+    assert "- C: **matches**. e2." in md and "- D: **does not match**. e3." in md
+    assert "2 of 3 of the lecture's expectations held in this run; 1 of them by less than twice" in md
