@@ -304,7 +304,7 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
     now = [ln.strip() for ln in log.lines if ln.startswith(("sweep:", "group ", "resuming"))]
     layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
     # the training time of the invocations that trained the resumed runs (their layout.log lines)
-    earlier_s = sum(float(m.group(1)) for ln in log.earlier for m in [re.search(r"^\(trained \d+ runs in ([\d.]+) s\)", ln)] if m)
+    earlier_s = sum(map(float, re.findall(r"^\(trained \d+ runs in ([\d.]+) s\)$", "\n".join(log.earlier), re.M)))
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
                f"(resumed from its data folder; their layout is quoted at the end"
                + (f"; that training took {earlier_s / 60:.1f} min" if earlier_s else "") + ")." if log.resumed else "")

@@ -947,10 +947,10 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
 
     physics = ""
     if pending:
-        first_env = _make_env(spec.env, pending[0][0].env_updates)
-        physics = envs.describe_backend(first_env)
+        record = _physics_record(_make_env(spec.env, pending[0][0].env_updates))
+        physics = record["physics"]
         # before anything compiles: a chunk saved part way by a call under other physics
-        _check_partials(out, _physics_record(first_env), log)
+        _check_partials(out, record, log)
     on = f"; physics {physics}" if physics else ""
     log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}{on}), {len(configs)} configurations × "
         f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {static or 'none'}, "

@@ -153,6 +153,9 @@ def test_a_report_names_the_machine_and_physics_that_trained_its_runs(tmp_path):
     json.dump([gpu], open(record, "w"))
     text = open(is_collapse.main(argv)).read()  # every run resumed: only the report is written here
     assert f"- trained on: {gpu['machine']}\n- this report written on: {here['machine']}\n" in text
+    # the header gives the training time of the invocation that trained the runs (layout.log)
+    trained_s = float(re.search(r"\(trained \d+ runs in ([\d.]+) s\)", open(tmp_path / "data" / "layout.log").read())[1])
+    assert f"; that training took {trained_s / 60:.1f} min)." in text
     assert "- physics of `cartpole`: mjx\n" in text and "native" not in text.split("## How it ran")[0]
     # nor does this call's layout name this machine's physics: it stepped none of the runs
     assert "native" not in text.split("# this invocation:")[1]
