@@ -123,7 +123,7 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
     if result.ran:
         mode = "a" if result.skipped and os.path.exists(path) else "w"
         with open(path, mode) as f:
-            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.0f} s)"]) + "\n")
+            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.1f} s)"]) + "\n")
     total = len(result.configurations) * len(sweep_spec.seeds)
     if len(result.ran) + len(result.skipped) < total:
         how = {"inside_chunk": "the chunk stopped while running saved its state",
@@ -297,6 +297,12 @@ def checks_markdown(checks: List[Dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def duration(seconds: float) -> str:
+    """A training time for a report: seconds under a minute (a tiny run's 0.3 s stays visible),
+    minutes above."""
+    return f"{seconds:.1f} s" if seconds < 60 else f"{seconds / 60:.1f} min"
+
+
 def write_report(out: str, title: str, args, started: float, body: str, numbers: Dict[str, Any],
                  log: Log) -> str:
     size = args.size
@@ -304,10 +310,12 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
     now = [ln.strip() for ln in log.lines if ln.startswith(("sweep:", "group ", "resuming"))]
     layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
     # the training time of the invocations that trained the resumed runs (their layout.log lines)
-    earlier_s = sum(map(float, re.findall(r"^\(trained \d+ runs in ([\d.]+) s\)$", "\n".join(log.earlier), re.M)))
+    # (a folder whose log has no such line, written before the line existed, gives no figure)
+    earlier = re.findall(r"^\(trained \d+ runs in ([\d.]+) s\)$", "\n".join(log.earlier), re.M)
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
                f"(resumed from its data folder; their layout is quoted at the end"
-               + (f"; that training took {earlier_s / 60:.1f} min" if earlier_s else "") + ")." if log.resumed else "")
+               + (f"; that training took {duration(sum(map(float, earlier)))}" if earlier else "") + ")."
+               if log.resumed else "")
     # where the runs trained (recorded with the data), and the physics `auto` picked there:
     # MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU
     here = machine()

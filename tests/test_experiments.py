@@ -154,8 +154,10 @@ def test_a_report_names_the_machine_and_physics_that_trained_its_runs(tmp_path):
     text = open(is_collapse.main(argv)).read()  # every run resumed: only the report is written here
     assert f"- trained on: {gpu['machine']}\n- this report written on: {here['machine']}\n" in text
     # the header gives the training time of the invocation that trained the runs (layout.log)
+    # (a tiny run can train in under a second: the figure must still be there, in seconds)
     trained_s = float(re.search(r"\(trained \d+ runs in ([\d.]+) s\)", open(tmp_path / "data" / "layout.log").read())[1])
-    assert f"; that training took {trained_s / 60:.1f} min)." in text
+    assert trained_s < 60 and f"; that training took {trained_s:.1f} s)." in text
+    assert common.duration(0.04) == "0.0 s" and common.duration(7104) == "118.4 min"
     assert "- physics of `cartpole`: mjx\n" in text and "native" not in text.split("## How it ran")[0]
     # nor does this call's layout name this machine's physics: it stepped none of the runs
     assert "native" not in text.split("# this invocation:")[1]
