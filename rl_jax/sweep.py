@@ -1101,7 +1101,11 @@ def _check_partials(out: str, record: Dict[str, str], log) -> None:
             log(f"note: resuming {path}, saved under {saved.get('physics')}, under {record['physics']}")
 
 
-def _save_partial(path: str, state, pieces, times, physics: Optional[Dict[str, str]] = None) -> None:
+def _save_partial(path: str, state, pieces, times, calls_done: int,
+                  physics: Optional[Dict[str, str]] = None) -> None:
+    """Saves a running chunk after its ``calls_done``-th compiled call. ``pieces`` hold the
+    metrics of all those calls, but not one piece per call: a resumed chunk's saved calls come
+    back as one piece, so the count is passed, never taken from ``len(pieces)``."""
     from rl_jax.checkpoint import RunCheckpoints
 
     os.makedirs(path, exist_ok=True)
@@ -1109,13 +1113,18 @@ def _save_partial(path: str, state, pieces, times, physics: Optional[Dict[str, s
         atomic_write_json(os.path.join(path, PHYSICS_FILE), physics)
     # the metrics of the calls so far first (atomically), then the state: a state on disk
     # always has its metrics beside it
+    metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
+    per_call = metrics[next(iter(metrics))].shape[1] / calls_done
+    if len(times) != calls_done or per_call != int(per_call):
+        raise ValueError(f"a chunk saved after {calls_done} calls needs as many call times (got {len(times)}) "
+                         f"and whole calls of metrics (got {per_call * calls_done:.0f} iterations)")
     tmp = os.path.join(path, "metrics.tmp.npz")
-    np.savez(tmp, **{k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]})
+    np.savez(tmp, **metrics)
     os.replace(tmp, os.path.join(path, "metrics.npz"))
     with RunCheckpoints(os.path.join(path, "checkpoints"), max_to_keep=1) as ckpt:
         # (the "policy" item must hold a leaf: the call count serves; a chunk's runs keep no policy)
-        ckpt.save(len(pieces), state, {"calls_done": np.int32(len(pieces))},
-                  {"calls_done": len(pieces), "times": list(times)})
+        ckpt.save(calls_done, state, {"calls_done": np.int32(calls_done)},
+                  {"calls_done": calls_done, "times": list(times)})
 
 
 def _load_partial(path: str, like, seg: int):
@@ -1173,7 +1182,7 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         pieces.append(metrics)
         late = deadline is not None and time.perf_counter() >= deadline and j + 1 < calls
         if late or (spec.checkpoint_every and (j + 1) % spec.checkpoint_every == 0 and j + 1 < calls):
-            _save_partial(partial, state, pieces, times, _physics_record(program.env))
+            _save_partial(partial, state, pieces, times, j + 1, _physics_record(program.env))
         if late:
             return False
         latest = _latest_returns(latest, metrics, len(part))

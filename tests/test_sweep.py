@@ -220,6 +220,37 @@ def test_a_sweep_stopped_inside_a_chunk_resumes_there(swept, tmp_path):
             assert ra["eval_return"] == rb["eval_return"] and ra["final_return"] == rb["final_return"]
 
 
+def test_a_chunk_stopped_again_after_resuming_resumes_where_it_last_stopped(swept, tmp_path):
+    """A long chunk stopped several times (a CPU training in 30-minute invocations) goes on each
+    time from its latest call and ends where the uninterrupted sweep did. (A resumed chunk's
+    saved calls come back as one piece of metrics; counting the pieces as calls once saved call
+    27 for call 56, and the next invocation went back 29 calls and trained past the run's end.)"""
+    out, result, _ = swept
+    cut = str(tmp_path / "cut")
+    spec = tiny_spec(segments=ITERATIONS)  # one iteration per call: 4 calls, 3 places to stop
+    for k in range(1, ITERATIONS):
+        lines = []
+        stopped = sw.run_sweep(spec, cut, log=lines.append, max_seconds=0)
+        assert stopped.stopped == "inside_chunk" and not stopped.ran
+        resumed = [ln for ln in lines if "resuming inside the chunk" in ln]
+        assert resumed == ([] if k == 1 else [resumed[0]]) and (k == 1 or f"at call {k - 1}/{ITERATIONS} " in resumed[0])
+        (saved,) = os.listdir(os.path.join(cut, "partial"))
+        with np.load(os.path.join(cut, "partial", saved, "metrics.npz")) as z:
+            assert z["env_steps"].shape[1] == k  # every call so far, none lost or repeated
+    lines = []
+    done = sw.run_sweep(spec, cut, log=lines.append)
+    assert any(f"resuming inside the chunk at call {ITERATIONS - 1}/{ITERATIONS} " in ln for ln in lines)
+    assert sorted(done.ran) == sorted((c.config_id, s) for c in result.configurations for s in SEEDS)
+    for c in result.configurations:
+        for s in SEEDS:
+            a = sw.load_run_metrics(sw.run_dir(out, c.config_id, s))
+            b = sw.load_run_metrics(sw.run_dir(cut, c.config_id, s))
+            np.testing.assert_array_equal(a["env_steps"], b["env_steps"])  # 4 iterations, not more
+            for k in ("policy_loss", "value_loss", "episode_return"):
+                # (the same iterations compiled as 4 calls of 1 instead of 2 of 2)
+                np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-6)
+
+
 def test_cli_flags_and_yaml_spec_give_the_same_sweep(swept, tmp_path, capsys):
     out, result, _ = swept
     yaml_path = tmp_path / "spec.yaml"
