@@ -116,6 +116,10 @@ def main(argv=None) -> str:
     best_beta, best = max(fixed, key=lambda t: t[1]["final_mean"])
     worst_beta, worst = min(fixed, key=lambda t: t[1]["final_mean"])
     noise = max(s["final_std"] for _, s in fixed)
+    sep_final, diff_final = common.difference(best, worst)
+    fastest_beta, fastest = max(fixed, key=lambda t: t[1]["auc"])
+    slowest_beta, slowest = min(fixed, key=lambda t: t[1]["auc"])
+    sep_auc, diff_auc = common.difference(fastest, slowest, "auc")
     checks = [
         common.check("a larger fixed β keeps consecutive policies closer (smaller KL per update)",
                      all(a[1]["kl_median"] > b[1]["kl_median"] for a, b in zip(fixed, fixed[1:])),
@@ -123,12 +127,14 @@ def main(argv=None) -> str:
         common.check("the fixed penalty needs β tuned (the final return depends on β by more than the spread across seeds)",
                      best["final_mean"] - worst["final_mean"] > noise,
                      f"best β {best_beta:g}: {common.fmt(best['final_mean'])}, worst β {worst_beta:g}: "
-                     f"{common.fmt(worst['final_mean'])}; largest std across seeds {common.fmt(noise)}."),
+                     f"{common.fmt(worst['final_mean'])}; largest std across seeds {common.fmt(noise)}; "
+                     f"best against worst: {diff_final}.", sep_final),
         common.check("... or, where the final returns cannot tell, β changes how fast it learns (the spread of the "
                      "mean return over training across β exceeds its spread across seeds)",
                      max(s["auc"] for _, s in fixed) - min(s["auc"] for _, s in fixed) > max(s["auc_std"] for _, s in fixed),
                      "mean return over training " + ", ".join(f"β {b:g}: {common.fmt(s['auc'])} ± {common.fmt(s['auc_std'])}"
-                                                              for b, s in fixed) + "."),
+                                                              for b, s in fixed)
+                     + f"; β {fastest_beta:g} against β {slowest_beta:g}: {diff_auc}.", sep_auc),
         common.check("adaptive β holds the KL per update near its target (median within a factor 3)",
                      target / 3 <= s_ad["kl_median"] <= 3 * target,
                      f"median KL {common.fmt(s_ad['kl_median'], 4)} for target {target:g}."),

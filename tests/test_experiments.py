@@ -40,6 +40,11 @@ def test_script_runs_end_to_end(name, tmp_path):
     assert text.count("**matches**") + text.count("**does not match**") == len(checks)
     assert f"{sum(c['matches'] for c in checks)} of {len(checks)} of the lecture's expectations held" in text
     assert numbers["size"] == "tiny" and "## How it ran" in text
+    # the checks that compare two configurations' means over seeds say whether the seeds separate them
+    compared = [c for c in checks if "separated" in c]
+    # (is_collapse compares 5 steps with 1 only at sizes with three numbers of steps; tiny has two)
+    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0}[name]
+    assert all("standard error" in c["evidence"] for c in compared)
     assert f"command: `python -m experiments.{name} --tiny --out" in text
     # the physics `auto` picked is named (MuJoCo's C engine here, on the CPU), once per task swept
     import envs
