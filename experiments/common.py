@@ -78,6 +78,8 @@ class Log:
         self.resumed = 0  # runs found finished in the data folder
         self.trained = False  # whether a sweep of this invocation trained a chunk
         self.earlier: List[str] = []  # layout lines of the invocations that trained them
+        # training seconds done by earlier invocations in chunks this one resumed part way
+        self.resumed_inside_s = 0.0
         # task -> [{"machine", "physics"}, ...]: what trained its runs (the report's header), as
         # recorded in each sweep's data folder when it trained (machine.json)
         self.trained_on: Dict[str, List[Dict[str, Any]]] = {}
@@ -118,12 +120,15 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
         if e not in entries:
             entries.append(e)
     log.trained = log.trained or bool(result.ran)
+    log.resumed_inside_s += result.resumed_seconds
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
     path = os.path.join(data, "layout.log")
     if result.ran:
         mode = "a" if result.skipped and os.path.exists(path) else "w"
         with open(path, mode) as f:
-            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.1f} s)"]) + "\n")
+            before = (f"; their chunks resumed part way had trained {result.resumed_seconds:.1f} s in earlier invocations"
+                      if result.resumed_seconds else "")
+            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.1f} s{before})"]) + "\n")
     total = len(result.configurations) * len(sweep_spec.seeds)
     if len(result.ran) + len(result.skipped) < total:
         how = {"inside_chunk": "the chunk stopped while running saved its state",
@@ -311,11 +316,16 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
     layout = (["# the invocation(s) that trained:"] + log.earlier + ["# this invocation:"] + now) if log.earlier else now
     # the training time of the invocations that trained the resumed runs (their layout.log lines)
     # (a folder whose log has no such line, written before the line existed, gives no figure)
-    earlier = re.findall(r"^\(trained \d+ runs in ([\d.]+) s\)$", "\n".join(log.earlier), re.M)
+    earlier = [float(a) + float(b or 0) for a, b in re.findall(
+        r"^\(trained \d+ runs in ([\d.]+) s(?:; their chunks resumed part way had trained ([\d.]+) s in earlier invocations)?\)$",
+        "\n".join(log.earlier), re.M)]
     resumed = (f" {log.resumed} of its runs had been trained by an earlier invocation of the same command "
                f"(resumed from its data folder; their layout is quoted at the end"
-               + (f"; that training took {duration(sum(map(float, earlier)))}" if earlier else "") + ")."
+               + (f"; that training took {duration(sum(earlier))}" if earlier else "") + ")."
                if log.resumed else "")
+    inside = (f", after {duration(log.resumed_inside_s)} of training by earlier invocations of the same command "
+              "in the chunks it resumed part way (saved when they stopped at --max-seconds)"
+              if log.resumed_inside_s else "")
     # where the runs trained (recorded with the data), and the physics `auto` picked there:
     # MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU
     here = machine()
@@ -330,7 +340,7 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
         f"- size: `{size}`; command: `{args.command}`\n"
         f"{where}{physics}"
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; the whole script took {elapsed / 60:.1f} min "
-        f"(compilation included).{resumed}\n\n"
+        f"(compilation included){inside}.{resumed}\n\n"
     )
     footer = ("\n\n## How it ran\n\nCompiled programs (static values differ between programs; traced "
               "hyperparameters and seeds are vmapped inside one):\n\n```\n" + "\n".join(layout) + "\n```\n")

@@ -907,6 +907,9 @@ class SweepResult:
     # (MuJoCo 4.1.0 C engine, 2 threads)": `auto` picks MuJoCo's C engine on a CPU and MJX
     # elsewhere; "" when every run had finished before (runs trained elsewhere are not described)
     physics: str = ""
+    # training seconds that the chunks this call finished, resumed part way, had done in the
+    # earlier calls that saved them (this call's own time leaves them out)
+    resumed_seconds: float = 0.0
 
 
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
@@ -975,6 +978,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     ran: List[Tuple[str, int]] = []
     programs: List[Dict[str, Any]] = []
     chunks_done = 0
+    resumed_s: List[float] = []
     stop = False
     started = False  # a chunk of this call has started
     stopped = None
@@ -1034,7 +1038,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 stop = True
                 break
             started = True
-            if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline):
+            if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline, resumed_s):
                 stop, stopped = True, "inside_chunk"
                 log(f"stopping: max_seconds ({max_seconds:g} s) reached inside a chunk, whose state is saved; "
                     "run again to resume")
@@ -1044,7 +1048,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
             for c in {c.config_id: c for c, _ in part}.values():
                 _write_config_result(spec, out, c)
     rows, best = write_tables(spec, out, configs)
-    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped, physics)
+    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped, physics, sum(resumed_s))
 
 
 def _segment_length(num_iterations: int, segments: int) -> int:
@@ -1144,9 +1148,11 @@ def _load_partial(path: str, like, seg: int):
     return state, [metrics], list(meta["times"])[:step], step
 
 
-def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline=None) -> bool:
+def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline=None,
+               resumed_s: Optional[List[float]] = None) -> bool:
     """Trains one chunk and writes its runs' results; False if it stopped at ``deadline``
-    (its state saved for the next call) instead."""
+    (its state saved for the next call) instead. A chunk resumed part way and finished here
+    appends the training seconds of its earlier calls to ``resumed_s``."""
     import jax
 
     chunk = program.chunk
@@ -1192,6 +1198,8 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         log(f"  [{len(part)} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
             f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: {shown} ({times[-1]:.1f} s)")
     train_s = times[-1]
+    if first and resumed_s is not None:
+        resumed_s.append(float(times[first - 1]))
     metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
     # wall-clock seconds at the end of each iteration, interpolated within each compiled call
     wall = np.concatenate([np.linspace(t_prev, t, seg + 1)[1:] for t_prev, t in zip([0.0] + times[:-1], times)])

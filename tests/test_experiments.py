@@ -77,6 +77,15 @@ def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path)
     assert not os.path.exists(cut / "report" / "report.md")
     assert glob.glob(str(cut / "data" / "partial" / "*" / "checkpoints"))
     assert is_collapse.main(argv) == str(cut / "report" / "report.md")
+    # the report and the data's layout.log count the training the resumed chunk did before it was
+    # saved, not only this invocation's
+    trained = re.findall(r"^\(trained \d+ runs in [\d.]+ s; their chunks resumed part way had trained "
+                         r"([\d.]+) s in earlier invocations\)$", open(cut / "data" / "layout.log").read(), re.M)
+    assert len(trained) == 1 and float(trained[0]) > 0
+    header = open(cut / "report" / "report.md").read().split("\n\n")[1]
+    after = re.search(r"\(compilation included\), after ([\d.]+) s of training by earlier invocations of the same "
+                      r"command in the chunks it resumed part way", header)
+    assert after and abs(float(after[1]) - float(trained[0])) <= 0.11  # (each rounded to tenths)
 
     def scores(root):
         out = {}

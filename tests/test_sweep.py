@@ -237,9 +237,14 @@ def test_a_chunk_stopped_again_after_resuming_resumes_where_it_last_stopped(swep
         (saved,) = os.listdir(os.path.join(cut, "partial"))
         with np.load(os.path.join(cut, "partial", saved, "metrics.npz")) as z:
             assert z["env_steps"].shape[1] == k  # every call so far, none lost or repeated
+    from rl_jax.checkpoint import RunCheckpoints
+
+    with RunCheckpoints(os.path.join(cut, "partial", saved, "checkpoints"), read_only=True) as ckpt:
+        before_s = ckpt.meta()["times"][-1]  # training seconds of the 3 calls saved
     lines = []
     done = sw.run_sweep(spec, cut, log=lines.append)
     assert any(f"resuming inside the chunk at call {ITERATIONS - 1}/{ITERATIONS} " in ln for ln in lines)
+    assert done.resumed_seconds == pytest.approx(before_s) and before_s > 0  # what the report adds to this call's time
     assert sorted(done.ran) == sorted((c.config_id, s) for c in result.configurations for s in SEEDS)
     for c in result.configurations:
         for s in SEEDS:
