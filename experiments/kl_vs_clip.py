@@ -115,7 +115,6 @@ def main(argv=None) -> str:
     s_clip = summary[variants[-1][0]]
     best_beta, best = max(fixed, key=lambda t: t[1]["final_mean"])
     worst_beta, worst = min(fixed, key=lambda t: t[1]["final_mean"])
-    noise = max(s["final_std"] for _, s in fixed)
     sep_final, diff_final = common.difference(best, worst)
     fastest_beta, fastest = max(fixed, key=lambda t: t[1]["auc"])
     slowest_beta, slowest = min(fixed, key=lambda t: t[1]["auc"])
@@ -124,14 +123,15 @@ def main(argv=None) -> str:
         common.check("a larger fixed β keeps consecutive policies closer (smaller KL per update)",
                      all(a[1]["kl_median"] > b[1]["kl_median"] for a, b in zip(fixed, fixed[1:])),
                      "median KL " + ", ".join(f"β {b:g}: {common.fmt(s['kl_median'], 4)}" for b, s in fixed) + "."),
-        common.check("the fixed penalty needs β tuned (the final return depends on β by more than the spread across seeds)",
-                     best["final_mean"] - worst["final_mean"] > noise,
+        common.check("the fixed penalty needs β tuned (the final return depends on β: the best and the worst fixed β "
+                     "differ by more than twice the standard error of their difference across seeds)",
+                     sep_final and best["final_mean"] > worst["final_mean"],
                      f"best β {best_beta:g}: {common.fmt(best['final_mean'])}, worst β {worst_beta:g}: "
-                     f"{common.fmt(worst['final_mean'])}; largest std across seeds {common.fmt(noise)}; "
+                     f"{common.fmt(worst['final_mean'])}; "
                      f"best against worst: {diff_final}.", sep_final),
-        common.check("... or, where the final returns cannot tell, β changes how fast it learns (the spread of the "
-                     "mean return over training across β exceeds its spread across seeds)",
-                     max(s["auc"] for _, s in fixed) - min(s["auc"] for _, s in fixed) > max(s["auc_std"] for _, s in fixed),
+        common.check("... and β changes how fast it learns (the fastest and the slowest fixed β's mean return over "
+                     "training differ by more than twice that standard error)",
+                     sep_auc and fastest["auc"] > slowest["auc"],
                      "mean return over training " + ", ".join(f"β {b:g}: {common.fmt(s['auc'])} ± {common.fmt(s['auc_std'])}"
                                                               for b, s in fixed)
                      + f"; β {fastest_beta:g} against β {slowest_beta:g}: {diff_auc}.", sep_auc),
