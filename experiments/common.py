@@ -123,12 +123,17 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
     log.resumed_inside_s += result.resumed_seconds
     layout = [ln for ln in log.lines[start:] if ln.startswith(("sweep:", "group "))]
     path = os.path.join(data, "layout.log")
+    # the lines of the invocations that trained the runs found finished, read before this one adds its own
+    earlier = open(path).read().splitlines() if result.skipped and os.path.exists(path) else []
     if result.ran:
         mode = "a" if result.skipped and os.path.exists(path) else "w"
         with open(path, mode) as f:
-            before = (f"; their chunks resumed part way had trained {result.resumed_seconds:.1f} s in earlier invocations"
+            # this invocation's time leaves out its training in a chunk it stopped part way: the
+            # invocation that finishes the chunk counts that (its "resumed part way" seconds)
+            spent = time.time() - t0 - result.unfinished_seconds
+            before = (f"; their chunks resumed part way had trained {result.resumed_seconds:.3f} s in earlier invocations"
                       if result.resumed_seconds else "")
-            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {time.time() - t0:.1f} s{before})"]) + "\n")
+            f.write("\n".join(layout + [f"(trained {len(result.ran)} runs in {max(spent, 0.0):.3f} s{before})"]) + "\n")
     total = len(result.configurations) * len(sweep_spec.seeds)
     if len(result.ran) + len(result.skipped) < total:
         how = {"inside_chunk": "the chunk stopped while running saved its state",
@@ -138,8 +143,7 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
                          "written")
     if result.skipped:
         log.resumed += len(result.skipped)
-        if os.path.exists(path):
-            log.earlier.extend(open(path).read().splitlines())
+        log.earlier.extend(earlier)
     return result
 
 
@@ -324,7 +328,7 @@ def write_report(out: str, title: str, args, started: float, body: str, numbers:
                + (f"; that training took {duration(sum(earlier))}" if earlier else "") + ")."
                if log.resumed else "")
     inside = (f", after {duration(log.resumed_inside_s)} of training by earlier invocations of the same command "
-              "in the chunks it resumed part way (saved when they stopped at --max-seconds)"
+              "in the chunks it resumed part way (saved where they stopped)"
               if log.resumed_inside_s else "")
     # where the runs trained (recorded with the data), and the physics `auto` picked there:
     # MuJoCo's C engine (float64) on a CPU, MJX (float32) on a GPU

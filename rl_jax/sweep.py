@@ -910,6 +910,9 @@ class SweepResult:
     # training seconds that the chunks this call finished, resumed part way, had done in the
     # earlier calls that saved them (this call's own time leaves them out)
     resumed_seconds: float = 0.0
+    # training seconds this call spent in a chunk it stopped part way (the call that finishes the
+    # chunk counts them in its resumed_seconds)
+    unfinished_seconds: float = 0.0
 
 
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
@@ -978,7 +981,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     ran: List[Tuple[str, int]] = []
     programs: List[Dict[str, Any]] = []
     chunks_done = 0
-    resumed_s: List[float] = []
+    seconds = {"resumed": 0.0, "unfinished": 0.0}  # see SweepResult
     stop = False
     started = False  # a chunk of this call has started
     stopped = None
@@ -1038,7 +1041,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 stop = True
                 break
             started = True
-            if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline, resumed_s):
+            if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline, seconds):
                 stop, stopped = True, "inside_chunk"
                 log(f"stopping: max_seconds ({max_seconds:g} s) reached inside a chunk, whose state is saved; "
                     "run again to resume")
@@ -1048,7 +1051,8 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
             for c in {c.config_id: c for c, _ in part}.values():
                 _write_config_result(spec, out, c)
     rows, best = write_tables(spec, out, configs)
-    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped, physics, sum(resumed_s))
+    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped, physics, seconds["resumed"],
+                       seconds["unfinished"])
 
 
 def _segment_length(num_iterations: int, segments: int) -> int:
@@ -1105,7 +1109,7 @@ def _check_partials(out: str, record: Dict[str, str], log) -> None:
             log(f"note: resuming {path}, saved under {saved.get('physics')}, under {record['physics']}")
 
 
-def _save_partial(path: str, state, pieces, times, calls_done: int,
+def _save_partial(path: str, state, pieces, times, calls_done: int, seg: int,
                   physics: Optional[Dict[str, str]] = None) -> None:
     """Saves a running chunk after its ``calls_done``-th compiled call. ``pieces`` hold the
     metrics of all those calls, but not one piece per call: a resumed chunk's saved calls come
@@ -1118,10 +1122,10 @@ def _save_partial(path: str, state, pieces, times, calls_done: int,
     # the metrics of the calls so far first (atomically), then the state: a state on disk
     # always has its metrics beside it
     metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
-    per_call = metrics[next(iter(metrics))].shape[1] / calls_done
-    if len(times) != calls_done or per_call != int(per_call):
-        raise ValueError(f"a chunk saved after {calls_done} calls needs as many call times (got {len(times)}) "
-                         f"and whole calls of metrics (got {per_call * calls_done:.0f} iterations)")
+    lengths = {k: v.shape[1] for k, v in metrics.items()}
+    if len(times) != calls_done or set(lengths.values()) != {calls_done * seg}:
+        raise ValueError(f"a chunk saved after {calls_done} calls of {seg} iterations needs as many call times "
+                         f"(got {len(times)}) and {calls_done * seg} iterations of each metric (got {lengths})")
     tmp = os.path.join(path, "metrics.tmp.npz")
     np.savez(tmp, **metrics)
     os.replace(tmp, os.path.join(path, "metrics.npz"))
@@ -1145,14 +1149,23 @@ def _load_partial(path: str, like, seg: int):
         state = ckpt.restore_state(step, like)
     with np.load(os.path.join(path, "metrics.npz")) as z:
         metrics = {k: z[k][:, : step * seg] for k in z.files}  # (a crash may leave one call more)
-    return state, [metrics], list(meta["times"])[:step], step
+    short = {k: v.shape[1] for k, v in metrics.items() if v.shape[1] != step * seg}
+    if len(meta["times"]) != step or short:
+        # (rl_jax before 2026-12-17 saved a chunk resumed twice with too small a count: more call
+        # times than calls, the state and the metrics of the later call)
+        raise SweepError(
+            f"{path} holds a chunk saved after {step} compiled calls of {seg} iterations, but with "
+            f"{len(meta['times'])} call times and metrics of {short or step * seg} iterations; it cannot be resumed "
+            f"as saved: delete {path} to train that chunk again from its start")
+    return state, [metrics], list(meta["times"]), step
 
 
 def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline=None,
-               resumed_s: Optional[List[float]] = None) -> bool:
+               seconds: Optional[Dict[str, float]] = None) -> bool:
     """Trains one chunk and writes its runs' results; False if it stopped at ``deadline``
     (its state saved for the next call) instead. A chunk resumed part way and finished here
-    appends the training seconds of its earlier calls to ``resumed_s``."""
+    adds the training seconds of its earlier calls to ``seconds["resumed"]``; one stopped part
+    way adds this call's training in it to ``seconds["unfinished"]``."""
     import jax
 
     chunk = program.chunk
@@ -1188,8 +1201,10 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         pieces.append(metrics)
         late = deadline is not None and time.perf_counter() >= deadline and j + 1 < calls
         if late or (spec.checkpoint_every and (j + 1) % spec.checkpoint_every == 0 and j + 1 < calls):
-            _save_partial(partial, state, pieces, times, j + 1, _physics_record(program.env))
+            _save_partial(partial, state, pieces, times, j + 1, seg, _physics_record(program.env))
         if late:
+            if seconds is not None:
+                seconds["unfinished"] += times[-1] - (times[first - 1] if first else 0.0)
             return False
         latest = _latest_returns(latest, metrics, len(part))
         shown = (f"mean return {np.nanmean(latest):.1f} (latest finished episodes of "
@@ -1198,8 +1213,8 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         log(f"  [{len(part)} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
             f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: {shown} ({times[-1]:.1f} s)")
     train_s = times[-1]
-    if first and resumed_s is not None:
-        resumed_s.append(float(times[first - 1]))
+    if first and seconds is not None:
+        seconds["resumed"] += float(times[first - 1])
     metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
     # wall-clock seconds at the end of each iteration, interpolated within each compiled call
     wall = np.concatenate([np.linspace(t_prev, t, seg + 1)[1:] for t_prev, t in zip([0.0] + times[:-1], times)])

@@ -44,7 +44,7 @@ def test_script_runs_end_to_end(name, tmp_path):
     compared = [c for c in checks if "separated" in c]
     # (is_collapse compares 5 steps with 1 only at sizes with three numbers of steps; tiny has two)
     assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0}[name]
-    assert all("standard error" in c["evidence"] for c in compared)
+    assert all(re.search(r"standard error [\d.]+ over \d+ and \d+ seeds", c["evidence"]) for c in compared)
     assert f"command: `python -m experiments.{name} --tiny --out" in text
     # the physics `auto` picked is named (MuJoCo's C engine here, on the CPU), once per task swept
     import envs
@@ -85,7 +85,7 @@ def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path)
     header = open(cut / "report" / "report.md").read().split("\n\n")[1]
     after = re.search(r"\(compilation included\), after ([\d.]+) s of training by earlier invocations of the same "
                       r"command in the chunks it resumed part way", header)
-    assert after and abs(float(after[1]) - float(trained[0])) <= 0.11  # (each rounded to tenths)
+    assert after and abs(float(after[1]) - float(trained[0])) <= 0.051  # (the header rounds to tenths)
 
     def scores(root):
         out = {}

@@ -226,6 +226,8 @@ def test_a_chunk_stopped_again_after_resuming_resumes_where_it_last_stopped(swep
     saved calls come back as one piece of metrics; counting the pieces as calls once saved call
     27 for call 56, and the next invocation went back 29 calls and trained past the run's end.)"""
     out, result, _ = swept
+    from rl_jax.checkpoint import RunCheckpoints
+
     cut = str(tmp_path / "cut")
     spec = tiny_spec(segments=ITERATIONS)  # one iteration per call: 4 calls, 3 places to stop
     for k in range(1, ITERATIONS):
@@ -237,10 +239,22 @@ def test_a_chunk_stopped_again_after_resuming_resumes_where_it_last_stopped(swep
         (saved,) = os.listdir(os.path.join(cut, "partial"))
         with np.load(os.path.join(cut, "partial", saved, "metrics.npz")) as z:
             assert z["env_steps"].shape[1] == k  # every call so far, none lost or repeated
-    from rl_jax.checkpoint import RunCheckpoints
-
+        with RunCheckpoints(os.path.join(cut, "partial", saved, "checkpoints"), read_only=True) as ckpt:
+            times = ckpt.meta()["times"]
+        # the training this call did in the chunk it left (what a report must not count twice)
+        assert len(times) == k and stopped.unfinished_seconds == pytest.approx(times[-1] - ([0.0] + times)[-2])
     with RunCheckpoints(os.path.join(cut, "partial", saved, "checkpoints"), read_only=True) as ckpt:
         before_s = ckpt.meta()["times"][-1]  # training seconds of the 3 calls saved
+    # a chunk saved as the old code did (3 calls' state, times and metrics, counted as 2) is refused
+    bad = str(tmp_path / "bad")
+    shutil.copytree(cut, bad)
+    steps_dir = os.path.join(bad, "partial", saved, "checkpoints")
+    os.rename(os.path.join(steps_dir, "3"), os.path.join(steps_dir, "2"))
+    meta_path = os.path.join(steps_dir, "2", "meta", "metadata")
+    meta = json.load(open(meta_path))
+    json.dump(dict(meta, step=2, calls_done=2), open(meta_path, "w"))
+    with pytest.raises(sw.SweepError, match=r"saved after 2 compiled calls .* 3 call times .*cannot be resumed"):
+        sw.run_sweep(spec, bad, log=lambda _: None)
     lines = []
     done = sw.run_sweep(spec, cut, log=lines.append)
     assert any(f"resuming inside the chunk at call {ITERATIONS - 1}/{ITERATIONS} " in ln for ln in lines)
