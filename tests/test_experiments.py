@@ -81,7 +81,7 @@ def test_max_seconds_stops_inside_a_chunk_and_the_same_command_resumes(tmp_path)
     # saved, not only this invocation's
     trained = re.findall(r"^\(trained \d+ runs in [\d.]+ s; their chunks resumed part way had trained "
                          r"([\d.]+) s in earlier invocations\)$", open(cut / "data" / "layout.log").read(), re.M)
-    assert len(trained) == 1 and float(trained[0]) > 0
+    assert len(trained) == 1  # (written only where the seconds are not zero; a fast machine can print 0.000)
     header = open(cut / "report" / "report.md").read().split("\n\n")[1]
     after = re.search(r"\(compilation included\), after ([\d.]+) s of training by earlier invocations of the same "
                       r"command in the chunks it resumed part way", header)
