@@ -125,13 +125,13 @@ def main(argv=None) -> str:
                      "median KL " + ", ".join(f"β {b:g}: {common.fmt(s['kl_median'], 4)}" for b, s in fixed) + "."),
         common.check("the fixed penalty needs β tuned (the final return depends on β: the best and the worst fixed β "
                      "differ by more than twice the standard error of their difference across seeds)",
-                     sep_final and best["final_mean"] > worst["final_mean"],
+                     sep_final,
                      f"best β {best_beta:g}: {common.fmt(best['final_mean'])}, worst β {worst_beta:g}: "
                      f"{common.fmt(worst['final_mean'])}; "
                      f"best against worst: {diff_final}.", sep_final),
         common.check("... and β changes how fast it learns (the fastest and the slowest fixed β's mean return over "
                      "training differ by more than twice that standard error)",
-                     sep_auc and fastest["auc"] > slowest["auc"],
+                     sep_auc,
                      "mean return over training " + ", ".join(f"β {b:g}: {common.fmt(s['auc'])} ± {common.fmt(s['auc_std'])}"
                                                               for b, s in fixed)
                      + f"; β {fastest_beta:g} against β {slowest_beta:g}: {diff_auc}.", sep_auc),

@@ -1109,11 +1109,10 @@ def _check_partials(out: str, record: Dict[str, str], log) -> None:
             log(f"note: resuming {path}, saved under {saved.get('physics')}, under {record['physics']}")
 
 
-def _save_partial(path: str, state, pieces, times, calls_done: int, seg: int,
-                  physics: Optional[Dict[str, str]] = None) -> None:
-    """Saves a running chunk after its ``calls_done``-th compiled call. ``pieces`` hold the
-    metrics of all those calls, but not one piece per call: a resumed chunk's saved calls come
-    back as one piece, so the count is passed, never taken from ``len(pieces)``."""
+def _save_partial(path: str, state, pieces, times, physics: Optional[Dict[str, str]] = None) -> None:
+    """Saves a running chunk after the compiled calls timed in ``times`` (one entry per call,
+    earlier invocations' included). ``pieces`` hold the metrics of those calls but not one piece
+    per call: a resumed chunk's saved calls come back as one, so the count is ``len(times)``."""
     from rl_jax.checkpoint import RunCheckpoints
 
     os.makedirs(path, exist_ok=True)
@@ -1121,13 +1120,9 @@ def _save_partial(path: str, state, pieces, times, calls_done: int, seg: int,
         atomic_write_json(os.path.join(path, PHYSICS_FILE), physics)
     # the metrics of the calls so far first (atomically), then the state: a state on disk
     # always has its metrics beside it
-    metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
-    lengths = {k: v.shape[1] for k, v in metrics.items()}
-    if len(times) != calls_done or set(lengths.values()) != {calls_done * seg}:
-        raise ValueError(f"a chunk saved after {calls_done} calls of {seg} iterations needs as many call times "
-                         f"(got {len(times)}) and {calls_done * seg} iterations of each metric (got {lengths})")
+    calls_done = len(times)
     tmp = os.path.join(path, "metrics.tmp.npz")
-    np.savez(tmp, **metrics)
+    np.savez(tmp, **{k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]})
     os.replace(tmp, os.path.join(path, "metrics.npz"))
     with RunCheckpoints(os.path.join(path, "checkpoints"), max_to_keep=1) as ckpt:
         # (the "policy" item must hold a leaf: the call count serves; a chunk's runs keep no policy)
@@ -1160,8 +1155,8 @@ def _load_partial(path: str, like, seg: int):
     return state, [metrics], list(meta["times"]), step
 
 
-def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline=None,
-               seconds: Optional[Dict[str, float]] = None) -> bool:
+def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline,
+               seconds: Dict[str, float]) -> bool:
     """Trains one chunk and writes its runs' results; False if it stopped at ``deadline``
     (its state saved for the next call) instead. A chunk resumed part way and finished here
     adds the training seconds of its earlier calls to ``seconds["resumed"]``; one stopped part
@@ -1201,10 +1196,9 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         pieces.append(metrics)
         late = deadline is not None and time.perf_counter() >= deadline and j + 1 < calls
         if late or (spec.checkpoint_every and (j + 1) % spec.checkpoint_every == 0 and j + 1 < calls):
-            _save_partial(partial, state, pieces, times, j + 1, seg, _physics_record(program.env))
+            _save_partial(partial, state, pieces, times, _physics_record(program.env))
         if late:
-            if seconds is not None:
-                seconds["unfinished"] += times[-1] - (times[first - 1] if first else 0.0)
+            seconds["unfinished"] += times[-1] - (times[first - 1] if first else 0.0)
             return False
         latest = _latest_returns(latest, metrics, len(part))
         shown = (f"mean return {np.nanmean(latest):.1f} (latest finished episodes of "
@@ -1213,7 +1207,7 @@ def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger
         log(f"  [{len(part)} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
             f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: {shown} ({times[-1]:.1f} s)")
     train_s = times[-1]
-    if first and seconds is not None:
+    if first:
         seconds["resumed"] += float(times[first - 1])
     metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
     # wall-clock seconds at the end of each iteration, interpolated within each compiled call

@@ -235,7 +235,7 @@ def test_a_chunk_stopped_again_after_resuming_resumes_where_it_last_stopped(swep
         stopped = sw.run_sweep(spec, cut, log=lines.append, max_seconds=0)
         assert stopped.stopped == "inside_chunk" and not stopped.ran
         resumed = [ln for ln in lines if "resuming inside the chunk" in ln]
-        assert resumed == ([] if k == 1 else [resumed[0]]) and (k == 1 or f"at call {k - 1}/{ITERATIONS} " in resumed[0])
+        assert len(resumed) == (k > 1) and all(f"at call {k - 1}/{ITERATIONS} " in ln for ln in resumed)
         (saved,) = os.listdir(os.path.join(cut, "partial"))
         with np.load(os.path.join(cut, "partial", saved, "metrics.npz")) as z:
             assert z["env_steps"].shape[1] == k  # every call so far, none lost or repeated
