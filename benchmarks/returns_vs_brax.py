@@ -43,7 +43,7 @@ from rl_jax.utils import as_float_arrays
 
 
 def train_brax(algo, env_name, c, timesteps, seed):
-    """brax's trainer; returns ``(policy(obs) -> action, wall seconds)``."""
+    """brax's trainer; returns ``(apply(params, obs) -> action, params, wall seconds)``."""
     env = brax_envs.get_environment(env_name, backend="mjx")
     t = time.perf_counter()
     if algo == "ppo":
@@ -57,12 +57,13 @@ def train_brax(algo, env_name, c, timesteps, seed):
         make_policy, params, _ = brax_sac.train(environment=env, num_timesteps=timesteps, num_evals=1,
                                                 network_factory=factory, max_replay_size=timesteps, seed=seed,
                                                 num_eval_envs=1, **c)
-    policy = make_policy(params, deterministic=True)
-    return (lambda obs: policy(obs, jax.random.key(0))[0]), time.perf_counter() - t
+    def apply(params, obs):
+        return make_policy(params, deterministic=True)(obs, jax.random.key(0))[0]
+    return apply, params, time.perf_counter() - t
 
 
 def train_ours(algo, env, c, timesteps, seed):
-    """rl_jax's trainer on ``env``; returns ``(policy(obs) -> action, wall seconds, env steps)``."""
+    """rl_jax's trainer on ``env``; returns ``(apply(state, obs) -> action, state, wall seconds, env steps)``."""
     t = time.perf_counter()
     if algo == "ppo":
         config, hp = ppo_vs_brax.ours_config(c)
@@ -82,7 +83,7 @@ def train_ours(algo, env, c, timesteps, seed):
     for n in runs:
         state, _ = run(state, hp, n)
     jax.block_until_ready(state)
-    return (lambda obs: trainer.mode(state, obs)), time.perf_counter() - t, steps
+    return trainer.mode, state, time.perf_counter() - t, steps
 
 
 def main():
@@ -93,7 +94,13 @@ def main():
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--timesteps", type=int, default=None,
                    help="env steps per run (default: PPO 1,966,080 = 12 brax training steps; SAC 59,392)")
+    p.add_argument("--keep", default=None,
+                   help="an earlier JSON of this script, same algo, env, config and env steps: its seeds are kept "
+                        "and not trained again (to go on in a later call)")
     p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--compile-cache", default=None,
+                   help="a folder for JAX's persistent compilation cache: later seeds (of both trainers) load "
+                        "their programs instead of compiling them again")
     p.add_argument("--out", default=None)
     args = p.parse_args()
     if args.algo == "ppo":
@@ -107,14 +114,31 @@ def main():
         timesteps = args.timesteps or 8192 + 128 * 400
     if args.seeds < 1 or args.episodes < 1:
         p.error("--seeds and --episodes must be positive")
+    if args.compile_cache:
+        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     out = args.out or brax_compat.default_out(f"returns_{args.algo}_vs_brax", args.env, "brax")
     env = envs.make(f"brax:{args.env}", episode_length=c["episode_length"])
-    def score(policy):
-        fn = jax.jit(lambda k: evaluation.evaluate(env, policy, k, args.episodes, c["episode_length"]))
-        res = fn(jax.random.key(12345))  # the same start states for every policy
+    def score(apply, params):
+        # the parameters are an argument, not constants of the program, so that with
+        # --compile-cache a later seed's evaluation loads the program the first one compiled
+        fn = jax.jit(lambda params, k: evaluation.evaluate(env, functools.partial(apply, params), k, args.episodes,
+                                                           c["episode_length"]))
+        res = fn(params, jax.random.key(12345))  # the same start states for every policy
         return float(np.mean(np.asarray(res["return"])))
 
     results = {"brax": [], "rl_jax": []}
+    if args.keep:
+        with open(args.keep) as f:
+            old = json.load(f)
+        for field, want in (("algo", args.algo), ("env", args.env), ("config", c), ("timesteps_per_run", timesteps),
+                            ("episodes_per_evaluation", args.episodes)):
+            if old.get(field) != json.loads(json.dumps(want)):
+                p.error(f"--keep {args.keep}: its {field} is {old.get(field)!r}, this run's {want!r}")
+        done = {r["seed"] for r in old["runs"]["brax"]} & {r["seed"] for r in old["runs"]["rl_jax"]}
+        results = {k: [r for r in old["runs"][k] if r["seed"] in done] for k in results}
+        print(f"kept seeds {sorted(done)} from {args.keep}", flush=True)
+    done = {r["seed"] for r in results["brax"]}
 
     def summary():
         stats = {}
@@ -128,16 +152,21 @@ def main():
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
                 "runs": results, "across_seeds": stats, "date": time.strftime("%Y-%m-%d")}
 
-    for seed in range(args.seeds):
-        policy, wall = train_brax(args.algo, args.env, c, timesteps, seed)
-        results["brax"].append({"seed": seed, "eval_return": score(policy), "wall_s": wall})
-        policy, wall, steps = train_ours(args.algo, env, c, timesteps, seed)
-        results["rl_jax"].append({"seed": seed, "eval_return": score(policy), "wall_s": wall, "env_steps": steps})
-        print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}   "
-              f"rl_jax {results['rl_jax'][-1]['eval_return']:8.1f}   ({steps:,} env steps)", flush=True)
+    def write():
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
         with open(out, "w") as f:
             json.dump(summary(), f, indent=2)
+
+    for seed in (k for k in range(args.seeds) if k not in done):
+        apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
+        results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall})
+        apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed)
+        results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
+                                  "env_steps": steps})
+        print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}   "
+              f"rl_jax {results['rl_jax'][-1]['eval_return']:8.1f}   ({steps:,} env steps)", flush=True)
+        write()
+    write()
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
           f"brax {s['brax']['mean']:.1f} ± {s['brax']['std']:.1f}, rl_jax {s['rl_jax']['mean']:.1f} ± "

@@ -31,6 +31,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 PY = sys.executable
 
 
+CACHE = os.path.join(os.environ.get("TMPDIR", "/tmp"), "rl_jax_suite_compile_cache")
+
+
 def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, list[str], int]]:
     """(name, argv, time limit in seconds) for each step."""
     b = lambda script: os.path.join(HERE, script)  # noqa: E731
@@ -77,8 +80,11 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
         2: [("ppo_vs_brax_ant", [b("ppo_vs_brax.py"), "--env", "ant", "--timesteps", "5242880"], 400),
             ("physics_locomotion", [b("physics_ceiling.py"), "--env", "brax:ant", "--env", "brax:halfcheetah",
                                     "--env", "humanoid", *sum((["--num-envs", str(k)] for k in (1024, 4096, 16384)), [])], 150)],
+        # (a persistent compilation cache: the later seeds of both trainers load their programs)
         4: [("returns_ppo_vs_brax_ant", [b("returns_vs_brax.py"), "--algo", "ppo", "--env", "ant", "--seeds", "3",
-                                         "--timesteps", "5242880"], 560)],
+                                         "--timesteps", "5242880", "--compile-cache", CACHE], 560)],
+        5: [("returns_sac_vs_brax_halfcheetah", [b("returns_vs_brax.py"), "--algo", "sac", "--env", "halfcheetah",
+                                                 "--seeds", "3", "--timesteps", "74752", "--compile-cache", CACHE], 560)],
         3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
                                          "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300),
             ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
@@ -217,7 +223,7 @@ def _plot(scal: dict, path: str) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
-    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-4, CPU: step 1-14)")
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-5, CPU: step 1-14)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
     p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")
