@@ -62,7 +62,7 @@ def train_brax(algo, env_name, c, timesteps, seed):
     return apply, params, time.perf_counter() - t
 
 
-def train_ours(algo, env, c, timesteps, seed):
+def train_ours(algo, env, c, timesteps, seed, target_entropy=None):
     """rl_jax's trainer on ``env``; returns ``(apply(state, obs) -> action, state, wall seconds, env steps)``."""
     t = time.perf_counter()
     if algo == "ppo":
@@ -73,6 +73,8 @@ def train_ours(algo, env, c, timesteps, seed):
         runs = [iterations]
     else:
         config, hp = sac_vs_brax.ours_config(c, timesteps)
+        if target_entropy is not None:
+            hp = hp.replace(target_entropy=target_entropy * env.action_size)
         trainer = sac.make_trainer(env, config)
         prefill, iterations = sac_vs_brax.iterations_for(c, timesteps)
         steps = (prefill + iterations) * config.num_envs
@@ -101,6 +103,8 @@ def main():
     p.add_argument("--compile-cache", default=None,
                    help="a folder for JAX's persistent compilation cache: later seeds (of both trainers) load "
                         "their programs instead of compiling them again")
+    p.add_argument("--ours-target-entropy", type=float, default=None,
+                   help="SAC: our target entropy per action dimension (default: ours, -1; brax's is -0.5)")
     p.add_argument("--out", default=None)
     args = p.parse_args()
     if args.algo == "ppo":
@@ -114,6 +118,8 @@ def main():
         timesteps = args.timesteps or 8192 + 128 * 400
     if args.seeds < 1 or args.episodes < 1:
         p.error("--seeds and --episodes must be positive")
+    if args.ours_target_entropy is not None and args.algo != "sac":
+        p.error("--ours-target-entropy: only for --algo sac")
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -132,7 +138,8 @@ def main():
         with open(args.keep) as f:
             old = json.load(f)
         for field, want in (("algo", args.algo), ("env", args.env), ("config", c), ("timesteps_per_run", timesteps),
-                            ("episodes_per_evaluation", args.episodes)):
+                            ("episodes_per_evaluation", args.episodes),
+                            ("ours_target_entropy_per_dim", args.ours_target_entropy)):
             if old.get(field) != json.loads(json.dumps(want)):
                 p.error(f"--keep {args.keep}: its {field} is {old.get(field)!r}, this run's {want!r}")
         done = {r["seed"] for r in old["runs"]["brax"]} & {r["seed"] for r in old["runs"]["rl_jax"]}
@@ -148,7 +155,7 @@ def main():
                         "min": min(r) if r else None, "max": max(r) if r else None}
         return {"machine": brax_compat.machine(), "jax": jax.__version__, "backend": jax.default_backend(),
                 "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
-                "episodes_per_evaluation": args.episodes,
+                "episodes_per_evaluation": args.episodes, "ours_target_entropy_per_dim": args.ours_target_entropy,
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
                 "runs": results, "across_seeds": stats, "date": time.strftime("%Y-%m-%d")}
 
@@ -160,7 +167,7 @@ def main():
     for seed in (k for k in range(args.seeds) if k not in done):
         apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
         results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall})
-        apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed)
+        apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy)
         results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
                                   "env_steps": steps})
         print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}   "

@@ -10,7 +10,11 @@ second after the random prefill, learning included, compilation excluded).
 
 Differences that remain: brax's replay buffer holds ``max_replay_size`` (default
 ``num_timesteps``) transitions, ours ``buffer_capacity`` (set equal here); brax samples with
-replacement from its buffer as ours does.
+replacement from its buffer as ours does. Each trainer keeps its own defaults elsewhere, which
+matter for the returns (``returns_vs_brax.py``), not for speed: target entropy (ours −|A|,
+brax −|A|/2), warm-up actions (ours uniform, brax its initial policy), the policy's scale (ours
+``exp`` of a bounded log-std, brax ``softplus + 0.001``), truncated transitions (ours
+bootstraps through them, brax drops them from the critic loss).
 
     python benchmarks/sac_vs_brax.py                       # inverted_pendulum (CPU-sized)
     python benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 300000   # for a GPU

@@ -85,6 +85,10 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
                                          "--timesteps", "5242880", "--compile-cache", CACHE], 560)],
         5: [("returns_sac_vs_brax_halfcheetah", [b("returns_vs_brax.py"), "--algo", "sac", "--env", "halfcheetah",
                                                  "--seeds", "3", "--timesteps", "74752", "--compile-cache", CACHE], 560)],
+        # the same with our target entropy at brax's -|A|/2: how much of part 5's gap that default explains
+        6: [("returns_sac_vs_brax_halfcheetah_brax_entropy", [b("returns_vs_brax.py"), "--algo", "sac", "--env",
+                                                              "halfcheetah", "--seeds", "3", "--timesteps", "74752",
+                                                              "--ours-target-entropy", "-0.5", "--compile-cache", CACHE], 560)],
         3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
                                          "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300),
             ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
@@ -223,7 +227,7 @@ def _plot(scal: dict, path: str) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
-    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-5, CPU: step 1-14)")
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-6, CPU: step 1-14)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
     p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")

@@ -51,18 +51,6 @@ def pytest_configure(config):
     jax.config.update(FAST_COMPILE_FLAG, fast)
 
 
-# Under pytest-xdist (``-n 2 --dist loadgroup``, the README's test command), a worker takes whole
-# groups: each test file is one, so its module fixtures compile once, and the files that share
-# the compiled MJX envs (``compiled_env``: 9 tasks, about 4.5 minutes of compiling here) are one.
-XDIST_GROUPS = {"test_envs": "envs", "test_locomotion": "envs", "test_native": "envs"}
-
-
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        module = item.module.__name__.rsplit(".", 1)[-1]
-        item.add_marker(pytest.mark.xdist_group(XDIST_GROUPS.get(module, module)))
-
-
 @contextlib.contextmanager
 def default_compile():
     """What compiles inside this block (here or in a subprocess started here) gets XLA's default
