@@ -105,8 +105,14 @@ def main():
                         "their programs instead of compiling them again")
     p.add_argument("--ours-target-entropy", type=float, default=None,
                    help="SAC: our target entropy per action dimension (default: ours, -1; brax's is -0.5)")
+    p.add_argument("--trainers", default="brax,rl_jax",
+                   help="which to train, comma-separated: brax, rl_jax (one alone: an ablation of the other's "
+                        "runs kept elsewhere)")
     p.add_argument("--out", default=None)
     args = p.parse_args()
+    trainers = [t.strip() for t in args.trainers.split(",") if t.strip()]
+    if not trainers or any(t not in ("brax", "rl_jax") for t in trainers):
+        p.error(f"--trainers: a comma-separated choice of brax, rl_jax; got {args.trainers!r}")
     if args.algo == "ppo":
         name = args.config or args.env
         if name not in ppo_vs_brax.CONFIGS:
@@ -145,7 +151,7 @@ def main():
         done = {r["seed"] for r in old["runs"]["brax"]} & {r["seed"] for r in old["runs"]["rl_jax"]}
         results = {k: [r for r in old["runs"][k] if r["seed"] in done] for k in results}
         print(f"kept seeds {sorted(done)} from {args.keep}", flush=True)
-    done = {r["seed"] for r in results["brax"]}
+    done = set.intersection(*({r["seed"] for r in results[t]} for t in trainers))
 
     def summary():
         stats = {}
@@ -165,19 +171,22 @@ def main():
             json.dump(summary(), f, indent=2)
 
     for seed in (k for k in range(args.seeds) if k not in done):
-        apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
-        results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall})
-        apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy)
-        results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
-                                  "env_steps": steps})
-        print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}   "
-              f"rl_jax {results['rl_jax'][-1]['eval_return']:8.1f}   ({steps:,} env steps)", flush=True)
+        line = f"seed {seed}:"
+        if "brax" in trainers:
+            apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
+            results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall})
+            line += f" brax {results['brax'][-1]['eval_return']:8.1f}"
+        if "rl_jax" in trainers:
+            apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy)
+            results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
+                                      "env_steps": steps})
+            line += f"   rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)"
+        print(line, flush=True)
         write()
     write()
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
-          f"brax {s['brax']['mean']:.1f} ± {s['brax']['std']:.1f}, rl_jax {s['rl_jax']['mean']:.1f} ± "
-          f"{s['rl_jax']['std']:.1f} (wrote {out})")
+          + ", ".join(f"{t} {s[t]['mean']:.1f} ± {s[t]['std']:.1f}" for t in trainers) + f" (wrote {out})")
 
 
 if __name__ == "__main__":
