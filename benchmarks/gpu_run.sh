@@ -3,7 +3,7 @@
 #   bash benchmarks/gpu_run.sh ppo    # PPO on ant, brax's published config, vs brax ppo.train
 #   bash benchmarks/gpu_run.sh sac    # SAC on halfcheetah, Playground's config, vs brax sac.train
 #   bash benchmarks/gpu_run.sh stages # PPO ant / SAC halfcheetah: stage times and top kernels of an iteration
-#   bash benchmarks/gpu_run.sh suite1 # one part (1-6) of benchmarks/suite.py --machine gpu (4: PPO ant returns vs brax, 3 seeds; 5: SAC halfcheetah; 6: 5 with brax's target entropy)
+#   bash benchmarks/gpu_run.sh suite1 # one part (1-6) of benchmarks/suite.py --machine gpu (4: PPO ant returns vs brax, 3 seeds; 5: SAC halfcheetah; 6: ours alone in 5 with brax's target entropy)
 #   bash benchmarks/gpu_run.sh compile # PPO ant: compile time of each part of the trainer's program
 #   bash benchmarks/gpu_run.sh physics_state # PPO ant / SAC halfcheetah with physics_state full, then live
 #   bash benchmarks/gpu_run.sh ablate # PPO ant: the rollout keeping less of each step (what keeping costs)

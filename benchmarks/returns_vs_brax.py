@@ -96,9 +96,6 @@ def main():
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--timesteps", type=int, default=None,
                    help="env steps per run (default: PPO 1,966,080 = 12 brax training steps; SAC 59,392)")
-    p.add_argument("--keep", default=None,
-                   help="an earlier JSON of this script, same algo, env, config and env steps: its seeds are kept "
-                        "and not trained again (to go on in a later call)")
     p.add_argument("--episodes", type=int, default=16)
     p.add_argument("--compile-cache", default=None,
                    help="a folder for JAX's persistent compilation cache: later seeds (of both trainers) load "
@@ -140,18 +137,6 @@ def main():
         return float(np.mean(np.asarray(res["return"])))
 
     results = {"brax": [], "rl_jax": []}
-    if args.keep:
-        with open(args.keep) as f:
-            old = json.load(f)
-        for field, want in (("algo", args.algo), ("env", args.env), ("config", c), ("timesteps_per_run", timesteps),
-                            ("episodes_per_evaluation", args.episodes),
-                            ("ours_target_entropy_per_dim", args.ours_target_entropy)):
-            if old.get(field) != json.loads(json.dumps(want)):
-                p.error(f"--keep {args.keep}: its {field} is {old.get(field)!r}, this run's {want!r}")
-        done = {r["seed"] for r in old["runs"]["brax"]} & {r["seed"] for r in old["runs"]["rl_jax"]}
-        results = {k: [r for r in old["runs"][k] if r["seed"] in done] for k in results}
-        print(f"kept seeds {sorted(done)} from {args.keep}", flush=True)
-    done = set.intersection(*({r["seed"] for r in results[t]} for t in trainers))
 
     def summary():
         stats = {}
@@ -165,12 +150,8 @@ def main():
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
                 "runs": results, "across_seeds": stats, "date": time.strftime("%Y-%m-%d")}
 
-    def write():
-        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        with open(out, "w") as f:
-            json.dump(summary(), f, indent=2)
-
-    for seed in (k for k in range(args.seeds) if k not in done):
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    for seed in range(args.seeds):
         line = f"seed {seed}:"
         if "brax" in trainers:
             apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
@@ -182,8 +163,8 @@ def main():
                                       "env_steps": steps})
             line += f"   rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)"
         print(line, flush=True)
-        write()
-    write()
+        with open(out, "w") as f:
+            json.dump(summary(), f, indent=2)
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
           + ", ".join(f"{t} {s[t]['mean']:.1f} ± {s[t]['std']:.1f}" for t in trainers) + f" (wrote {out})")

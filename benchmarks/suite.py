@@ -85,10 +85,12 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
                                          "--timesteps", "5242880", "--compile-cache", CACHE], 560)],
         5: [("returns_sac_vs_brax_halfcheetah", [b("returns_vs_brax.py"), "--algo", "sac", "--env", "halfcheetah",
                                                  "--seeds", "3", "--timesteps", "74752", "--compile-cache", CACHE], 560)],
-        # the same with our target entropy at brax's -|A|/2: how much of part 5's gap that default explains
+        # ours alone with brax's target entropy -|A|/2, against part 5's runs (brax's are the same runs
+        # again, so they are not repeated): how much of part 5's gap that default explains
         6: [("returns_sac_vs_brax_halfcheetah_brax_entropy", [b("returns_vs_brax.py"), "--algo", "sac", "--env",
                                                               "halfcheetah", "--seeds", "3", "--timesteps", "74752",
-                                                              "--ours-target-entropy", "-0.5", "--compile-cache", CACHE], 560)],
+                                                              "--trainers", "rl_jax", "--ours-target-entropy", "-0.5",
+                                                              "--compile-cache", CACHE], 300)],
         3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
                                          "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300),
             ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
