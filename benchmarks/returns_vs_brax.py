@@ -18,6 +18,7 @@ Results are written to ``--out`` after every run, so a run cut short keeps what 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
@@ -62,7 +63,7 @@ def train_brax(algo, env_name, c, timesteps, seed):
     return apply, params, time.perf_counter() - t
 
 
-def train_ours(algo, env, c, timesteps, seed, target_entropy=None):
+def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_actions=None):
     """rl_jax's trainer on ``env``; returns ``(apply(state, obs) -> action, state, wall seconds, env steps)``."""
     t = time.perf_counter()
     if algo == "ppo":
@@ -75,6 +76,8 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None):
         config, hp = sac_vs_brax.ours_config(c, timesteps)
         if target_entropy is not None:
             hp = hp.replace(target_entropy=target_entropy * env.action_size)
+        if warmup_actions is not None:
+            config = dataclasses.replace(config, warmup_actions=warmup_actions)
         trainer = sac.make_trainer(env, config)
         prefill, iterations = sac_vs_brax.iterations_for(c, timesteps)
         steps = (prefill + iterations) * config.num_envs
@@ -102,6 +105,9 @@ def main():
                         "their programs instead of compiling them again")
     p.add_argument("--ours-target-entropy", type=float, default=None,
                    help="SAC: our target entropy per action dimension (default: ours, -1; brax's is -0.5)")
+    p.add_argument("--ours-warmup-actions", choices=sac.WARMUP_ACTIONS, default=None,
+                   help="SAC: what acts in our warm-up (default: ours, uniform; brax's prefill samples its "
+                        "initial policy, as 'policy' does)")
     p.add_argument("--trainers", default="brax,rl_jax",
                    help="which to train, comma-separated: brax, rl_jax (one alone: an ablation of the other's "
                         "runs kept elsewhere)")
@@ -123,6 +129,8 @@ def main():
         p.error("--seeds and --episodes must be positive")
     if args.ours_target_entropy is not None and args.algo != "sac":
         p.error("--ours-target-entropy: only for --algo sac")
+    if args.ours_warmup_actions is not None and args.algo != "sac":
+        p.error("--ours-warmup-actions: only for --algo sac")
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -147,6 +155,7 @@ def main():
         return {"machine": brax_compat.machine(), "jax": jax.__version__, "backend": jax.default_backend(),
                 "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
                 "episodes_per_evaluation": args.episodes, "ours_target_entropy_per_dim": args.ours_target_entropy,
+                "ours_warmup_actions": args.ours_warmup_actions,
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
                 "runs": results, "across_seeds": stats, "date": time.strftime("%Y-%m-%d")}
 
@@ -158,7 +167,8 @@ def main():
             results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall})
             line += f" brax {results['brax'][-1]['eval_return']:8.1f}"
         if "rl_jax" in trainers:
-            apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy)
+            apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy,
+                                                   args.ours_warmup_actions)
             results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
                                       "env_steps": steps})
             line += f"   rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)"

@@ -46,6 +46,7 @@ from rl_jax.wrappers import PHYSICS_STATES, BatchedEnv, episode_metrics, episode
 
 
 UPDATE_GATES = {"auto": None, "cond": False, "select": True}  # -> rl_jax.utils.gated(select=...)
+WARMUP_ACTIONS = ("uniform", "policy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +59,10 @@ class SACConfig:
     batch_size: int = 256
     buffer_capacity: int = 1_000_000
     warmup_steps: int = 5_000
+    # what acts in the first warmup_steps env steps: "uniform" (uniform random actions in [-1, 1],
+    # SB3's and most SAC papers' choice) or "policy" (samples of the current policy, as brax's
+    # prefill does; no update runs before learning starts, so this is the initial policy)
+    warmup_actions: str = "uniform"
     actor_hidden: Tuple[int, ...] = (256, 256)
     critic_hidden: Tuple[int, ...] = (256, 256)
     activation: str = "relu"
@@ -89,6 +94,9 @@ class SACConfig:
                 raise ValueError(f"sac config: {name} must be a positive integer, got {v!r}")
         if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
             raise ValueError(f"sac config: warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        if self.warmup_actions not in WARMUP_ACTIONS:
+            raise ValueError(
+                f"sac config: warmup_actions must be one of {list(WARMUP_ACTIONS)}, got {self.warmup_actions!r}")
         starts = max(self.batch_size, self.warmup_steps)
         if starts > self.buffer_capacity:
             raise ValueError(
@@ -394,6 +402,8 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
     def iteration(state: TrainState, hp: SACHyperparams):
         key, k_collect, k_update = jax.random.split(state.key, 3)
         random_actions = state.env_steps < config.warmup_steps
+        if config.warmup_actions == "policy":
+            random_actions = jnp.zeros((), bool)  # (the uniform draw is then dead code, dropped)
         carry, (exp, episodes) = jax.lax.scan(
             lambda c, _: collect_step(c, state.learner, random_actions),
             _CollectCarry(state.env_state, k_collect), None, length=config.steps_per_iteration,

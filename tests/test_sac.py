@@ -188,3 +188,33 @@ def test_gated_is_a_conditional_on_cpu_and_a_select_elsewhere():
     # under vmap (seeds of a sweep) the predicate is batched, and each lane takes its own branch
     out = jax.vmap(lambda p, x: gated(p, lambda y: y * 2.0, lambda y: y - 1.0, x))(jnp.array([True, False]), jnp.ones((2, 3)))
     np.testing.assert_array_equal(out, [[2.0] * 3, [0.0] * 3])
+
+
+def test_warmup_actions_policy_acts_with_the_initial_policy(small_sac):
+    """``warmup_actions="policy"`` (brax's prefill) fills the warm-up with the policy's own samples:
+    the run is the one without any warm-up (same key, same learning start), and its warm-up actions
+    are not the uniform ones the default takes."""
+    _, hp, init, run = small_sac
+    assert max(SMALL.batch_size, SMALL.warmup_steps) == SMALL.batch_size  # the same learning start below
+
+    def run_with(**changes):
+        t = sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, **changes))
+        return jax.jit(lambda s, hp: t.run(s, hp, 3))(jax.jit(t.init)(jax.random.key(3), hp), hp)
+
+    policy, m_policy = run_with(warmup_actions="policy")
+    none, m_none = run_with(warmup_steps=0)
+    for x, y in zip(jax.tree_util.tree_leaves((policy.learner, policy.replay, policy.env_state.obs)),
+                    jax.tree_util.tree_leaves((none.learner, none.replay, none.env_state.obs))):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(m_policy["critic_loss"], m_none["critic_loss"], rtol=1e-6)
+    uniform, _ = run(init(jax.random.key(3), hp), hp)
+    rows = SMALL.warmup_steps // SMALL.num_envs  # the warm-up's rows of the [rows, envs] buffer
+    a_uniform = np.asarray(uniform.replay.data.action[:rows])
+    a_policy = np.asarray(policy.replay.data.action[:rows])
+    assert not np.allclose(a_uniform, a_policy)
+    assert np.all(np.abs(a_policy) <= 1.0)
+
+
+def test_warmup_actions_is_validated():
+    with pytest.raises(ValueError, match=r"warmup_actions must be one of \['uniform', 'policy'\], got 'random'"):
+        sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, warmup_actions="random"))
