@@ -101,6 +101,11 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
              [b("returns_vs_brax.py"), "--algo", "sac", "--env", "halfcheetah", "--seeds", "3", "--timesteps", "74752",
               "--trainers", "rl_jax", "--ours-warmup-actions", "policy", "--ours-target-entropy", "-0.5",
               "--compile-cache", CACHE], 200)],
+        # PPO halfcheetah at brax's published configuration (2048 envs, 327,680 env steps per
+        # training step), 10 training steps: results are written after every seed, so a seed that
+        # does not fit the call is lost alone
+        8: [("returns_ppo_vs_brax_halfcheetah", [b("returns_vs_brax.py"), "--algo", "ppo", "--env", "halfcheetah",
+                                                 "--seeds", "3", "--timesteps", "3276800", "--compile-cache", CACHE], 540)],
         3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
                                          "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300),
             ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
@@ -239,7 +244,7 @@ def _plot(scal: dict, path: str) -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
-    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-7, CPU: step 1-14)")
+    p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-8, CPU: step 1-14)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
     p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")
