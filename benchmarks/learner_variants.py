@@ -1,0 +1,155 @@
+"""The PPO learner update alone, under variants that each change one thing, to find what bounds it.
+
+On an H100 at brax's Ant configuration the update takes ~85 ms of a 330 ms iteration, while the
+physics (with auto-reset) takes ~205 ms: so "PPO ≥ 75 % of the physics speed" needs the update
+under ~45 ms even with a free rollout (``benchmarks/NOTES.md``). This times the update on a
+synthetic batch of that configuration's shape (no env: random observations, rewards and 0.1 %
+truncations; the update's work does not depend on the values) under:
+
+- ``base``: the trainer's update as it is;
+- ``flat_adam``: Adam over one flat parameter vector (``optax.flatten``): fewer, larger kernels;
+- ``plain_gae``: GAE once per batch instead of recomputed in every minibatch
+  (``recompute_advantages=False``, ours' default scheme; brax's recomputes);
+- ``highest``: float32 matmuls at full precision (``jax.default_matmul_precision("highest")``): how
+  much the TF32 default gains;
+- ``bf16``: bfloat16 matmul inputs (``"bfloat16"``): what lower precision would gain (it changes
+  the numerics; informative only);
+- ``floor``: the value and policy networks' forward and backward on the same minibatches with a
+  plain SGD step and nothing else: the matmul floor of the update's gradient steps.
+
+    python benchmarks/learner_variants.py --num-envs 256 --rollout-length 20 --minibatches 8   # CPU-sized
+    python benchmarks/learner_variants.py --out learner_variants.json                          # brax's Ant shape
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from rl_jax import distributions, networks, ppo
+from rl_jax.types import Transition
+from rl_jax.utils import as_float_arrays
+
+VARIANTS = ("base", "flat_adam", "plain_gae", "highest", "bf16", "floor")
+
+
+def timed(fn, *args, repeats=5):
+    for _ in range(2):  # the second call: any weak-type recompile (none expected: the inputs are strong)
+        jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def synthetic_batch(key, T, B, obs_size, act_size) -> Transition:
+    ks = jax.random.split(key, 5)
+    obs = jax.random.normal(ks[0], (T, B, obs_size))
+    action = jax.random.normal(ks[1], (T, B, act_size))
+    loc, scale = jnp.zeros_like(action), jnp.ones_like(action)
+    return Transition(obs=obs, action=action, reward=jax.random.normal(ks[2], (T, B)),
+                      next_obs=jax.random.normal(ks[3], (T, B, obs_size)), termination=jnp.zeros((T, B)),
+                      truncation=(jax.random.uniform(ks[4], (T, B)) < 1e-3).astype(jnp.float32),
+                      log_prob=distributions.log_prob(action, loc, scale), loc=loc, scale=scale)
+
+
+def floor_update(config: ppo.PPOConfig, obs_size: int, act_size: int):
+    """Forward and backward of both networks on every minibatch, plain SGD, nothing else."""
+    policy_net = networks.ppo_policy(config, act_size)
+    value_net = networks.ValueNet(config.value_hidden, config.activation, config.kernel_init)
+    n, m = config.batch_size, config.num_minibatches
+    dummy = jnp.zeros((obs_size,))
+    params = {"policy": policy_net.init(jax.random.key(0), dummy), "value": value_net.init(jax.random.key(1), dummy)}
+
+    def loss(p, obs, act):
+        loc, scale = policy_net.apply(p["policy"], obs)
+        return jnp.mean(value_net.apply(p["value"], obs) ** 2) + jnp.mean((loc - act) ** 2 + scale)
+
+    def update(params, batch: Transition, key):
+        obs = batch.obs.reshape(n, obs_size)
+        act = batch.action.reshape(n, act_size)
+
+        def epoch(p, k):
+            perm = jax.random.permutation(k, n)
+            mbs = (obs[perm].reshape(m, n // m, obs_size), act[perm].reshape(m, n // m, act_size))
+
+            def step(p, mb):
+                g = jax.grad(loss)(p, *mb)
+                return jax.tree_util.tree_map(lambda a, b: a - 1e-4 * b, p, g), None
+            return jax.lax.scan(step, p, mbs)[0], None
+        return jax.lax.scan(epoch, params, jax.random.split(key, config.num_epochs))[0]
+
+    return params, update
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--rollout-length", type=int, default=80)
+    p.add_argument("--minibatches", type=int, default=32)
+    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--obs-size", type=int, default=27, help="brax's ant: 27")
+    p.add_argument("--action-size", type=int, default=8, help="brax's ant: 8")
+    p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        p.error(f"--variants: unknown {bad}; allowed: {list(VARIANTS)}")
+    # brax's Ant configuration as ppo_vs_brax.ours_config maps it (written out: no brax import needed)
+    config = ppo.PPOConfig(num_envs=args.num_envs, rollout_length=args.rollout_length, num_epochs=args.epochs,
+                           num_minibatches=args.minibatches, policy_hidden=(32,) * 4, value_hidden=(256,) * 5,
+                           activation="silu", normalize_observations=True, policy_distribution="tanh_normal",
+                           kernel_init="lecun_uniform", gae_segment_length=5, recompute_advantages=True)
+    hp = as_float_arrays(ppo.PPOHyperparams(learning_rate=3e-4, gamma=0.97, clip_eps=0.3, ent_coef=1e-2,
+                                            max_grad_norm=float("inf"), reward_scale=10.0))
+    batch = synthetic_batch(jax.random.key(2), args.rollout_length, args.num_envs, args.obs_size, args.action_size)
+    out = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
+           "args": vars(args), "config": dataclasses.asdict(config), "date": time.strftime("%Y-%m-%d"),
+           "update_s": {}}
+    flatten_patch = None
+    for v in variants:
+        precision = {"highest": "highest", "bf16": "bfloat16"}.get(v)
+        ctx = jax.default_matmul_precision(precision) if precision else contextlib.nullcontext()
+        if v == "flat_adam":
+            flatten_patch = ppo._optimizer
+            ppo._optimizer = lambda config, hp: optax.flatten(flatten_patch(config, hp))
+        try:
+            with ctx:
+                t0 = time.perf_counter()
+                if v == "floor":
+                    params, upd = floor_update(config, args.obs_size, args.action_size)
+                    fn, fargs = jax.jit(upd), (params, batch, jax.random.key(4))
+                else:
+                    cfg = dataclasses.replace(config, recompute_advantages=False) if v == "plain_gae" else config
+                    learner = ppo.make_learner(cfg, args.obs_size, args.action_size)
+                    state = jax.jit(learner.init)(jax.random.key(0), hp)
+                    fn, fargs = jax.jit(learner.update), (state, batch, hp, jax.random.key(4))
+                compiled = fn.lower(*fargs).compile()
+                compile_s = time.perf_counter() - t0
+                s = timed(compiled, *fargs)
+        finally:
+            if flatten_patch is not None:
+                ppo._optimizer, flatten_patch = flatten_patch, None
+        out["update_s"][v] = {"s": s, "compile_s": compile_s}
+        base = out["update_s"].get("base", {}).get("s")
+        rel = f"  ({s / base:.2f}× base)" if base else ""
+        print(f"{v:10s} {s * 1e3:9.2f} ms   compile {compile_s:5.1f} s{rel}", flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump(out, f, indent=1)
+    return out
+
+
+if __name__ == "__main__":
+    main()
