@@ -4,6 +4,7 @@
 #   bash benchmarks/gpu_run.sh sac    # SAC on halfcheetah, Playground's config, vs brax sac.train
 #   bash benchmarks/gpu_run.sh stages # PPO ant / SAC halfcheetah: stage times and top kernels of an iteration
 #   bash benchmarks/gpu_run.sh suite1 # one part (1-8) of benchmarks/suite.py --machine gpu (4: PPO ant returns vs brax, 3 seeds; 5: SAC halfcheetah; 6: ours alone in 5 with brax's target entropy; 7: with brax's warm-up, then both; 8: PPO halfcheetah returns vs brax)
+#   bash benchmarks/gpu_run.sh learner # the PPO update alone at brax's Ant shape, one-change variants (learner_variants.py)
 #   bash benchmarks/gpu_run.sh compile # PPO ant: compile time of each part of the trainer's program
 #   bash benchmarks/gpu_run.sh physics_state # PPO ant / SAC halfcheetah with physics_state full, then live
 #   bash benchmarks/gpu_run.sh ablate # PPO ant: the rollout keeping less of each step (what keeping costs)
@@ -58,6 +59,9 @@ case "$mode" in
     picked=$(cat /tmp/picked_flags 2>/dev/null)
     if [ -n "$picked" ]; then export XLA_FLAGS="${XLA_FLAGS:-} $picked"; fi
     echo "XLA_FLAGS for what follows: ${XLA_FLAGS:-(none)}" | tee -a "$OUT/pick_loops.log" ;;
+  learner)
+    # the PPO update alone at brax's Ant shape under one-change variants (what bounds it)
+    timeout 240 python3 benchmarks/learner_variants.py --out "$OUT/learner_variants_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/learner.log" ;;
   compile)
     # where PPO ant's compile time goes (parts compiled in fresh processes), and without autotuning
     timeout 280 python3 benchmarks/compile_time.py --config ant --flags=--xla_gpu_autotune_level=0 \
