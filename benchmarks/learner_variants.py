@@ -36,19 +36,9 @@ import optax
 from rl_jax import distributions, networks, ppo
 from rl_jax.types import Transition
 from rl_jax.utils import as_float_arrays
+from ppo_stages import timed  # best of 3 after two untimed calls (benchmarks/ on the path)
 
 VARIANTS = ("base", "flat_adam", "plain_gae", "highest", "bf16", "floor")
-
-
-def timed(fn, *args, repeats=5):
-    for _ in range(2):  # the second call: any weak-type recompile (none expected: the inputs are strong)
-        jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def synthetic_batch(key, T, B, obs_size, act_size) -> Transition:
