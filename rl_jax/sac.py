@@ -375,11 +375,12 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
             env_steps=jnp.zeros((), jnp.int32),
         ))
 
-    def collect_step(carry: _CollectCarry, learner_state: LearnerState, random_actions: jax.Array):
+    def collect_step(carry: _CollectCarry, learner_state: LearnerState, random_actions: jax.Array | None):
         key, k_act, k_rand = jax.random.split(carry.key, 3)
-        policy_action, _ = learner.act(learner_state, carry.env_state.obs, k_act)
-        uniform = jax.random.uniform(k_rand, policy_action.shape, minval=-1.0, maxval=1.0)
-        action = jnp.where(random_actions, uniform, policy_action)
+        action, _ = learner.act(learner_state, carry.env_state.obs, k_act)
+        if random_actions is not None:  # None: warmup_actions="policy", the policy acts throughout
+            uniform = jax.random.uniform(k_rand, action.shape, minval=-1.0, maxval=1.0)
+            action = jnp.where(random_actions, uniform, action)
         nstate = benv.step(carry.env_state, action)
         truncation = nstate.info["truncation"]
         exp = Experience(
@@ -401,9 +402,7 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
 
     def iteration(state: TrainState, hp: SACHyperparams):
         key, k_collect, k_update = jax.random.split(state.key, 3)
-        random_actions = state.env_steps < config.warmup_steps
-        if config.warmup_actions == "policy":
-            random_actions = jnp.zeros((), bool)  # (the uniform draw is then dead code, dropped)
+        random_actions = state.env_steps < config.warmup_steps if config.warmup_actions == "uniform" else None
         carry, (exp, episodes) = jax.lax.scan(
             lambda c, _: collect_step(c, state.learner, random_actions),
             _CollectCarry(state.env_state, k_collect), None, length=config.steps_per_iteration,
