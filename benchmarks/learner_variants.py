@@ -28,6 +28,7 @@ import contextlib
 import dataclasses
 import json
 import time
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +37,7 @@ import optax
 from rl_jax import distributions, networks, ppo
 from rl_jax.types import Transition
 from rl_jax.utils import as_float_arrays
+import ppo_vs_brax  # brax's published configurations, as the comparisons map them (imports brax)
 from ppo_stages import timed  # best of 3 after two untimed calls (benchmarks/ on the path)
 
 VARIANTS = ("base", "flat_adam", "plain_gae", "highest", "bf16", "floor")
@@ -83,10 +85,10 @@ def floor_update(config: ppo.PPOConfig, obs_size: int, act_size: int):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--num-envs", type=int, default=4096)
-    p.add_argument("--rollout-length", type=int, default=80)
-    p.add_argument("--minibatches", type=int, default=32)
-    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--num-envs", type=int, default=None, help="default: brax's Ant configuration's (4096)")
+    p.add_argument("--rollout-length", type=int, default=None, help="default: the configuration's (80)")
+    p.add_argument("--minibatches", type=int, default=None, help="default: the configuration's (32)")
+    p.add_argument("--epochs", type=int, default=None, help="default: the configuration's (4)")
     p.add_argument("--obs-size", type=int, default=27, help="brax's ant: 27")
     p.add_argument("--action-size", type=int, default=8, help="brax's ant: 8")
     p.add_argument("--variants", default=",".join(VARIANTS))
@@ -96,41 +98,34 @@ def main():
     bad = [v for v in variants if v not in VARIANTS]
     if bad:
         p.error(f"--variants: unknown {bad}; allowed: {list(VARIANTS)}")
-    # brax's Ant configuration as ppo_vs_brax.ours_config maps it (written out: no brax import needed)
-    config = ppo.PPOConfig(num_envs=args.num_envs, rollout_length=args.rollout_length, num_epochs=args.epochs,
-                           num_minibatches=args.minibatches, policy_hidden=(32,) * 4, value_hidden=(256,) * 5,
-                           activation="silu", normalize_observations=True, policy_distribution="tanh_normal",
-                           kernel_init="lecun_uniform", gae_segment_length=5, recompute_advantages=True)
-    hp = as_float_arrays(ppo.PPOHyperparams(learning_rate=3e-4, gamma=0.97, clip_eps=0.3, ent_coef=1e-2,
-                                            max_grad_norm=float("inf"), reward_scale=10.0))
-    batch = synthetic_batch(jax.random.key(2), args.rollout_length, args.num_envs, args.obs_size, args.action_size)
+    config, hp = ppo_vs_brax.ours_config(ppo_vs_brax.CONFIGS["ant"])
+    sizes = {"num_envs": args.num_envs, "rollout_length": args.rollout_length,
+             "num_minibatches": args.minibatches, "num_epochs": args.epochs}
+    config = dataclasses.replace(config, **{k: v for k, v in sizes.items() if v is not None})
+    hp = as_float_arrays(hp)
+    batch = synthetic_batch(jax.random.key(2), config.rollout_length, config.num_envs, args.obs_size, args.action_size)
     out = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
            "args": vars(args), "config": dataclasses.asdict(config), "date": time.strftime("%Y-%m-%d"),
            "update_s": {}}
-    flatten_patch = None
+    adam = ppo._optimizer
     for v in variants:
-        precision = {"highest": "highest", "bf16": "bfloat16"}.get(v)
-        ctx = jax.default_matmul_precision(precision) if precision else contextlib.nullcontext()
-        if v == "flat_adam":
-            flatten_patch = ppo._optimizer
-            ppo._optimizer = lambda config, hp: optax.flatten(flatten_patch(config, hp))
-        try:
-            with ctx:
-                t0 = time.perf_counter()
-                if v == "floor":
-                    params, upd = floor_update(config, args.obs_size, args.action_size)
-                    fn, fargs = jax.jit(upd), (params, batch, jax.random.key(4))
-                else:
-                    cfg = dataclasses.replace(config, recompute_advantages=False) if v == "plain_gae" else config
-                    learner = ppo.make_learner(cfg, args.obs_size, args.action_size)
-                    state = jax.jit(learner.init)(jax.random.key(0), hp)
-                    fn, fargs = jax.jit(learner.update), (state, batch, hp, jax.random.key(4))
-                compiled = fn.lower(*fargs).compile()
-                compile_s = time.perf_counter() - t0
-                s = timed(compiled, *fargs)
-        finally:
-            if flatten_patch is not None:
-                ppo._optimizer, flatten_patch = flatten_patch, None
+        ctx = {"highest": lambda: jax.default_matmul_precision("highest"),
+               "bf16": lambda: jax.default_matmul_precision("bfloat16"),
+               "flat_adam": lambda: mock.patch.object(ppo, "_optimizer",
+                                                      lambda c, h: optax.flatten(adam(c, h)))}.get(v, contextlib.nullcontext)
+        with ctx():
+            t0 = time.perf_counter()
+            if v == "floor":
+                params, upd = floor_update(config, args.obs_size, args.action_size)
+                fn, fargs = jax.jit(upd), (params, batch, jax.random.key(4))
+            else:
+                cfg = dataclasses.replace(config, recompute_advantages=False) if v == "plain_gae" else config
+                learner = ppo.make_learner(cfg, args.obs_size, args.action_size)
+                state = jax.jit(learner.init)(jax.random.key(0), hp)
+                fn, fargs = jax.jit(learner.update), (state, batch, hp, jax.random.key(4))
+            compiled = fn.lower(*fargs).compile()
+            compile_s = time.perf_counter() - t0
+            s = timed(compiled, *fargs)
         out["update_s"][v] = {"s": s, "compile_s": compile_s}
         base = out["update_s"].get("base", {}).get("s")
         rel = f"  ({s / base:.2f}× base)" if base else ""
