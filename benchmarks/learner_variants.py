@@ -126,10 +126,13 @@ def main():
             compiled = fn.lower(*fargs).compile()
             compile_s = time.perf_counter() - t0
             s = timed(compiled, *fargs)
-        out["update_s"][v] = {"s": s, "compile_s": compile_s}
+        # a variant named twice (--variants base,floor,base) is kept as base, base#2, ...: a repeat
+        # measures the run-to-run spread, and must not overwrite the first
+        name = v if v not in out["update_s"] else f"{v}#{sum(k.split('#')[0] == v for k in out['update_s']) + 1}"
+        out["update_s"][name] = {"s": s, "compile_s": compile_s}
         base = out["update_s"].get("base", {}).get("s")
         rel = f"  ({s / base:.2f}× base)" if base else ""
-        print(f"{v:10s} {s * 1e3:9.2f} ms   compile {compile_s:5.1f} s{rel}", flush=True)
+        print(f"{name:10s} {s * 1e3:9.2f} ms   compile {compile_s:5.1f} s{rel}", flush=True)
         if args.out:
             with open(args.out, "w") as f:
                 json.dump(out, f, indent=1)
