@@ -61,7 +61,11 @@ case "$mode" in
     echo "XLA_FLAGS for what follows: ${XLA_FLAGS:-(none)}" | tee -a "$OUT/pick_loops.log" ;;
   learner)
     # the PPO update alone at brax's Ant shape under one-change variants (what bounds it)
-    timeout 240 python3 benchmarks/learner_variants.py --out "$OUT/learner_variants_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/learner.log" ;;
+    timeout 240 python3 benchmarks/learner_variants.py --out "$OUT/learner_variants_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/learner.log"
+    # the same update with its loops (the epochs' and minibatches' scans) inside the CUDA graphs:
+    # if the ~128 sequential steps' launches bound it, this is where it shows
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout 120 python3 benchmarks/learner_variants.py \
+      --variants base,floor --out "$OUT/learner_variants_ant_gpu_cb_while.json" 2>&1 | grep -v -i warn | tee -a "$OUT/learner.log" ;;
   compile)
     # where PPO ant's compile time goes (parts compiled in fresh processes), and without autotuning
     timeout 280 python3 benchmarks/compile_time.py --config ant --flags=--xla_gpu_autotune_level=0 \

@@ -106,11 +106,12 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
         # does not fit the call is lost alone
         8: [("returns_ppo_vs_brax_halfcheetah", [b("returns_vs_brax.py"), "--algo", "ppo", "--env", "halfcheetah",
                                                  "--seeds", "3", "--timesteps", "3276800", "--compile-cache", CACHE], 540)],
-        3: [("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
-                                         "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300),
-            ("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
+        # (PPO first: SAC's points at 128 envs are physics-latency-bound, so they say less if the call runs short)
+        3: [("scaling_ppo_ant", [b("scaling.py"), "--algo", "ppo", "--env", "brax:ant", "--rollout-length", "80",
                                  *sum((["--num-envs", str(k)] for k in (256, 1024, 4096, 16384)), []),
-                                 "--seeds", "1", "--seeds", "4"], 200)],
+                                 "--seeds", "1", "--seeds", "4"], 200),
+            ("scaling_sac_halfcheetah", [b("scaling.py"), "--algo", "sac", "--env", "brax:halfcheetah",
+                                         "--num-envs", "128", "--num-envs", "1024", "--seeds", "1", "--seeds", "8"], 300)],
     }
     return [s for k in sorted(parts) if part in (None, k) for s in parts[k]]
 
