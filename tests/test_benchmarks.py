@@ -82,3 +82,28 @@ def test_trace_summary_names_the_ops_that_take_the_time(tmp_path):
     top = rows[0]
     assert ("dot" in top["name"] or "fusion" in top["name"]) and top["share"] > 0.5, rows
     assert top["count"] % 12 == 0  # 4 steps per call, 3 calls
+
+
+def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypatch):
+    """The GPU learner probe (gpu_run.sh learner) at a tiny size: the trainer's update under a
+    patched optimizer and the floor compile and run, and a repeated variant is kept beside the
+    first instead of overwriting it (what a scarce GPU call must not find broken)."""
+    import sys
+    from rl_jax import ppo
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    spec = importlib.util.spec_from_file_location("learner_variants", os.path.join(HERE, "..", "benchmarks", "learner_variants.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    adam = ppo._optimizer
+    out = tmp_path / "lv.json"
+    monkeypatch.setattr(sys, "argv", ["learner_variants.py", "--num-envs", "8", "--rollout-length", "10",
+                                      "--minibatches", "2", "--epochs", "1", "--obs-size", "3", "--action-size", "2",
+                                      "--variants", "flat_adam,floor,floor", "--out", str(out)])
+    result = mod.main()
+    assert list(result["update_s"]) == ["flat_adam", "floor", "floor#2"]
+    assert all(v["s"] > 0 and v["compile_s"] > 0 for v in result["update_s"].values())
+    assert json.loads(out.read_text())["update_s"].keys() == result["update_s"].keys()
+    assert ppo._optimizer is adam  # the flat-Adam patch is undone
+    monkeypatch.setattr(sys, "argv", ["learner_variants.py", "--variants", "base,nope"])
+    with pytest.raises(SystemExit):
+        mod.main()
