@@ -108,7 +108,7 @@ def main():
            "args": vars(args), "config": dataclasses.asdict(config), "date": time.strftime("%Y-%m-%d"),
            "update_s": {}}
     adam = ppo._optimizer
-    for v in variants:
+    for i, v in enumerate(variants):
         ctx = {"highest": lambda: jax.default_matmul_precision("highest"),
                "bf16": lambda: jax.default_matmul_precision("bfloat16"),
                "flat_adam": lambda: mock.patch.object(ppo, "_optimizer",
@@ -128,7 +128,8 @@ def main():
             s = timed(compiled, *fargs)
         # a variant named twice (--variants base,floor,base) is kept as base, base#2, ...: a repeat
         # measures the run-to-run spread, and must not overwrite the first
-        name = v if v not in out["update_s"] else f"{v}#{sum(k.split('#')[0] == v for k in out['update_s']) + 1}"
+        n = variants[:i + 1].count(v)
+        name = v if n == 1 else f"{v}#{n}"
         out["update_s"][name] = {"s": s, "compile_s": compile_s}
         base = out["update_s"].get("base", {}).get("s")
         rel = f"  ({s / base:.2f}× base)" if base else ""

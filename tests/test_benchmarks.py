@@ -9,11 +9,16 @@ import pytest
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def _suite():
-    spec = importlib.util.spec_from_file_location("suite", os.path.join(HERE, "..", "benchmarks", "suite.py"))
+def _script(name):
+    """``benchmarks/<name>.py`` as a module (benchmarks/ is no package)."""
+    spec = importlib.util.spec_from_file_location(name, os.path.join(HERE, "..", "benchmarks", f"{name}.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _suite():
+    return _script("suite")
 
 
 def test_report_tables_speed_and_returns(tmp_path):
@@ -84,16 +89,14 @@ def test_trace_summary_names_the_ops_that_take_the_time(tmp_path):
     assert top["count"] % 12 == 0  # 4 steps per call, 3 calls
 
 
-def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypatch):
+def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypatch, capsys):
     """The GPU learner probe (gpu_run.sh learner) at a tiny size: the trainer's update under a
     patched optimizer and the floor compile and run, and a repeated variant is kept beside the
     first instead of overwriting it (what a scarce GPU call must not find broken)."""
     import sys
     from rl_jax import ppo
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
-    spec = importlib.util.spec_from_file_location("learner_variants", os.path.join(HERE, "..", "benchmarks", "learner_variants.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("learner_variants")
     adam = ppo._optimizer
     out = tmp_path / "lv.json"
     monkeypatch.setattr(sys, "argv", ["learner_variants.py", "--num-envs", "8", "--rollout-length", "10",
@@ -107,3 +110,4 @@ def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypa
     monkeypatch.setattr(sys, "argv", ["learner_variants.py", "--variants", "base,nope"])
     with pytest.raises(SystemExit):
         mod.main()
+    assert "--variants: unknown ['nope']" in capsys.readouterr().err
