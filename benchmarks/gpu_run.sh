@@ -4,7 +4,7 @@
 #   bash benchmarks/gpu_run.sh sac    # SAC on halfcheetah, Playground's config, vs brax sac.train
 #   bash benchmarks/gpu_run.sh stages # PPO ant / SAC halfcheetah: stage times and top kernels of an iteration
 #   bash benchmarks/gpu_run.sh suite1 # one part (1-8) of benchmarks/suite.py --machine gpu (4: PPO ant returns vs brax, 3 seeds; 5: SAC halfcheetah; 6: ours alone in 5 with brax's target entropy; 7: with brax's warm-up, then both; 8: PPO halfcheetah returns vs brax)
-#   bash benchmarks/gpu_run.sh learner # the PPO update alone at brax's Ant shape, one-change variants (learner_variants.py)
+#   bash benchmarks/gpu_run.sh learner # the PPO update alone at brax's Ant shape, one-change variants (learner_variants.py), then under WHILE command buffers
 #   bash benchmarks/gpu_run.sh compile # PPO ant: compile time of each part of the trainer's program
 #   bash benchmarks/gpu_run.sh physics_state # PPO ant / SAC halfcheetah with physics_state full, then live
 #   bash benchmarks/gpu_run.sh ablate # PPO ant: the rollout keeping less of each step (what keeping costs)
@@ -64,8 +64,8 @@ case "$mode" in
     timeout 240 python3 benchmarks/learner_variants.py --out "$OUT/learner_variants_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/learner.log"
     # the same update with its loops (the epochs' and minibatches' scans) inside the CUDA graphs:
     # if the ~128 sequential steps' launches bound it, this is where it shows
-    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout 120 python3 benchmarks/learner_variants.py \
-      --variants base,floor --out "$OUT/learner_variants_ant_gpu_cb_while.json" 2>&1 | grep -v -i warn | tee -a "$OUT/learner.log" ;;
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout 150 python3 benchmarks/learner_variants.py \
+      --variants base,floor,unroll --out "$OUT/learner_variants_ant_gpu_cb_while.json" 2>&1 | grep -v -i warn | tee -a "$OUT/learner.log" ;;
   compile)
     # where PPO ant's compile time goes (parts compiled in fresh processes), and without autotuning
     timeout 280 python3 benchmarks/compile_time.py --config ant --flags=--xla_gpu_autotune_level=0 \

@@ -15,7 +15,12 @@ truncations; the update's work does not depend on the values) under:
 - ``bf16``: bfloat16 matmul inputs (``"bfloat16"``): what lower precision would gain (it changes
   the numerics; informative only);
 - ``floor``: the value and policy networks' forward and backward on the same minibatches with a
-  plain SGD step and nothing else: the matmul floor of the update's gradient steps.
+  plain SGD step and nothing else: the matmul floor of the update's gradient steps;
+- ``unroll``: every ``lax.scan`` in the update (epochs, minibatches, GAE) unrolled 8 steps per loop
+  iteration, so the 4 × 32 gradient steps run as 16 loop iterations instead of 128: what a loop
+  iteration's own cost (on a GPU, its launch and the predicate's trip to the host) adds.
+
+Each variant's JSON entry also counts the ``while`` loops in its lowered program.
 
     python benchmarks/learner_variants.py --num-envs 256 --rollout-length 20 --minibatches 8   # CPU-sized
     python benchmarks/learner_variants.py --out learner_variants.json                          # brax's Ant shape
@@ -40,7 +45,8 @@ from rl_jax.utils import as_float_arrays
 import ppo_vs_brax  # brax's published configurations, as the comparisons map them (imports brax)
 from ppo_stages import timed  # best of 3 after two untimed calls (benchmarks/ on the path)
 
-VARIANTS = ("base", "flat_adam", "plain_gae", "highest", "bf16", "floor")
+VARIANTS = ("base", "flat_adam", "plain_gae", "highest", "bf16", "floor", "unroll")
+UNROLL = 8
 
 
 def synthetic_batch(key, T, B, obs_size, act_size) -> Transition:
@@ -108,11 +114,16 @@ def main():
            "args": vars(args), "config": dataclasses.asdict(config), "date": time.strftime("%Y-%m-%d"),
            "update_s": {}}
     adam = ppo._optimizer
+    scan = jax.lax.scan
+
+    def unrolled_scan(*a, unroll=1, **kw):  # (every scan traced under the patch; unroll=True kept)
+        return scan(*a, unroll=UNROLL if unroll == 1 else unroll, **kw)
     for i, v in enumerate(variants):
         ctx = {"highest": lambda: jax.default_matmul_precision("highest"),
                "bf16": lambda: jax.default_matmul_precision("bfloat16"),
                "flat_adam": lambda: mock.patch.object(ppo, "_optimizer",
-                                                      lambda c, h: optax.flatten(adam(c, h)))}.get(v, contextlib.nullcontext)
+                                                      lambda c, h: optax.flatten(adam(c, h))),
+               "unroll": lambda: mock.patch.object(jax.lax, "scan", unrolled_scan)}.get(v, contextlib.nullcontext)
         with ctx():
             t0 = time.perf_counter()
             if v == "floor":
@@ -123,17 +134,19 @@ def main():
                 learner = ppo.make_learner(cfg, args.obs_size, args.action_size)
                 state = jax.jit(learner.init)(jax.random.key(0), hp)
                 fn, fargs = jax.jit(learner.update), (state, batch, hp, jax.random.key(4))
-            compiled = fn.lower(*fargs).compile()
+            lowered = fn.lower(*fargs)
+            loops = lowered.as_text().count("stablehlo.while")
+            compiled = lowered.compile()
             compile_s = time.perf_counter() - t0
             s = timed(compiled, *fargs)
         # a variant named twice (--variants base,floor,base) is kept as base, base#2, ...: a repeat
         # measures the run-to-run spread, and must not overwrite the first
         n = variants[:i + 1].count(v)
         name = v if n == 1 else f"{v}#{n}"
-        out["update_s"][name] = {"s": s, "compile_s": compile_s}
+        out["update_s"][name] = {"s": s, "compile_s": compile_s, "while_loops": loops}
         base = out["update_s"].get("base", {}).get("s")
         rel = f"  ({s / base:.2f}× base)" if base else ""
-        print(f"{name:10s} {s * 1e3:9.2f} ms   compile {compile_s:5.1f} s{rel}", flush=True)
+        print(f"{name:10s} {s * 1e3:9.2f} ms   compile {compile_s:5.1f} s   {loops:2d} while loops{rel}", flush=True)
         if args.out:
             with open(args.out, "w") as f:
                 json.dump(out, f, indent=1)

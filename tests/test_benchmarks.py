@@ -4,6 +4,7 @@ import importlib.util
 import json
 import os
 
+import jax
 import pytest
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -91,20 +92,24 @@ def test_trace_summary_names_the_ops_that_take_the_time(tmp_path):
 
 def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypatch, capsys):
     """The GPU learner probe (gpu_run.sh learner) at a tiny size: the trainer's update under a
-    patched optimizer and the floor compile and run, and a repeated variant is kept beside the
+    patched optimizer, with its scans unrolled, and the floor compile and run, and a repeated variant is kept beside the
     first instead of overwriting it (what a scarce GPU call must not find broken)."""
     import sys
     from rl_jax import ppo
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod = _script("learner_variants")
-    adam = ppo._optimizer
+    adam, scan = ppo._optimizer, jax.lax.scan
     out = tmp_path / "lv.json"
     monkeypatch.setattr(sys, "argv", ["learner_variants.py", "--num-envs", "8", "--rollout-length", "10",
                                       "--minibatches", "2", "--epochs", "1", "--obs-size", "3", "--action-size", "2",
-                                      "--variants", "flat_adam,floor,floor", "--out", str(out)])
+                                      "--variants", "flat_adam,unroll,floor,floor", "--out", str(out)])
     result = mod.main()
-    assert list(result["update_s"]) == ["flat_adam", "floor", "floor#2"]
-    assert all(v["s"] > 0 and v["compile_s"] > 0 for v in result["update_s"].values())
+    times = result["update_s"]
+    assert list(times) == ["flat_adam", "unroll", "floor", "floor#2"]
+    assert all(v["s"] > 0 and v["compile_s"] > 0 for v in times.values())
+    # unrolled 8 steps per iteration, the epoch scan (1 step) and the minibatch scan (2) lose their loops
+    assert times["unroll"]["while_loops"] < times["flat_adam"]["while_loops"]
+    assert jax.lax.scan is scan  # the unroll patch is undone
     assert json.loads(out.read_text())["update_s"].keys() == result["update_s"].keys()
     assert ppo._optimizer is adam  # the flat-Adam patch is undone
     monkeypatch.setattr(sys, "argv", ["learner_variants.py", "--variants", "base,nope"])
