@@ -51,6 +51,18 @@ def pytest_configure(config):
     jax.config.update(FAST_COMPILE_FLAG, fast)
 
 
+# Two test processes (pytest-xdist, `-n 2 --dist loadgroup` in pyproject.toml): a 2-core machine
+# runs this compile-bound suite in one process at about 1.2 cores. Each process compiles its own
+# session fixtures, so a file's tests stay together, and the files that share the MJX envs'
+# compiled steps (15-35 s each here) share a group.
+SHARED_GROUPS = {"test_envs.py": "mjx_envs", "test_locomotion.py": "mjx_envs", "test_native.py": "mjx_envs"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(SHARED_GROUPS.get(item.path.name, item.path.name)))
+
+
 @contextlib.contextmanager
 def default_compile():
     """What compiles inside this block (here or in a subprocess started here) gets XLA's default

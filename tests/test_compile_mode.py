@@ -42,10 +42,10 @@ def test_the_escape_hatch_overrides_an_inherited_fast_setting():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, RL_JAX_TEST_OPTIMIZED="1", PYTHONPATH=root)
     env[FAST_COMPILE_ENV] = "1"
-    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k", "unmarked"],
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", __file__, "-k", "unmarked"],
                        capture_output=True, text=True, timeout=300, cwd=root, env=env)
     assert r.returncode == 0, r.stdout[-2000:]
     env["RL_JAX_TEST_OPTIMIZED"] = "maybe"
-    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k", "unmarked"],
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", __file__, "-k", "unmarked"],
                        capture_output=True, text=True, timeout=300, cwd=root, env=env)
     assert r.returncode != 0 and "RL_JAX_TEST_OPTIMIZED must be one of 1, true, yes, 0, false, no" in r.stdout + r.stderr
