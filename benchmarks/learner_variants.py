@@ -20,7 +20,8 @@ truncations; the update's work does not depend on the values) under:
   iteration, so the 4 × 32 gradient steps run as 16 loop iterations instead of 128: what a loop
   iteration's own cost (on a GPU, its launch and the predicate's trip to the host) adds.
 
-Each variant's JSON entry also counts the ``while`` loops in its lowered program.
+Each variant's JSON entry also counts the ``while`` loops in its lowered program's text (a function
+used in several places counts once; a scan no longer than its unroll has none).
 
     python benchmarks/learner_variants.py --num-envs 256 --rollout-length 20 --minibatches 8   # CPU-sized
     python benchmarks/learner_variants.py --out learner_variants.json                          # brax's Ant shape
@@ -116,8 +117,9 @@ def main():
     adam = ppo._optimizer
     scan = jax.lax.scan
 
-    def unrolled_scan(*a, unroll=1, **kw):  # (every scan traced under the patch; unroll=True kept)
-        return scan(*a, unroll=UNROLL if unroll == 1 else unroll, **kw)
+    def unrolled_scan(*a, **kw):  # every scan traced under the patch; one that sets its own unroll keeps it
+        kw.setdefault("unroll", UNROLL)
+        return scan(*a, **kw)
     for i, v in enumerate(variants):
         ctx = {"highest": lambda: jax.default_matmul_precision("highest"),
                "bf16": lambda: jax.default_matmul_precision("bfloat16"),

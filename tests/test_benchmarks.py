@@ -18,10 +18,6 @@ def _script(name):
     return mod
 
 
-def _suite():
-    return _script("suite")
-
-
 def test_report_tables_speed_and_returns(tmp_path):
     speed = {"machine": "test box", "date": "2026-12-15", "config": {"num_envs": 2048},
              "rl_jax_steady_sps": 15374.0, "brax_steady_sps": 15222.0, "ratio_rl_jax_over_brax": 1.01,
@@ -33,7 +29,7 @@ def test_report_tables_speed_and_returns(tmp_path):
     for name, d in (("ppo_vs_brax_inverted_pendulum", speed), ("returns_ppo_vs_brax_inverted_pendulum", returns)):
         with open(tmp_path / f"{name}.json", "w") as f:
             json.dump(d, f)
-    text = _suite().report("cpu", str(tmp_path))
+    text = _script("suite").report("cpu", str(tmp_path))
     assert "Machine: test box. Dates: 2026-12-15." in text
     assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
     # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
@@ -43,14 +39,14 @@ def test_report_tables_speed_and_returns(tmp_path):
     other = dict(speed, machine="NVIDIA H100 80GB HBM3 (gpu), host 16 cores", ratio_rl_jax_over_brax=1.99)
     with open(tmp_path / "ppo_vs_brax_ant.json", "w") as f:
         json.dump(other, f)
-    text = _suite().report("gpu", str(tmp_path))
+    text = _script("suite").report("gpu", str(tmp_path))
     assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (each row names its own)." in text
     assert "| ppo_vs_brax_ant | 2048 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
     assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
 
 
 def test_suite_steps_are_well_formed():
-    suite = _suite()
+    suite = _script("suite")
     for machine in ("cpu", "gpu"):
         steps = suite.steps_for(machine, None, False)
         names = [n for n, _, _ in steps]
