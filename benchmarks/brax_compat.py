@@ -42,13 +42,21 @@ def machine() -> str:
     if dev.platform != "cpu":
         return f"{dev.device_kind} ({dev.platform}), host {os.cpu_count()} cores"
     model = platform.processor() or platform.machine()
-    try:
+    fields = {}
+    try:  # the first CPU's fields (Linux)
         for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
+            if not line.strip():
                 break
+            k, _, v = line.partition(":")
+            fields[k.strip()] = v.strip()
     except OSError:
         pass
+    model = fields.get("model name", model)
+    if "cpu family" in fields and "model" in fields:
+        # the brand string alone does not tell hosts apart under a VM: on this project's CPU machine
+        # "Intel(R) Xeon(R) Processor" ran bare matmuls at 184-224 GFLOP/s on 2026-12-14 and
+        # "Intel(R) Xeon(R) Processor @ 2.00GHz" (family 6 model 85, Skylake-SP) at 84 on 2026-12-18
+        model += f" (family {fields['cpu family']} model {fields['model']})"
     return f"{model}, {os.cpu_count()} cores, {platform.system()}"
 
 

@@ -1,6 +1,6 @@
 """The benchmark suite: one command per machine, JSON per step, one Markdown table and a PNG.
 
-    python benchmarks/suite.py --machine cpu            # this 2-core CPU (about 40 min)
+    python benchmarks/suite.py --machine cpu            # this 2-core CPU (about 40 min, plus ~45 for the MJX halfcheetah rows)
     python benchmarks/suite.py --machine gpu --part 1   # a GPU, in parts that each fit a 10-minute call
     python benchmarks/suite.py --machine cpu --report   # only rebuild SUMMARY.md and scaling.png
 
@@ -23,6 +23,7 @@ import argparse
 import glob
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -67,6 +68,11 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
             # physics-bound: brax's halfcheetah PPO configuration scaled to a 2-core CPU
             ("ppo_vs_brax_halfcheetah_native", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
                                                 "--backend", "native", "--timesteps", "163840", "--rounds", "1"], 900),
+            # the same two trainers on the same MJX halfcheetah (slow here: ~25 min each on a slow day)
+            ("ppo_vs_brax_halfcheetah", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
+                                         "--timesteps", "163840", "--rounds", "1"], 2400),
+            ("sac_vs_brax_halfcheetah", [b("sac_vs_brax.py"), "--env", "halfcheetah", "--timesteps", "74752",
+                                         "--rounds", "1"], 2400),
             # evaluation return at equal env steps, 3 seeds each, same configurations as the speed rows
             ("returns_ppo_vs_brax_inverted_pendulum", [b("returns_vs_brax.py"), "--algo", "ppo", "--seeds", "3"], 1800),
             ("returns_sac_vs_brax_inverted_pendulum", [b("returns_vs_brax.py"), "--algo", "sac", "--seeds", "3"], 1500),
@@ -146,13 +152,19 @@ def report(machine: str, out_dir: str) -> str:
     lines = [f"# Benchmark results: {machine}", ""]
     described = sorted({d["machine"] for d in data.values() if "machine" in d})
     dates = sorted({d.get("date") for d in data.values() if d.get("date")})
-    lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}"
-              f"{' (each row names its own)' if len(described) > 1 else ''}. Dates: {', '.join(dates) or 'not recorded'}.", ""]
-    several = len(described) > 1
+    mixed = " (a table that mixes them names each row's)" if len(described) > 1 else ""
+    lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}{mixed}. "
+              f"Dates: {', '.join(dates) or 'not recorded'}.", ""]
 
-    def card(v):  # the machine column where the folder holds results of several machines
-        return f" {v.get('machine', '–').split(' (')[0]} |" if several else ""
+    def short(m):  # "NVIDIA H100 80GB HBM3 (gpu), host 16 cores" -> "NVIDIA H100 80GB HBM3"
+        return re.sub(r" \((gpu|cuda|rocm)\)|, host \d+ cores|, \d+ cores, \w+$", "", m)
+
+    several = False
+
+    def card(v):  # the machine column, in a table whose rows come from several machines
+        return f" {short(v.get('machine', '–'))} |" if several else ""
     comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_")}
+    several = len({v.get("machine") for v in comps.values()}) > 1
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
                   "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |"
@@ -175,6 +187,7 @@ def report(machine: str, out_dir: str) -> str:
                          f"{cell['brax']} |")
         lines.append("")
     phys = [(r, v) for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
+    several = len({v.get("machine") for _, v in phys}) > 1
     if phys:
         lines += ["## Physics ceiling (random actions in a compiled scan)", "",
                   "| task | physics | num_envs | raw env steps/s | with auto-reset |" + (" machine |" if several else ""),

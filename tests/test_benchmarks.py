@@ -26,7 +26,10 @@ def test_report_tables_speed_and_returns(tmp_path):
                "runs": {"rl_jax": [{"seed": s} for s in range(3)], "brax": [{"seed": s} for s in range(3)]},
                "across_seeds": {"rl_jax": {"mean": 990.5, "std": 13.4, "min": 971.5, "max": 1000.0},
                                 "brax": {"mean": None, "std": None, "min": None, "max": None}}}
-    for name, d in (("ppo_vs_brax_inverted_pendulum", speed), ("returns_ppo_vs_brax_inverted_pendulum", returns)):
+    physics = {"machine": "test box", "date": "2026-12-15",
+               "rows": [{"env": "cartpole", "physics": "mjx", "num_envs": 64, "raw_sps": 303810.0, "batched_sps": 262394.0}]}
+    for name, d in (("ppo_vs_brax_inverted_pendulum", speed), ("returns_ppo_vs_brax_inverted_pendulum", returns),
+                    ("physics_classic", physics)):
         with open(tmp_path / f"{name}.json", "w") as f:
             json.dump(d, f)
     text = _script("suite").report("cpu", str(tmp_path))
@@ -40,9 +43,17 @@ def test_report_tables_speed_and_returns(tmp_path):
     with open(tmp_path / "ppo_vs_brax_ant.json", "w") as f:
         json.dump(other, f)
     text = _script("suite").report("gpu", str(tmp_path))
-    assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (each row names its own)." in text
+    assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (a table that mixes them names each row's)." in text
     assert "| ppo_vs_brax_ant | 2048 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
     assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
+    # a table whose rows all come from one machine has no machine column
+    assert "| cartpole | mjx | 64 | 303,810 | 262,394 |\n" in text
+    # a CPU's description keeps its model and drops only the core count
+    other = dict(speed, machine="Intel(R) Xeon(R) Processor @ 2.00GHz (family 6 model 85), 2 cores, Linux")
+    with open(tmp_path / "ppo_vs_brax_ant.json", "w") as f:
+        json.dump(other, f)
+    text = _script("suite").report("cpu", str(tmp_path))
+    assert "| 22.20 | Intel(R) Xeon(R) Processor @ 2.00GHz (family 6 model 85) |" in text
 
 
 def test_suite_steps_are_well_formed():
