@@ -1,15 +1,36 @@
-"""Scaling efficiency of data parallelism: PPO training throughput on N devices against one.
+"""Data parallelism: PPO or SAC training throughput on N devices against one, and the return.
 
 Efficiency = throughput on N devices / (N × throughput on 1 device). ``--scaling weak`` (the
 default) keeps ``--num-envs`` per device, so N devices step N times as many envs (what a user
-adding devices gets); ``--scaling strong`` keeps the total batch fixed. Rounds alternate
+adding devices gets); ``--scaling strong`` keeps the total batch fixed, so every device count
+runs the same configuration (and, up to float rounding, the same training). Rounds alternate
 between device counts (1, N, 1, N, ...) so that drift in the machine's speed hits both alike;
 each figure is the median over rounds of the steady-state throughput (compilation excluded).
 
+``--config`` picks what is trained:
+
+- ``small`` (default): a small PPO (``--num-envs``, ``--rollout-length``, ``--epochs``,
+  ``--minibatches``, ``--hidden``), or SAC's ``quick`` preset with ``--num-envs`` envs;
+- a benchmark configuration of the suite, mapped onto ours as the comparisons with brax map it
+  (imports brax): PPO ``ant``, ``halfcheetah``, ``inverted_pendulum`` (brax's published ones,
+  ``ppo_vs_brax.CONFIGS``), SAC ``playground`` (MuJoCo Playground's, ``sac_vs_brax.CONFIG``).
+  Under weak scaling N devices step N × its ``num_envs`` (PPO: N × its batch, the same
+  minibatch count; SAC: the same 512-sample updates per env-batch step).
+
+``--seeds S --eval-timesteps T`` then trains every device count from scratch for T env steps
+per seed (the same seeds) and evaluates each final policy with the same code
+(:func:`rl_jax.evaluation.evaluate`, deterministic actions, ``--episodes`` episodes from the
+same start states): the return at equal env steps against the one-device run.
+
     python benchmarks/multi_device.py --devices 1,2                          # GPUs of one host
     python benchmarks/multi_device.py --devices 1,2 --force-cpu-devices 2    # CPU, forced host devices
+    python benchmarks/multi_device.py --algo ppo --config ant --env brax:ant --devices 1,2,4,8 \\
+        --scaling strong --seeds 3 --eval-timesteps 5242880                  # brax's Ant config on 8 GPUs
+    python benchmarks/multi_device.py --algo sac --config playground --env brax:halfcheetah \\
+        --devices 1,2,4,8 --scaling strong --iterations 73 --seeds 3 --eval-timesteps 74752   # 8 calls of 73 × 128
 
-Writes ``benchmarks/results/multi_device_<env>_<backend>.json`` (``--out`` to change).
+Writes ``benchmarks/results/multi_device_<env>_<backend>.json`` (``--out`` to change); with
+``--algo sac`` or a ``--config`` the name says so.
 """
 
 from __future__ import annotations
@@ -22,89 +43,228 @@ import statistics
 import sys
 import time
 
+SAC_CONFIGS = ("playground",)
 
-def main():
-    p = argparse.ArgumentParser()
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
+    p.add_argument("--config", default="small",
+                   help="small (default), or a suite configuration: PPO ant, halfcheetah, halfcheetah_cpu, "
+                        "inverted_pendulum; SAC playground")
     p.add_argument("--env", default="cartpole")
     p.add_argument("--devices", default="1,2", help="comma-separated device counts; the first is the baseline")
     p.add_argument("--force-cpu-devices", type=int, default=0,
                    help="split the CPU into this many XLA host devices (set before JAX starts)")
-    p.add_argument("--num-envs", type=int, default=256, help="per device (weak) or in total (strong)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="small config: envs per device (weak) or in total (strong); default PPO 256, SAC 16")
     p.add_argument("--scaling", choices=("weak", "strong"), default="weak")
     p.add_argument("--rollout-length", type=int, default=32)
     p.add_argument("--epochs", type=int, default=2)
     p.add_argument("--minibatches", type=int, default=4)
     p.add_argument("--hidden", type=int, default=64)
-    p.add_argument("--iterations", type=int, default=5, help="iterations per compiled call")
-    p.add_argument("--calls", type=int, default=3, help="timed calls per round (after one warm-up call)")
+    p.add_argument("--iterations", type=int, default=None, help="iterations per compiled call (PPO 5, SAC 50)")
+    p.add_argument("--calls", type=int, default=3, help="timed calls per round (after the warm-up calls)")
     p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--seeds", type=int, default=0, help="seeds of the return at equal env steps (0: not measured)")
+    p.add_argument("--eval-timesteps", type=int, default=0, help="env steps each of those runs trains for")
+    p.add_argument("--episodes", type=int, default=16, help="evaluation episodes per trained policy")
     p.add_argument("--note", default="", help="recorded with the results (e.g. machine load)")
     p.add_argument("--out", default=None)
-    args = p.parse_args()
+    args = p.parse_args(argv)
+    # every check before JAX starts or anything compiles
+    allowed = ["small", *(SAC_CONFIGS if args.algo == "sac" else
+                          ("ant", "halfcheetah", "halfcheetah_cpu", "inverted_pendulum"))]
+    if args.config not in allowed:
+        p.error(f"--config: {args.config!r} is not a {args.algo} configuration; allowed: {allowed}")
+    try:
+        args.counts = [int(c) for c in args.devices.split(",")]
+    except ValueError:
+        p.error(f"--devices: comma-separated positive integers, got {args.devices!r}")
+    if not args.counts or min(args.counts) < 1 or len(set(args.counts)) != len(args.counts):
+        p.error(f"--devices: distinct positive integers, got {args.devices!r}")
+    for name in ("calls", "rounds", "episodes", "rollout_length", "epochs", "minibatches", "hidden"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')}: must be at least 1, got {getattr(args, name)}")
+    for name in ("num_envs", "iterations"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')}: must be at least 1, got {getattr(args, name)}")
+    if args.seeds < 0 or args.eval_timesteps < 0 or (args.seeds > 0) != (args.eval_timesteps > 0):
+        p.error("--seeds and --eval-timesteps: give both (positive) to measure the return, or neither")
+    if args.config != "small" and args.num_envs is not None:
+        p.error(f"--num-envs: only for --config small (--config {args.config} sets its own num_envs)")
+    args.iterations = args.iterations or (5 if args.algo == "ppo" else 50)
+    return args
+
+
+def setup(args, n, capacity):
+    """``(trainer, hp, config, env steps per iteration, iterations before the timed calls)`` for n devices."""
+    from rl_jax import ppo, presets, sac
+    from rl_jax.utils import as_float_arrays
+    import dataclasses
+
+    import envs
+
+    k = n if args.scaling == "weak" else 1
+    if args.algo == "ppo":
+        if args.config == "small":
+            config = ppo.PPOConfig(num_envs=(args.num_envs or 256) * k, rollout_length=args.rollout_length,
+                                   num_epochs=args.epochs, num_minibatches=args.minibatches,
+                                   policy_hidden=(args.hidden,) * 2, value_hidden=(args.hidden,) * 2)
+            hp, episode_length = ppo.PPOHyperparams(learning_rate=3e-4), None
+        else:
+            import ppo_vs_brax  # noqa: E402  (imports brax)
+            c = dict(ppo_vs_brax.CONFIGS[args.config])
+            c.update(num_envs=c["num_envs"] * k, batch_size=c["batch_size"] * k)
+            config, hp = ppo_vs_brax.ours_config(c)
+            episode_length = c["episode_length"]
+        env = envs.make(args.env, **({"episode_length": episode_length} if episode_length else {}))
+        return ppo.make_trainer(env, config), as_float_arrays(hp), config, config.batch_size, 0
+    if args.config == "small":
+        config, hp = presets.get("sac", "quick")
+        num_envs = (args.num_envs or 16) * k
+        config = dataclasses.replace(config, num_envs=num_envs, warmup_steps=min(config.warmup_steps, 64 * num_envs))
+        episode_length = None
+    else:
+        import sac_vs_brax  # noqa: E402  (imports brax)
+        c = dict(sac_vs_brax.CONFIG, num_envs=sac_vs_brax.CONFIG["num_envs"] * k)
+        config, hp = sac_vs_brax.ours_config(c, capacity)
+        episode_length = c["episode_length"]
+    # one replay-buffer shard per device: the capacity a multiple of num_envs, and room for the warm-up
+    capacity = max(capacity, config.warmup_steps, config.batch_size)
+    config = dataclasses.replace(config, buffer_capacity=-(-capacity // config.num_envs) * config.num_envs)
+    env = envs.make(args.env, **({"episode_length": episode_length} if episode_length else {}))
+    steps = config.num_envs * config.steps_per_iteration
+    warmup_iterations = -(-config.warmup_steps // steps)  # the timed calls all update
+    return sac.make_trainer(env, config), as_float_arrays(hp), config, steps, warmup_iterations
+
+
+def main(argv=None):
+    args = parse(argv)
     if args.force_cpu_devices:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                    f" --xla_force_host_platform_device_count={args.force_cpu_devices}")
         os.environ["JAX_PLATFORMS"] = "cpu"
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:0] = [os.path.dirname(here), here]
+
+    import functools
 
     import jax
+    import numpy as np
 
-    import envs
-    from rl_jax import distributed, ppo
-    from rl_jax.utils import as_float_arrays
+    from rl_jax import distributed, evaluation
 
-    counts = [int(c) for c in args.devices.split(",")]
-    env = envs.make(args.env)
-    hp = as_float_arrays(ppo.PPOHyperparams(learning_rate=3e-4))
+    if max(args.counts) > jax.local_device_count():
+        sys.exit(f"--devices: at most {jax.local_device_count()} ({jax.default_backend()} devices here), "
+                 f"got {args.devices}")
+    # a SAC buffer large enough to hold every env step that a run takes (2^20 at most, as the presets)
+    capacity = min(max(args.eval_timesteps, 1), 1 << 20)
     setups = {}
-    for n in counts:
-        num_envs = args.num_envs * n if args.scaling == "weak" else args.num_envs
-        config = ppo.PPOConfig(num_envs=num_envs, rollout_length=args.rollout_length, num_epochs=args.epochs,
-                               num_minibatches=args.minibatches, policy_hidden=(args.hidden,) * 2,
-                               value_hidden=(args.hidden,) * 2)
-        trainer = ppo.make_trainer(env, config)
+    for n in args.counts:
+        trainer, hp, config, steps_per_iteration, warmup_iterations = setup(args, n, capacity)
         t = time.perf_counter()
         sharded = distributed.Sharded(trainer, distributed.make_mesh(n), hp, args.iterations)
         state = sharded.init(jax.random.key(0), hp)
         compile_s = time.perf_counter() - t
-        state, _ = sharded.run(state, hp)  # warm-up
+        for _ in range(max(1, -(-warmup_iterations // args.iterations))):  # warm-up (and SAC's prefill)
+            state, _ = sharded.run(state, hp)
         jax.block_until_ready(state)
-        setups[n] = {"sharded": sharded, "state": state, "compile_s": compile_s, "num_envs": num_envs,
-                     "steps_per_call": config.batch_size * args.iterations, "sps": []}
-        print(f"{n} device(s): {num_envs} envs, compiled in {compile_s:.1f} s", flush=True)
+        setups[n] = {"trainer": trainer, "hp": hp, "sharded": sharded, "state": state, "compile_s": compile_s,
+                     "num_envs": config.num_envs, "steps_per_call": steps_per_iteration * args.iterations,
+                     "sps": []}
+        print(f"{n} device(s): {config.num_envs} envs, {steps_per_iteration * args.iterations:,} env steps per "
+              f"call, compiled in {compile_s:.1f} s", flush=True)
 
     for r in range(args.rounds):
-        for n in counts:
+        for n in args.counts:
             s = setups[n]
             t = time.perf_counter()
             for _ in range(args.calls):
-                s["state"], _ = s["sharded"].run(s["state"], hp)
+                s["state"], _ = s["sharded"].run(s["state"], s["hp"])
             jax.block_until_ready(s["state"])
             s["sps"].append(s["steps_per_call"] * args.calls / (time.perf_counter() - t))
             print(f"round {r}: {n} device(s) {s['sps'][-1]:,.0f} env steps/s", flush=True)
 
-    base = statistics.median(setups[counts[0]]["sps"])
+    base_n = args.counts[0]
+    base = statistics.median(setups[base_n]["sps"])
     rows = {}
-    for n in counts:
+    for n in args.counts:
         sps = statistics.median(setups[n]["sps"])
         rows[str(n)] = {"num_envs": setups[n]["num_envs"], "steps_per_second": sps, "rounds_sps": setups[n]["sps"],
-                        "compile_s": setups[n]["compile_s"],
-                        "scaling_efficiency": sps / (n / counts[0] * base)}
+                        "compile_s": setups[n]["compile_s"], "scaling_efficiency": sps / (n / base_n * base)}
         print(f"{n} device(s): {sps:,.0f} env steps/s, efficiency {rows[str(n)]['scaling_efficiency']:.2f}")
+
+    # the return at equal env steps: every device count trains the same seeds for the same steps
+    if args.seeds:
+        eval_env = _eval_env(args)  # the task with the trainers' time limit
+        max_steps = eval_env.episode_length
+
+        @functools.partial(jax.jit, static_argnums=0)
+        def score(mode, state, key):
+            return evaluation.evaluate(eval_env, functools.partial(mode, state), key, args.episodes, max_steps)
+
+        for n in args.counts:
+            s = setups[n]
+            calls = max(1, round(args.eval_timesteps / s["steps_per_call"]))
+            if calls * s["steps_per_call"] != args.eval_timesteps:
+                print(f"{n} device(s): {calls * s['steps_per_call']:,} env steps per run, the nearest multiple of "
+                      f"{s['steps_per_call']:,} (env steps per call) to --eval-timesteps", flush=True)
+            runs = []
+            for seed in range(args.seeds):
+                t = time.perf_counter()
+                state = s["sharded"].init(jax.random.key(seed), s["hp"])
+                for _ in range(calls):
+                    state, _ = s["sharded"].run(state, s["hp"])
+                jax.block_until_ready(state)
+                wall = time.perf_counter() - t
+                res = score(s["trainer"].mode, distributed.gather(state), jax.random.key(12345))
+                runs.append({"seed": seed, "eval_return": float(np.mean(np.asarray(res["return"]))),
+                             "env_steps": calls * s["steps_per_call"], "wall_s": wall})
+                print(f"{n} device(s), seed {seed}: return {runs[-1]['eval_return']:.1f} after "
+                      f"{runs[-1]['env_steps']:,} env steps ({wall:.1f} s)", flush=True)
+            r = [x["eval_return"] for x in runs]
+            rows[str(n)]["returns"] = runs
+            rows[str(n)]["return_mean"] = statistics.mean(r)
+            rows[str(n)]["return_std"] = statistics.pstdev(r)
+
     dev = jax.devices()[0]
+    try:
+        from brax_compat import machine
+        described = machine()
+    except ImportError:  # brax not installed: the small configs run without it
+        described = f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
     result = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
-        "jax": jax.__version__, "backend": jax.default_backend(), "device_kind": dev.device_kind,
-        "forced_cpu_devices": args.force_cpu_devices, "env": args.env, "scaling": args.scaling,
+        "machine": described, "jax": jax.__version__, "backend": jax.default_backend(),
+        "device_kind": dev.device_kind, "forced_cpu_devices": args.force_cpu_devices, "algo": args.algo,
+        "config_name": args.config, "env": args.env, "scaling": args.scaling,
         "config": {k: getattr(args, k) for k in ("num_envs", "rollout_length", "epochs", "minibatches", "hidden",
-                                                 "iterations", "calls", "rounds")},
-        "note": args.note, "devices": rows,
+                                                 "iterations", "calls", "rounds", "seeds", "eval_timesteps",
+                                                 "episodes")},
+        "evaluation": ("rl_jax.evaluation.evaluate, deterministic actions, the same start states for every policy"
+                       if args.seeds else None),
+        "note": args.note, "date": time.strftime("%Y-%m-%d"), "devices": rows,
     }
-    out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                   f"multi_device_{args.env}_{jax.default_backend()}.json")
+    suffix = "" if (args.algo, args.config) == ("ppo", "small") else f"_{args.algo}_{args.config}"
+    out = args.out or os.path.join(here, "results", f"multi_device_{args.env.replace(':', '_')}{suffix}_"
+                                                    f"{jax.default_backend()}.json")
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "w") as f:
         json.dump(result, f, indent=1)
     print("wrote", out)
+    return out
+
+
+def _eval_env(args):
+    import envs
+
+    if args.config == "small":
+        return envs.make(args.env)
+    if args.algo == "ppo":
+        import ppo_vs_brax
+        return envs.make(args.env, episode_length=ppo_vs_brax.CONFIGS[args.config]["episode_length"])
+    import sac_vs_brax
+    return envs.make(args.env, episode_length=sac_vs_brax.CONFIG["episode_length"])
 
 
 if __name__ == "__main__":

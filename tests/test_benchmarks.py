@@ -123,3 +123,46 @@ def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypa
     with pytest.raises(SystemExit):
         mod.main()
     assert "--variants: unknown ['nope']" in capsys.readouterr().err
+
+
+def test_multi_device_sac_with_returns_on_two_forced_cpu_devices(tmp_path):
+    """benchmarks/multi_device.py (issue 8's run, for when a multi-GPU machine is lent) at a tiny
+    size on two forced host devices: SAC's throughput rows, and the return at equal env steps.
+    Under strong scaling both device counts train the same configuration from the same seeds,
+    so their evaluation returns agree to float rounding (a run on the wrong half of the batch
+    or from another seed would not)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "md.json"
+    argv = [sys.executable, os.path.join(HERE, "..", "benchmarks", "multi_device.py"), "--algo", "sac",
+            "--env", "pendulum", "--devices", "1,2", "--force-cpu-devices", "2", "--num-envs", "8",
+            "--scaling", "strong", "--iterations", "16", "--calls", "1", "--rounds", "1", "--seeds", "2",
+            "--eval-timesteps", "768", "--episodes", "4", "--out", str(out)]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert res["algo"] == "sac" and res["forced_cpu_devices"] == 2 and res["scaling"] == "strong"
+    one, two = res["devices"]["1"], res["devices"]["2"]
+    assert one["num_envs"] == two["num_envs"] == 8
+    assert one["scaling_efficiency"] == 1.0 and two["steps_per_second"] > 0 and two["compile_s"] > 0
+    # 96 iterations of 8 envs: 64 of warm-up (512 steps), then 32 with 2 updates each
+    assert [r["env_steps"] for r in one["returns"]] == [r["env_steps"] for r in two["returns"]] == [768, 768]
+    r1, r2 = [r["eval_return"] for r in one["returns"]], [r["eval_return"] for r in two["returns"]]
+    assert r1[0] != r1[1]  # the seeds differ
+    assert all(abs(a - b) < 1e-2 for a, b in zip(r1, r2)), (r1, r2)
+    assert abs(one["return_mean"] - sum(r1) / 2) < 1e-6
+
+
+def test_multi_device_refuses_bad_arguments_before_starting(capsys):
+    mod = _script("multi_device")
+    for argv, message in ((["--algo", "sac", "--config", "ant"], "--config: 'ant' is not a sac configuration"),
+                          (["--seeds", "3"], "--seeds and --eval-timesteps: give both"),
+                          (["--devices", "1,1"], "--devices: distinct positive integers"),
+                          (["--config", "ant", "--num-envs", "64"], "--num-envs: only for --config small")):
+        with pytest.raises(SystemExit):
+            mod.parse(argv)
+        assert message in capsys.readouterr().err, argv
+    args = mod.parse(["--algo", "sac"])
+    assert args.iterations == 50 and args.counts == [1, 2]
