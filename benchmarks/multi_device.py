@@ -59,10 +59,10 @@ def parse(argv=None):
     p.add_argument("--num-envs", type=int, default=None,
                    help="small config: envs per device (weak) or in total (strong); default PPO 256, SAC 16")
     p.add_argument("--scaling", choices=("weak", "strong"), default="weak")
-    p.add_argument("--rollout-length", type=int, default=32)
-    p.add_argument("--epochs", type=int, default=2)
-    p.add_argument("--minibatches", type=int, default=4)
-    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--rollout-length", type=int, default=None, help="small PPO: steps per env per iteration (32)")
+    p.add_argument("--epochs", type=int, default=None, help="small PPO: epochs per iteration (2)")
+    p.add_argument("--minibatches", type=int, default=None, help="small PPO: minibatches per epoch (4)")
+    p.add_argument("--hidden", type=int, default=None, help="small PPO: width of both 2-layer networks (64)")
     p.add_argument("--iterations", type=int, default=None, help="iterations per compiled call (PPO 5, SAC 50)")
     p.add_argument("--calls", type=int, default=3, help="timed calls per round (after the warm-up calls)")
     p.add_argument("--rounds", type=int, default=2)
@@ -83,22 +83,31 @@ def parse(argv=None):
         p.error(f"--devices: comma-separated positive integers, got {args.devices!r}")
     if not args.counts or min(args.counts) < 1 or len(set(args.counts)) != len(args.counts):
         p.error(f"--devices: distinct positive integers, got {args.devices!r}")
-    for name in ("calls", "rounds", "episodes", "rollout_length", "epochs", "minibatches", "hidden"):
+    for name in ("calls", "rounds", "episodes"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: must be at least 1, got {getattr(args, name)}")
-    for name in ("num_envs", "iterations"):
+    small_ppo = ("rollout_length", "epochs", "minibatches", "hidden")
+    for name in ("num_envs", "iterations", *small_ppo):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: must be at least 1, got {getattr(args, name)}")
+    if args.force_cpu_devices < 0:
+        p.error(f"--force-cpu-devices: 0 (the machine's own devices) or more, got {args.force_cpu_devices}")
     if args.seeds < 0 or args.eval_timesteps < 0 or (args.seeds > 0) != (args.eval_timesteps > 0):
         p.error("--seeds and --eval-timesteps: give both (positive) to measure the return, or neither")
     if args.config != "small" and args.num_envs is not None:
         p.error(f"--num-envs: only for --config small (--config {args.config} sets its own num_envs)")
+    given = [n for n in small_ppo if getattr(args, n) is not None]
+    if given and (args.algo, args.config) != ("ppo", "small"):
+        p.error(f"--{given[0].replace('_', '-')}: only for the small PPO (--algo ppo --config small)")
+    for name, default in zip(small_ppo, (32, 2, 4, 64)):
+        setattr(args, name, getattr(args, name) or default)
     args.iterations = args.iterations or (5 if args.algo == "ppo" else 50)
     return args
 
 
-def setup(args, n, capacity):
-    """``(trainer, hp, config, env steps per iteration, iterations before the timed calls)`` for n devices."""
+def setup(args, n):
+    """``(trainer, hp, config, env steps per iteration, iterations before the timed calls)`` for n
+    devices (nothing compiled yet)."""
     from rl_jax import ppo, presets, sac
     from rl_jax.utils import as_float_arrays
     import dataclasses
@@ -123,20 +132,36 @@ def setup(args, n, capacity):
     if args.config == "small":
         config, hp = presets.get("sac", "quick")
         num_envs = (args.num_envs or 16) * k
-        config = dataclasses.replace(config, num_envs=num_envs, warmup_steps=min(config.warmup_steps, 64 * num_envs))
+        config = dataclasses.replace(config, num_envs=num_envs, batch_size=config.batch_size * k,
+                                     warmup_steps=min(config.warmup_steps, 64 * num_envs))
         episode_length = None
     else:
         import sac_vs_brax  # noqa: E402  (imports brax)
-        c = dict(sac_vs_brax.CONFIG, num_envs=sac_vs_brax.CONFIG["num_envs"] * k)
-        config, hp = sac_vs_brax.ours_config(c, capacity)
+        # weak scaling: N × the envs and N × each update's batch (the same work per device, the
+        # same samples per env step); strong: Playground's configuration as it is
+        c = dict(sac_vs_brax.CONFIG, num_envs=sac_vs_brax.CONFIG["num_envs"] * k,
+                 batch_size=sac_vs_brax.CONFIG["batch_size"] * k)
+        config, hp = sac_vs_brax.ours_config(c, 1 << 20)  # Playground's replay size
         episode_length = c["episode_length"]
-    # one replay-buffer shard per device: the capacity a multiple of num_envs, and room for the warm-up
-    capacity = max(capacity, config.warmup_steps, config.batch_size)
-    config = dataclasses.replace(config, buffer_capacity=-(-capacity // config.num_envs) * config.num_envs)
+    # one replay-buffer shard per device: the capacity a multiple of num_envs
+    config = dataclasses.replace(config, buffer_capacity=-(-config.buffer_capacity // config.num_envs) * config.num_envs)
     env = envs.make(args.env, **({"episode_length": episode_length} if episode_length else {}))
     steps = config.num_envs * config.steps_per_iteration
-    warmup_iterations = -(-config.warmup_steps // steps)  # the timed calls all update
+    # iterations without updates: the first to update is the one whose transitions fill the buffer
+    # to max(batch_size, warmup_steps); the timed calls start after them
+    warmup_iterations = -(-max(config.warmup_steps, config.batch_size) // steps) - 1
     return sac.make_trainer(env, config), as_float_arrays(hp), config, steps, warmup_iterations
+
+
+def _plain(config) -> dict:
+    """A config dataclass as JSON: what actually ran."""
+    import dataclasses
+
+    def one(v):
+        if isinstance(v, (bool, int, float, str)) or v is None:
+            return v
+        return list(v) if isinstance(v, tuple) else str(v)
+    return {f.name: one(getattr(config, f.name)) for f in dataclasses.fields(config)}
 
 
 def main(argv=None):
@@ -158,75 +183,25 @@ def main(argv=None):
     if max(args.counts) > jax.local_device_count():
         sys.exit(f"--devices: at most {jax.local_device_count()} ({jax.default_backend()} devices here), "
                  f"got {args.devices}")
-    # a SAC buffer large enough to hold every env step that a run takes (2^20 at most, as the presets)
-    capacity = min(max(args.eval_timesteps, 1), 1 << 20)
+    # every configuration built and checked before anything compiles
     setups = {}
     for n in args.counts:
-        trainer, hp, config, steps_per_iteration, warmup_iterations = setup(args, n, capacity)
-        t = time.perf_counter()
-        sharded = distributed.Sharded(trainer, distributed.make_mesh(n), hp, args.iterations)
-        state = sharded.init(jax.random.key(0), hp)
-        compile_s = time.perf_counter() - t
-        for _ in range(max(1, -(-warmup_iterations // args.iterations))):  # warm-up (and SAC's prefill)
-            state, _ = sharded.run(state, hp)
-        jax.block_until_ready(state)
-        setups[n] = {"trainer": trainer, "hp": hp, "sharded": sharded, "state": state, "compile_s": compile_s,
-                     "num_envs": config.num_envs, "steps_per_call": steps_per_iteration * args.iterations,
-                     "sps": []}
-        print(f"{n} device(s): {config.num_envs} envs, {steps_per_iteration * args.iterations:,} env steps per "
-              f"call, compiled in {compile_s:.1f} s", flush=True)
-
-    for r in range(args.rounds):
-        for n in args.counts:
-            s = setups[n]
-            t = time.perf_counter()
-            for _ in range(args.calls):
-                s["state"], _ = s["sharded"].run(s["state"], s["hp"])
-            jax.block_until_ready(s["state"])
-            s["sps"].append(s["steps_per_call"] * args.calls / (time.perf_counter() - t))
-            print(f"round {r}: {n} device(s) {s['sps'][-1]:,.0f} env steps/s", flush=True)
-
-    base_n = args.counts[0]
-    base = statistics.median(setups[base_n]["sps"])
-    rows = {}
-    for n in args.counts:
-        sps = statistics.median(setups[n]["sps"])
-        rows[str(n)] = {"num_envs": setups[n]["num_envs"], "steps_per_second": sps, "rounds_sps": setups[n]["sps"],
-                        "compile_s": setups[n]["compile_s"], "scaling_efficiency": sps / (n / base_n * base)}
-        print(f"{n} device(s): {sps:,.0f} env steps/s, efficiency {rows[str(n)]['scaling_efficiency']:.2f}")
-
-    # the return at equal env steps: every device count trains the same seeds for the same steps
-    if args.seeds:
-        eval_env = _eval_env(args)  # the task with the trainers' time limit
-        max_steps = eval_env.episode_length
-
-        @functools.partial(jax.jit, static_argnums=0)
-        def score(mode, state, key):
-            return evaluation.evaluate(eval_env, functools.partial(mode, state), key, args.episodes, max_steps)
-
-        for n in args.counts:
-            s = setups[n]
-            calls = max(1, round(args.eval_timesteps / s["steps_per_call"]))
-            if calls * s["steps_per_call"] != args.eval_timesteps:
-                print(f"{n} device(s): {calls * s['steps_per_call']:,} env steps per run, the nearest multiple of "
-                      f"{s['steps_per_call']:,} (env steps per call) to --eval-timesteps", flush=True)
-            runs = []
-            for seed in range(args.seeds):
-                t = time.perf_counter()
-                state = s["sharded"].init(jax.random.key(seed), s["hp"])
-                for _ in range(calls):
-                    state, _ = s["sharded"].run(state, s["hp"])
-                jax.block_until_ready(state)
-                wall = time.perf_counter() - t
-                res = score(s["trainer"].mode, distributed.gather(state), jax.random.key(12345))
-                runs.append({"seed": seed, "eval_return": float(np.mean(np.asarray(res["return"]))),
-                             "env_steps": calls * s["steps_per_call"], "wall_s": wall})
-                print(f"{n} device(s), seed {seed}: return {runs[-1]['eval_return']:.1f} after "
-                      f"{runs[-1]['env_steps']:,} env steps ({wall:.1f} s)", flush=True)
-            r = [x["eval_return"] for x in runs]
-            rows[str(n)]["returns"] = runs
-            rows[str(n)]["return_mean"] = statistics.mean(r)
-            rows[str(n)]["return_std"] = statistics.pstdev(r)
+        trainer, hp, config, steps_per_iteration, warmup_iterations = setup(args, n)
+        try:
+            distributed.check_config(config, distributed.make_mesh(n), trainer)
+        except ValueError as e:
+            sys.exit(f"{n} device(s): {e}")
+        per_call = steps_per_iteration * args.iterations
+        calls = args.eval_timesteps // per_call
+        if args.seeds and (args.eval_timesteps % per_call or calls < 1):
+            sys.exit(f"--eval-timesteps: {args.eval_timesteps:,} must be a multiple of the env steps per call on "
+                     f"{n} device(s), {per_call:,} ({steps_per_iteration:,} per iteration × --iterations "
+                     f"{args.iterations}), so that every device count trains for the same env steps")
+        if args.seeds and args.algo == "sac" and calls * args.iterations <= warmup_iterations:
+            sys.exit(f"--eval-timesteps: {args.eval_timesteps:,} env steps end before SAC's first update on {n} "
+                     f"device(s) (after {warmup_iterations * steps_per_iteration:,} env steps)")
+        setups[n] = {"trainer": trainer, "hp": hp, "config": config, "warmup_iterations": warmup_iterations,
+                     "steps_per_call": per_call, "eval_calls": calls, "sps": []}
 
     dev = jax.devices()[0]
     try:
@@ -234,23 +209,87 @@ def main(argv=None):
         described = machine()
     except ImportError:  # brax not installed: the small configs run without it
         described = f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
+    rows = {str(n): {"num_envs": s["config"].num_envs, "config": _plain(s["config"])} for n, s in setups.items()}
     result = {
         "machine": described, "jax": jax.__version__, "backend": jax.default_backend(),
         "device_kind": dev.device_kind, "forced_cpu_devices": args.force_cpu_devices, "algo": args.algo,
         "config_name": args.config, "env": args.env, "scaling": args.scaling,
-        "config": {k: getattr(args, k) for k in ("num_envs", "rollout_length", "epochs", "minibatches", "hidden",
-                                                 "iterations", "calls", "rounds", "seeds", "eval_timesteps",
-                                                 "episodes")},
+        "run": {k: getattr(args, k) for k in ("iterations", "calls", "rounds", "seeds", "eval_timesteps", "episodes")},
         "evaluation": ("rl_jax.evaluation.evaluate, deterministic actions, the same start states for every policy"
                        if args.seeds else None),
         "note": args.note, "date": time.strftime("%Y-%m-%d"), "devices": rows,
     }
-    suffix = "" if (args.algo, args.config) == ("ppo", "small") else f"_{args.algo}_{args.config}"
-    out = args.out or os.path.join(here, "results", f"multi_device_{args.env.replace(':', '_')}{suffix}_"
-                                                    f"{jax.default_backend()}.json")
+    default = (args.algo, args.config, args.scaling) == ("ppo", "small", "weak")
+    name = f"multi_device_{args.env.replace(':', '_')}" + (
+        "" if default else f"_{args.algo}_{args.config}_{args.scaling}_{'-'.join(map(str, args.counts))}")
+    out = args.out or os.path.join(here, "results", f"{name}_{jax.default_backend()}.json")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(result, f, indent=1)
+
+    def write():  # after every device count and every seed: a run cut short keeps what it finished
+        with open(out, "w") as f:
+            json.dump(result, f, indent=1)
+
+    for n, s in setups.items():
+        t = time.perf_counter()
+        s["sharded"] = distributed.Sharded(s["trainer"], distributed.make_mesh(n), s["hp"], args.iterations)
+        s["state"] = s["sharded"].init(jax.random.key(0), s["hp"])
+        rows[str(n)]["compile_s"] = time.perf_counter() - t
+        for _ in range(max(1, -(-s["warmup_iterations"] // args.iterations))):  # warm-up (and SAC's prefill)
+            s["state"], _ = s["sharded"].run(s["state"], s["hp"])
+        jax.block_until_ready(s["state"])
+        print(f"{n} device(s): {s['config'].num_envs} envs, {s['steps_per_call']:,} env steps per call, compiled "
+              f"in {rows[str(n)]['compile_s']:.1f} s", flush=True)
+
+    base_n = args.counts[0]
+    for r in range(args.rounds):
+        for n, s in setups.items():
+            t = time.perf_counter()
+            for _ in range(args.calls):
+                s["state"], _ = s["sharded"].run(s["state"], s["hp"])
+            jax.block_until_ready(s["state"])
+            s["sps"].append(s["steps_per_call"] * args.calls / (time.perf_counter() - t))
+            print(f"round {r}: {n} device(s) {s['sps'][-1]:,.0f} env steps/s", flush=True)
+            base = statistics.median(setups[base_n]["sps"])
+            sps = statistics.median(s["sps"])
+            rows[str(n)].update(steps_per_second=sps, rounds_sps=s["sps"],
+                                scaling_efficiency=sps / (n / base_n * base))
+        write()
+    for n in args.counts:
+        print(f"{n} device(s): {rows[str(n)]['steps_per_second']:,.0f} env steps/s, efficiency "
+              f"{rows[str(n)]['scaling_efficiency']:.2f}")
+
+    # the return at equal env steps: every device count trains the same seeds for the same env steps
+    if args.seeds:
+        eval_env = _eval_env(args)  # the task with the trainers' time limit
+        learner = setups[base_n]["trainer"].learner  # every count's learner state has its structure
+
+        @jax.jit  # compiled once: the learner state is an argument
+        def score(learner_state, key):
+            return evaluation.evaluate(eval_env, functools.partial(learner.mode, learner_state), key, args.episodes,
+                                       eval_env.episode_length)
+
+        for n, s in setups.items():
+            del s["state"]  # the timing run's state (donated buffers aside, free its memory)
+            runs = rows[str(n)]["returns"] = []
+            for seed in range(args.seeds):
+                t = time.perf_counter()
+                state = s["sharded"].init(jax.random.key(seed), s["hp"])
+                for _ in range(s["eval_calls"]):
+                    state, _ = s["sharded"].run(state, s["hp"])
+                jax.block_until_ready(state)
+                wall = time.perf_counter() - t
+                res = score(distributed.gather(state.learner), jax.random.key(12345))
+                run = {"seed": seed, "eval_return": float(np.mean(np.asarray(res["return"]))),
+                       "env_steps": int(state.env_steps), "wall_s": wall}
+                if hasattr(state.learner, "num_updates"):  # SAC
+                    run["updates"] = int(state.learner.num_updates)
+                runs.append(run)
+                r = [x["eval_return"] for x in runs]
+                rows[str(n)].update(return_mean=statistics.mean(r), return_std=statistics.pstdev(r))
+                write()
+                print(f"{n} device(s), seed {seed}: return {run['eval_return']:.1f} after {run['env_steps']:,} env "
+                      f"steps ({wall:.1f} s)", flush=True)
+    write()
     print("wrote", out)
     return out
 

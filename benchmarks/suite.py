@@ -152,7 +152,7 @@ def report(machine: str, out_dir: str) -> str:
     lines = [f"# Benchmark results: {machine}", ""]
     described = sorted({d["machine"] for d in data.values() if "machine" in d})
     dates = sorted({d.get("date") for d in data.values() if d.get("date")})
-    mixed = " (a table that mixes them names each row's)" if len(described) > 1 else ""
+    mixed = " (a table whose rows come from several of them names each row's)" if len(described) > 1 else ""
     lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}{mixed}. "
               f"Dates: {', '.join(dates) or 'not recorded'}.", ""]
 
@@ -176,15 +176,16 @@ def report(machine: str, out_dir: str) -> str:
                          f"{_fmt(min(compile_s) if compile_s else None)} |{card(v)}")
         lines.append("")
     rets = {k: v for k, v in data.items() if k.startswith("returns_")}
+    several = len({v.get("machine") for v in rets.values()}) > 1
     if rets:
         lines += ["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
-                  "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |",
-                  "|---|---|---|---|---|"]
+                  "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |"
+                  + (" machine |" if several else ""), "|---|---|---|---|---|" + ("---|" if several else "")]
         for k, v in rets.items():
             cell = {t: (f"{st['mean']:.1f} ± {st['std']:.1f} ({st['min']:.1f}–{st['max']:.1f})" if st["mean"] is not None
                         else "–") for t, st in v["across_seeds"].items()}
             lines.append(f"| {k} | {_fmt(v['timesteps_per_run'])} | {len(v['runs']['rl_jax'])} | {cell['rl_jax']} | "
-                         f"{cell['brax']} |")
+                         f"{cell['brax']} |{card(v)}")
         lines.append("")
     phys = [(r, v) for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
     several = len({v.get("machine") for _, v in phys}) > 1
@@ -206,16 +207,18 @@ def report(machine: str, out_dir: str) -> str:
                          f"{_fmt(r['native_sps'])} | {100 * r['native_over_rollout']:.0f} % | {_fmt(r.get('mjx_sps'))} |")
         lines.append("")
     scal = {k: v for k, v in data.items() if k.startswith("scaling")}
+    several = len({v.get("machine") for v in scal.values()}) > 1
     if scal:
         lines += ["## Training throughput against num_envs and vmapped seeds", "",
                   "| run | algo | task | num_envs | seeds | training env steps/s | physics env steps/s | kept | "
-                  "compile s | program MiB |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "compile s | program MiB |" + (" machine |" if several else ""),
+                  "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if several else "")]
         for k, v in scal.items():
             for r in v["rows"]:
                 mib = r["program_bytes"] / 2**20 if r.get("program_bytes") else None
                 kept = f"{100 * r['overhead']:.0f} %" if r.get("overhead") else "–"
                 lines.append(f"| {k} | {r['algo']} | {r['env']} | {r['num_envs']} | {r['seeds']} | {_fmt(r['sps'])} | "
-                             f"{_fmt(r.get('physics_sps'))} | {kept} | {_fmt(r['compile_s'])} | {_fmt(mib)} |")
+                             f"{_fmt(r.get('physics_sps'))} | {kept} | {_fmt(r['compile_s'])} | {_fmt(mib)} |{card(v)}")
         lines.append("")
         _plot(scal, os.path.join(out_dir, "scaling.png"))
         lines += ["![scaling](scaling.png)", ""]

@@ -43,7 +43,7 @@ def test_report_tables_speed_and_returns(tmp_path):
     with open(tmp_path / "ppo_vs_brax_ant.json", "w") as f:
         json.dump(other, f)
     text = _script("suite").report("gpu", str(tmp_path))
-    assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (a table that mixes them names each row's)." in text
+    assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (a table whose rows come from several of them names each row's)." in text
     assert "| ppo_vs_brax_ant | 2048 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
     assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
     # a table whose rows all come from one machine has no machine column
@@ -145,10 +145,13 @@ def test_multi_device_sac_with_returns_on_two_forced_cpu_devices(tmp_path):
     res = json.loads(out.read_text())
     assert res["algo"] == "sac" and res["forced_cpu_devices"] == 2 and res["scaling"] == "strong"
     one, two = res["devices"]["1"], res["devices"]["2"]
-    assert one["num_envs"] == two["num_envs"] == 8
-    assert one["scaling_efficiency"] == 1.0 and two["steps_per_second"] > 0 and two["compile_s"] > 0
-    # 96 iterations of 8 envs: 64 of warm-up (512 steps), then 32 with 2 updates each
-    assert [r["env_steps"] for r in one["returns"]] == [r["env_steps"] for r in two["returns"]] == [768, 768]
+    assert one["num_envs"] == two["num_envs"] == 8 and one["config"] == two["config"]  # strong: the same config
+    assert one["config"]["buffer_capacity"] % 8 == 0 and one["config"]["batch_size"] == 256
+    assert two["steps_per_second"] > 0 and two["compile_s"] > 0 and len(two["rounds_sps"]) == 1
+    # the trained states' own counters: 96 iterations of 8 envs; updates start in the 64th, whose
+    # transitions fill the buffer to max(batch 256, warm-up 512), so 33 iterations of 2 updates
+    for row in (one, two):
+        assert [(r["env_steps"], r["updates"]) for r in row["returns"]] == [(768, 66), (768, 66)]
     r1, r2 = [r["eval_return"] for r in one["returns"]], [r["eval_return"] for r in two["returns"]]
     assert r1[0] != r1[1]  # the seeds differ
     assert all(abs(a - b) < 1e-2 for a, b in zip(r1, r2)), (r1, r2)
@@ -160,9 +163,18 @@ def test_multi_device_refuses_bad_arguments_before_starting(capsys):
     for argv, message in ((["--algo", "sac", "--config", "ant"], "--config: 'ant' is not a sac configuration"),
                           (["--seeds", "3"], "--seeds and --eval-timesteps: give both"),
                           (["--devices", "1,1"], "--devices: distinct positive integers"),
-                          (["--config", "ant", "--num-envs", "64"], "--num-envs: only for --config small")):
+                          (["--config", "ant", "--num-envs", "64"], "--num-envs: only for --config small"),
+                          (["--algo", "sac", "--hidden", "32"], "--hidden: only for the small PPO"),
+                          (["--force-cpu-devices", "-1"], "--force-cpu-devices: 0")):
         with pytest.raises(SystemExit):
             mod.parse(argv)
         assert message in capsys.readouterr().err, argv
     args = mod.parse(["--algo", "sac"])
     assert args.iterations == 50 and args.counts == [1, 2]
+    # checks that need the built configs, still before anything compiles
+    base = ["--algo", "sac", "--env", "pendulum", "--devices", "1", "--seeds", "1"]
+    for extra, message in ((["--eval-timesteps", "100"], "must be a multiple of the env steps per call on 1 device"),
+                           (["--eval-timesteps", "800"], "end before SAC's first update")):
+        with pytest.raises(SystemExit) as e:
+            mod.main(base + extra)
+        assert message in str(e.value), (extra, e.value)
