@@ -43,7 +43,8 @@ def main(argv=None):
     from brax_compat import machine  # noqa: E402  (the same description as every benchmark's JSON)
 
     res = {"machine": machine(), "jax": jax.__version__, "backend": jax.default_backend(),
-           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), **measure()}
+           "date": time.strftime("%Y-%m-%d", time.gmtime()),
+           "time_utc": time.strftime("%H:%M", time.gmtime()), **measure()}
     print(f"{res['gflops_best']:.0f} GFLOP/s (best of {len(res['seconds'])}) on {res['machine']}")
     if args.out:
         with open(args.out, "w") as f:
