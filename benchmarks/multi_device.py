@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -106,8 +105,8 @@ def parse(argv=None):
 
 
 def setup(args, n):
-    """``(trainer, hp, config, env steps per iteration, iterations before the timed calls)`` for n
-    devices (nothing compiled yet)."""
+    """``(trainer, hp, config, env, env steps per iteration, iterations before the timed calls)`` for
+    n devices (nothing compiled yet); ``env`` is the task with the trainer's time limit."""
     from rl_jax import ppo, presets, sac
     from rl_jax.utils import as_float_arrays
     import dataclasses
@@ -127,8 +126,8 @@ def setup(args, n):
             c.update(num_envs=c["num_envs"] * k, batch_size=c["batch_size"] * k)
             config, hp = ppo_vs_brax.ours_config(c)
             episode_length = c["episode_length"]
-        env = envs.make(args.env, **({"episode_length": episode_length} if episode_length else {}))
-        return ppo.make_trainer(env, config), as_float_arrays(hp), config, config.batch_size, 0
+        env = envs.make(args.env, episode_length=episode_length)
+        return ppo.make_trainer(env, config), as_float_arrays(hp), config, env, config.batch_size, 0
     if args.config == "small":
         config, hp = presets.get("sac", "quick")
         num_envs = (args.num_envs or 16) * k
@@ -145,12 +144,12 @@ def setup(args, n):
         episode_length = c["episode_length"]
     # one replay-buffer shard per device: the capacity a multiple of num_envs
     config = dataclasses.replace(config, buffer_capacity=-(-config.buffer_capacity // config.num_envs) * config.num_envs)
-    env = envs.make(args.env, **({"episode_length": episode_length} if episode_length else {}))
+    env = envs.make(args.env, episode_length=episode_length)
     steps = config.num_envs * config.steps_per_iteration
     # iterations without updates: the first to update is the one whose transitions fill the buffer
     # to max(batch_size, warmup_steps); the timed calls start after them
     warmup_iterations = -(-max(config.warmup_steps, config.batch_size) // steps) - 1
-    return sac.make_trainer(env, config), as_float_arrays(hp), config, steps, warmup_iterations
+    return sac.make_trainer(env, config), as_float_arrays(hp), config, env, steps, warmup_iterations
 
 
 def _plain(config) -> dict:
@@ -186,7 +185,7 @@ def main(argv=None):
     # every configuration built and checked before anything compiles
     setups = {}
     for n in args.counts:
-        trainer, hp, config, steps_per_iteration, warmup_iterations = setup(args, n)
+        trainer, hp, config, env, steps_per_iteration, warmup_iterations = setup(args, n)
         try:
             distributed.check_config(config, distributed.make_mesh(n), trainer)
         except ValueError as e:
@@ -200,18 +199,15 @@ def main(argv=None):
         if args.seeds and args.algo == "sac" and calls * args.iterations <= warmup_iterations:
             sys.exit(f"--eval-timesteps: {args.eval_timesteps:,} env steps end before SAC's first update on {n} "
                      f"device(s) (after {warmup_iterations * steps_per_iteration:,} env steps)")
-        setups[n] = {"trainer": trainer, "hp": hp, "config": config, "warmup_iterations": warmup_iterations,
+        setups[n] = {"trainer": trainer, "hp": hp, "config": config, "env": env, "warmup_iterations": warmup_iterations,
                      "steps_per_call": per_call, "eval_calls": calls, "sps": []}
 
     dev = jax.devices()[0]
-    try:
-        from brax_compat import machine
-        described = machine()
-    except ImportError:  # brax not installed: the small configs run without it
-        described = f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
+    from brax_compat import machine  # (jax only: brax itself is imported by the suite's configs)
+
     rows = {str(n): {"num_envs": s["config"].num_envs, "config": _plain(s["config"])} for n, s in setups.items()}
     result = {
-        "machine": described, "jax": jax.__version__, "backend": jax.default_backend(),
+        "machine": machine(), "jax": jax.__version__, "backend": jax.default_backend(),
         "device_kind": dev.device_kind, "forced_cpu_devices": args.force_cpu_devices, "algo": args.algo,
         "config_name": args.config, "env": args.env, "scaling": args.scaling,
         "run": {k: getattr(args, k) for k in ("iterations", "calls", "rounds", "seeds", "eval_timesteps", "episodes")},
@@ -260,7 +256,7 @@ def main(argv=None):
 
     # the return at equal env steps: every device count trains the same seeds for the same env steps
     if args.seeds:
-        eval_env = _eval_env(args)  # the task with the trainers' time limit
+        eval_env = setups[base_n]["env"]  # the task with the trainers' time limit (the same for every count)
         learner = setups[base_n]["trainer"].learner  # every count's learner state has its structure
 
         @jax.jit  # compiled once: the learner state is an argument
@@ -292,18 +288,6 @@ def main(argv=None):
     write()
     print("wrote", out)
     return out
-
-
-def _eval_env(args):
-    import envs
-
-    if args.config == "small":
-        return envs.make(args.env)
-    if args.algo == "ppo":
-        import ppo_vs_brax
-        return envs.make(args.env, episode_length=ppo_vs_brax.CONFIGS[args.config]["episode_length"])
-    import sac_vs_brax
-    return envs.make(args.env, episode_length=sac_vs_brax.CONFIG["episode_length"])
 
 
 if __name__ == "__main__":

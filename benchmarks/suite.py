@@ -68,7 +68,7 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
             # physics-bound: brax's halfcheetah PPO configuration scaled to a 2-core CPU
             ("ppo_vs_brax_halfcheetah_native", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
                                                 "--backend", "native", "--timesteps", "163840", "--rounds", "1"], 900),
-            # the same two trainers on the same MJX halfcheetah (slow here: ~25 min each on a slow day)
+            # the same two trainers on the same MJX halfcheetah (slow here: 23 and 20 min on 2026-12-18)
             ("ppo_vs_brax_halfcheetah", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
                                          "--timesteps", "163840", "--rounds", "1"], 2400),
             ("sac_vs_brax_halfcheetah", [b("sac_vs_brax.py"), "--env", "halfcheetah", "--timesteps", "74752",
@@ -159,12 +159,13 @@ def report(machine: str, out_dir: str) -> str:
     def short(m):  # "NVIDIA H100 80GB HBM3 (gpu), host 16 cores" -> "NVIDIA H100 80GB HBM3"
         return re.sub(r" \((gpu|cuda|rocm)\)|, host \d+ cores|, \d+ cores, \w+$", "", m)
 
-    several = False
+    def mixes(files):  # whether a table's rows come from several machines (then each row names its own)
+        return len({v.get("machine") for v in files}) > 1
 
-    def card(v):  # the machine column, in a table whose rows come from several machines
+    def card(v, several):  # the machine column of such a table
         return f" {short(v.get('machine', '–'))} |" if several else ""
     comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_")}
-    several = len({v.get("machine") for v in comps.values()}) > 1
+    several = mixes(comps.values())
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
                   "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |"
@@ -173,10 +174,10 @@ def report(machine: str, out_dir: str) -> str:
             compile_s = [r.get("compile_s") for r in v["runs"]["rl_jax"] if r.get("compile_s")]
             lines.append(f"| {k} | {v['config']['num_envs']} | {_fmt(v['rl_jax_steady_sps'])} | "
                          f"{_fmt(v['brax_steady_sps'])} | **{v['ratio_rl_jax_over_brax']:.2f}** | "
-                         f"{_fmt(min(compile_s) if compile_s else None)} |{card(v)}")
+                         f"{_fmt(min(compile_s) if compile_s else None)} |{card(v, several)}")
         lines.append("")
     rets = {k: v for k, v in data.items() if k.startswith("returns_")}
-    several = len({v.get("machine") for v in rets.values()}) > 1
+    several = mixes(rets.values())
     if rets:
         lines += ["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
                   "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |"
@@ -185,17 +186,17 @@ def report(machine: str, out_dir: str) -> str:
             cell = {t: (f"{st['mean']:.1f} ± {st['std']:.1f} ({st['min']:.1f}–{st['max']:.1f})" if st["mean"] is not None
                         else "–") for t, st in v["across_seeds"].items()}
             lines.append(f"| {k} | {_fmt(v['timesteps_per_run'])} | {len(v['runs']['rl_jax'])} | {cell['rl_jax']} | "
-                         f"{cell['brax']} |{card(v)}")
+                         f"{cell['brax']} |{card(v, several)}")
         lines.append("")
     phys = [(r, v) for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
-    several = len({v.get("machine") for _, v in phys}) > 1
+    several = mixes(v for _, v in phys)
     if phys:
         lines += ["## Physics ceiling (random actions in a compiled scan)", "",
                   "| task | physics | num_envs | raw env steps/s | with auto-reset |" + (" machine |" if several else ""),
                   "|---|---|---|---|---|" + ("---|" if several else "")]
         for r, v in phys:
             lines.append(f"| {r['env']} | {r.get('physics', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
-                         f"{_fmt(r['batched_sps'])} |{card(v)}")
+                         f"{_fmt(r['batched_sps'])} |{card(v, several)}")
         lines.append("")
     native = [r for k, v in data.items() if k.startswith("native_ceiling") for r in v.get("rows", [])]
     if native:
@@ -207,7 +208,7 @@ def report(machine: str, out_dir: str) -> str:
                          f"{_fmt(r['native_sps'])} | {100 * r['native_over_rollout']:.0f} % | {_fmt(r.get('mjx_sps'))} |")
         lines.append("")
     scal = {k: v for k, v in data.items() if k.startswith("scaling")}
-    several = len({v.get("machine") for v in scal.values()}) > 1
+    several = mixes(scal.values())
     if scal:
         lines += ["## Training throughput against num_envs and vmapped seeds", "",
                   "| run | algo | task | num_envs | seeds | training env steps/s | physics env steps/s | kept | "
@@ -218,7 +219,7 @@ def report(machine: str, out_dir: str) -> str:
                 mib = r["program_bytes"] / 2**20 if r.get("program_bytes") else None
                 kept = f"{100 * r['overhead']:.0f} %" if r.get("overhead") else "–"
                 lines.append(f"| {k} | {r['algo']} | {r['env']} | {r['num_envs']} | {r['seeds']} | {_fmt(r['sps'])} | "
-                             f"{_fmt(r.get('physics_sps'))} | {kept} | {_fmt(r['compile_s'])} | {_fmt(mib)} |{card(v)}")
+                             f"{_fmt(r.get('physics_sps'))} | {kept} | {_fmt(r['compile_s'])} | {_fmt(mib)} |{card(v, several)}")
         lines.append("")
         _plot(scal, os.path.join(out_dir, "scaling.png"))
         lines += ["![scaling](scaling.png)", ""]
