@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import time
 
 import jax
 
@@ -30,12 +31,16 @@ def main():
     p.add_argument("--env", default="brax:inverted_pendulum")
     p.add_argument("--chunk", type=int, default=50, help="iterations per timed call")
     p.add_argument("--trace", default=None, help="profile one timed call into this folder and print the top ops")
+    p.add_argument("--update-gate", default=None, choices=list(sac.UPDATE_GATES),
+                   help="SACConfig.update_gate (default: the config's own, auto)")
     p.add_argument("--out", default=None)
     args = p.parse_args()
+    import brax_compat
     import sac_vs_brax  # imports brax's trainers (benchmarks/ on the path)
 
     env = envs.make(args.env)
-    out = {"args": vars(args), "device": jax.devices()[0].device_kind}
+    out = {"args": vars(args), "device": jax.devices()[0].device_kind, "machine": brax_compat.machine(),
+           "jax": jax.__version__, "date": time.strftime("%Y-%m-%d")}
     c = dict(sac_vs_brax.CONFIG)
     prefill = -(-c["min_replay_size"] // c["num_envs"])
     # every timed call starts again from the prefilled state, so it writes at most `chunk` rows
@@ -43,6 +48,8 @@ def main():
     capacity = (prefill + args.chunk) * c["num_envs"]
     for updates in (c["grad_updates_per_step"], 1):
         config, hp = sac_vs_brax.ours_config(dict(c, grad_updates_per_step=updates), capacity)
+        if args.update_gate:
+            config = dataclasses.replace(config, update_gate=args.update_gate).validate()
         trainer = sac.make_trainer(env, config)
         state = jax.jit(trainer.init)(jax.random.key(0), hp)
         run = jax.jit(trainer.run, static_argnums=2)

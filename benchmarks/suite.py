@@ -164,7 +164,8 @@ def report(machine: str, out_dir: str) -> str:
 
     def card(v, several):  # the machine column of such a table
         return f" {short(v.get('machine', '–'))} |" if several else ""
-    comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_")}
+    # (whole-trainer comparisons only: sac_update_vs_brax_* times one update alone, in NOTES.md)
+    comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_") and "runs" in v}
     several = mixes(comps.values())
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",

@@ -32,8 +32,12 @@ def test_report_tables_speed_and_returns(tmp_path):
                     ("physics_classic", physics)):
         with open(tmp_path / f"{name}.json", "w") as f:
             json.dump(d, f)
+    # an update-alone timing (no whole-trainer runs) is not a row of the comparison table
+    with open(tmp_path / "sac_update_vs_brax_inverted_pendulum.json", "w") as f:
+        json.dump({"machine": "test box", "date": "2026-12-15", "median_ms_per_update": {"rl_jax": 1.0, "brax": 1.1}}, f)
     text = _script("suite").report("cpu", str(tmp_path))
     assert "Machine: test box. Dates: 2026-12-15." in text
+    assert "sac_update_vs_brax" not in text
     assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
     # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
     assert "| returns_ppo_vs_brax_inverted_pendulum | 1,966,080 | 3 | 990.5 ± 13.4 (971.5–1000.0) | – |" in text
@@ -123,6 +127,44 @@ def test_learner_variants_runs_each_variant_and_keeps_repeats(tmp_path, monkeypa
     with pytest.raises(SystemExit):
         mod.main()
     assert "--variants: unknown ['nope']" in capsys.readouterr().err
+
+
+def test_sac_update_vs_brax_times_two_real_updates(tmp_path, monkeypatch, capsys):
+    """The update-alone comparison at tiny widths: each side's scan really trains (the critics,
+    the actor, the temperature and the target critics all move),
+    so neither side's time is that of a step XLA could drop, and the JSON holds both times."""
+    import sys
+    import numpy as np
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("sac_update_vs_brax")
+    monkeypatch.setattr(mod.sac_vs_brax, "HIDDEN", (8, 8))
+    c = mod.sac_vs_brax.CONFIG
+    data = mod.batches(jax.random.key(0), 3, 16, 3, 2)
+    moved = lambda a, b: not all(np.allclose(x, y) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))  # noqa: E731
+    init, run = mod.ours(c, 3, 2)
+    s0 = init(jax.random.key(1))
+    s1 = jax.jit(run)(s0, data, jax.random.key(2))
+    for f in ("actor_params", "critic_params", "target_critic_params", "log_alpha"):
+        assert moved(getattr(s0, f), getattr(s1, f)), f
+    assert int(s1.num_updates) == 3
+    init, run = mod.brax_side(c, 3, 2)
+    b0 = init(jax.random.key(1))
+    b1 = jax.jit(run)(b0, data, jax.random.key(2))
+    for f in ("policy", "q", "target_q", "log_alpha"):
+        assert moved(b0[f], b1[f]), f
+        assert all(np.isfinite(x).all() for x in jax.tree_util.tree_leaves(b1[f])), f
+    out = tmp_path / "u.json"
+    monkeypatch.setattr(sys, "argv", ["sac_update_vs_brax.py", "--obs-size", "3", "--action-size", "2", "--batch-size",
+                                      "16", "--updates", "2", "--rounds", "2", "--out", str(out)])
+    mod.main()
+    r = json.loads(out.read_text())
+    assert len(r["ms_per_update"]["rl_jax"]) == len(r["ms_per_update"]["brax"]) == 2
+    assert r["ratio_brax_time_over_rl_jax"] == pytest.approx(r["median_ms_per_update"]["brax"] / r["median_ms_per_update"]["rl_jax"])
+    assert r["hidden"] == [8, 8]
+    monkeypatch.setattr(sys, "argv", ["sac_update_vs_brax.py", "--rounds", "0"])
+    with pytest.raises(SystemExit):
+        mod.main()
+    assert "--rounds must be >= 1, got 0" in capsys.readouterr().err
 
 
 def test_multi_device_sac_with_returns_on_two_forced_cpu_devices(tmp_path):
