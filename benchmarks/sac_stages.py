@@ -49,7 +49,7 @@ def main():
     for updates in (c["grad_updates_per_step"], 1):
         config, hp = sac_vs_brax.ours_config(dict(c, grad_updates_per_step=updates), capacity)
         if args.update_gate:
-            config = dataclasses.replace(config, update_gate=args.update_gate).validate()
+            config = dataclasses.replace(config, update_gate=args.update_gate)
         trainer = sac.make_trainer(env, config)
         state = jax.jit(trainer.init)(jax.random.key(0), hp)
         run = jax.jit(trainer.run, static_argnums=2)

@@ -14,8 +14,8 @@ Playground's configuration on ``inverted_pendulum`` (``benchmarks/NOTES.md``), w
 
 Both on the same ``--updates`` batches of ``--batch-size`` transitions (random observations and
 actions, as the work does not depend on the values), in one compiled ``lax.scan`` each, networks
-of the same sizes, Adam for all three; timed alternately ``--rounds`` times (best of 3 calls per
-round after a warm-up call), so the ratio is taken on one machine at one time.
+of the same sizes, Adam for all three; timed alternately ``--rounds`` times (in each round a
+warm-up call, then the best of 3), so the ratio is taken on one machine at one time.
 
     python benchmarks/sac_update_vs_brax.py --out sac_update_vs_brax.json   # inverted_pendulum's sizes
     python benchmarks/sac_update_vs_brax.py --obs-size 17 --action-size 6    # halfcheetah's
@@ -39,6 +39,7 @@ from brax.training.acme import running_statistics, specs
 from brax.training.agents.sac import losses as brax_sac_losses
 from brax.training.agents.sac import networks as brax_sac_networks
 
+from native_ceiling import _best  # a warm-up call, then the best of n
 from rl_jax import sac
 from rl_jax.replay import Experience
 import sac_vs_brax  # Playground's configuration as the comparison maps it
@@ -143,16 +144,11 @@ def main():
         t = time.perf_counter()
         compiled[name] = jax.jit(run).lower(states[name], data, jax.random.key(2)).compile()
         compile_s[name] = time.perf_counter() - t
-        jax.block_until_ready(compiled[name](states[name], data, jax.random.key(2)))  # warm-up
 
     ms = {name: [] for name in sides}
     for r in range(args.rounds):
         for name in sides:
-            best = float("inf")
-            for _ in range(3):
-                t = time.perf_counter()
-                jax.block_until_ready(compiled[name](states[name], data, jax.random.key(3 + r)))
-                best = min(best, time.perf_counter() - t)
+            best = _best(lambda: jax.block_until_ready(compiled[name](states[name], data, jax.random.key(3 + r))), 3)
             ms[name].append(best / args.updates * 1e3)
             print(f"round {r}: {name:7s} {ms[name][-1]:7.3f} ms per update", flush=True)
     med = {name: statistics.median(v) for name, v in ms.items()}
