@@ -37,6 +37,22 @@ def time_weighted(sps):
     return len(steady) / sum(1.0 / x for x in steady)
 
 
+def versions() -> dict:
+    """The installed versions of the packages a benchmark's figures depend on (None where absent).
+
+    The environment can change under a machine as its CPU can: this project's CPU machine went from
+    mujoco / mujoco-mjx 4.0.1 / 3.17.0 to 4.1.0 / 4.1.0 on 2026-12-17, between two sets of runs.
+    """
+    from importlib import metadata
+    out = {}
+    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "optax", "flax"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def machine() -> str:
     dev = jax.devices()[0]
     if dev.platform != "cpu":
@@ -80,7 +96,7 @@ def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rou
     brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
     ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
     summary = {
-        "machine": machine(), "jax": jax.__version__, "backend": jax.default_backend(),
+        "machine": machine(), "jax": jax.__version__, "versions": versions(), "backend": jax.default_backend(),
         "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
         "rounds": rounds,
         "statistic": "steady_sps = total steps / total time over the second half of the timed segments",

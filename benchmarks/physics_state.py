@@ -85,7 +85,10 @@ def main():
     p.add_argument("--out", default=None)
     args = p.parse_args()
     rows: list = []
-    meta = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
+    import brax_compat  # (benchmarks/ on the path, as for ppo_stages above)
+
+    meta = {"device": jax.devices()[0].device_kind, "machine": brax_compat.machine(),
+            "versions": brax_compat.versions(), "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
             "args": vars(args)}
 
     def save():

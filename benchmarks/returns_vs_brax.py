@@ -152,7 +152,7 @@ def main():
             r = [x["eval_return"] for x in rows]
             stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
                         "min": min(r) if r else None, "max": max(r) if r else None}
-        return {"machine": brax_compat.machine(), "jax": jax.__version__, "backend": jax.default_backend(),
+        return {"machine": brax_compat.machine(), "jax": jax.__version__, "versions": brax_compat.versions(), "backend": jax.default_backend(),
                 "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
                 "episodes_per_evaluation": args.episodes, "ours_target_entropy_per_dim": args.ours_target_entropy,
                 "ours_warmup_actions": args.ours_warmup_actions,

@@ -40,7 +40,7 @@ def main():
 
     env = envs.make(args.env)
     out = {"args": vars(args), "device": jax.devices()[0].device_kind, "machine": brax_compat.machine(),
-           "jax": jax.__version__, "date": time.strftime("%Y-%m-%d")}
+           "jax": jax.__version__, "versions": brax_compat.versions(), "date": time.strftime("%Y-%m-%d")}
     c = dict(sac_vs_brax.CONFIG)
     prefill = -(-c["min_replay_size"] // c["num_envs"])
     # every timed call starts again from the prefilled state, so it writes at most `chunk` rows

@@ -160,6 +160,10 @@ def test_sac_update_vs_brax_times_two_real_updates(tmp_path, monkeypatch, capsys
     r = json.loads(out.read_text())
     assert len(r["ms_per_update"]["rl_jax"]) == len(r["ms_per_update"]["brax"]) == 2
     assert r["ratio_brax_time_over_rl_jax"] == pytest.approx(r["median_ms_per_update"]["brax"] / r["median_ms_per_update"]["rl_jax"])
+    # the package versions the figures came from (the machine's mujoco changed between two days' runs)
+    from importlib import metadata
+    assert r["versions"]["jax"] == jax.__version__ and r["versions"]["mujoco"] == metadata.version("mujoco")
+    assert r["versions"]["brax"] == metadata.version("brax")
     assert r["hidden"] == [8, 8]
     monkeypatch.setattr(sys, "argv", ["sac_update_vs_brax.py", "--rounds", "0"])
     with pytest.raises(SystemExit):
