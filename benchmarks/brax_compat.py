@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import platform
+import time
 
 import jax
 import numpy as np
@@ -53,6 +54,17 @@ def versions() -> dict:
     return out
 
 
+def meta() -> dict:
+    """What every benchmark's JSON records about where and when it ran, to spread into it.
+
+    ``machine`` (:func:`machine`), ``jax`` (the running version, also in ``versions``),
+    ``versions`` (:func:`versions`), ``backend`` and ``date`` (UTC, YYYY-MM-DD). The report
+    (``suite.py --report``) reads ``machine`` and ``date`` from every file.
+    """
+    return {"machine": machine(), "jax": jax.__version__, "versions": versions(),
+            "backend": jax.default_backend(), "date": time.strftime("%Y-%m-%d", time.gmtime())}
+
+
 def machine() -> str:
     dev = jax.devices()[0]
     if dev.platform != "cpu":
@@ -84,7 +96,6 @@ def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rou
     """
     import json
     import statistics
-    import time
 
     results = {"brax": [], "rl_jax": []}
     for r in range(rounds):
@@ -96,12 +107,11 @@ def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rou
     brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
     ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
     summary = {
-        "machine": machine(), "jax": jax.__version__, "versions": versions(), "backend": jax.default_backend(),
-        "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
+        **meta(), "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
         "rounds": rounds,
         "statistic": "steady_sps = total steps / total time over the second half of the timed segments",
         "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
-        "runs": results, "date": time.strftime("%Y-%m-%d"),
+        "runs": results,
     }
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "w") as f:

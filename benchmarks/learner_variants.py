@@ -111,10 +111,8 @@ def main():
     config = dataclasses.replace(config, **{k: v for k, v in sizes.items() if v is not None})
     hp = as_float_arrays(hp)
     batch = synthetic_batch(jax.random.key(2), config.rollout_length, config.num_envs, args.obs_size, args.action_size)
-    out = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
-           "machine": ppo_vs_brax.brax_compat.machine(), "versions": ppo_vs_brax.brax_compat.versions(),
-           "args": vars(args), "config": dataclasses.asdict(config), "date": time.strftime("%Y-%m-%d"),
-           "update_s": {}}
+    out = {**ppo_vs_brax.brax_compat.meta(), "device": jax.devices()[0].device_kind,
+           "args": vars(args), "config": dataclasses.asdict(config), "update_s": {}}
     adam = ppo._optimizer
     scan = jax.lax.scan
 

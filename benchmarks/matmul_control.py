@@ -40,11 +40,9 @@ def main(argv=None):
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from brax_compat import machine, versions  # noqa: E402  (the same description as every benchmark's JSON)
+    from brax_compat import meta  # noqa: E402  (the same description as every benchmark's JSON)
 
-    res = {"machine": machine(), "jax": jax.__version__, "versions": versions(), "backend": jax.default_backend(),
-           "date": time.strftime("%Y-%m-%d", time.gmtime()),
-           "time_utc": time.strftime("%H:%M", time.gmtime()), **measure()}
+    res = {**meta(), "time_utc": time.strftime("%H:%M", time.gmtime()), **measure()}
     print(f"{res['gflops_best']:.0f} GFLOP/s (best of {len(res['seconds'])}) on {res['machine']}")
     if args.out:
         with open(args.out, "w") as f:

@@ -203,17 +203,16 @@ def main(argv=None):
                      "steps_per_call": per_call, "eval_calls": calls, "sps": []}
 
     dev = jax.devices()[0]
-    from brax_compat import machine, versions  # (jax only: brax itself is imported by the suite's configs)
+    from brax_compat import meta  # (jax only: brax itself is imported by the suite's configs)
 
     rows = {str(n): {"num_envs": s["config"].num_envs, "config": _plain(s["config"])} for n, s in setups.items()}
     result = {
-        "machine": machine(), "jax": jax.__version__, "versions": versions(), "backend": jax.default_backend(),
-        "device_kind": dev.device_kind, "forced_cpu_devices": args.force_cpu_devices, "algo": args.algo,
+        **meta(), "device_kind": dev.device_kind, "forced_cpu_devices": args.force_cpu_devices, "algo": args.algo,
         "config_name": args.config, "env": args.env, "scaling": args.scaling,
         "run": {k: getattr(args, k) for k in ("iterations", "calls", "rounds", "seeds", "eval_timesteps", "episodes")},
         "evaluation": ("rl_jax.evaluation.evaluate, deterministic actions, the same start states for every policy"
                        if args.seeds else None),
-        "note": args.note, "date": time.strftime("%Y-%m-%d"), "devices": rows,
+        "note": args.note, "devices": rows,
     }
     default = (args.algo, args.config, args.scaling) == ("ppo", "small", "weak")
     name = f"multi_device_{args.env.replace(':', '_')}" + (

@@ -153,11 +153,10 @@ def main():
 
 def save(out, rows):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from brax_compat import machine, versions
+    from brax_compat import meta
 
     with open(out, "w") as f:
-        json.dump({"machine": machine(), "machine_cores": os.cpu_count(), "mujoco": mujoco.__version__,
-                   "jax": jax.__version__, "versions": versions(), "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
+        json.dump({**meta(), "machine_cores": os.cpu_count(), "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

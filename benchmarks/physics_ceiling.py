@@ -20,9 +20,9 @@ import envs
 from rl_jax.wrappers import BatchedEnv
 
 try:
-    from brax_compat import machine, versions
+    from brax_compat import meta
 except ImportError:  # pragma: no cover
-    from benchmarks.brax_compat import machine, versions
+    from benchmarks.brax_compat import meta
 
 
 def scans(env, benv: BatchedEnv, steps: int):
@@ -87,8 +87,7 @@ def main():
 def save(out, rows):
     if out:
         with open(out, "w") as f:
-            json.dump({"machine": machine(), "jax": jax.__version__, "versions": versions(), "date": time.strftime("%Y-%m-%d"),
-                       "backend": jax.default_backend(), "device": str(jax.devices()[0]), "rows": rows}, f, indent=2)
+            json.dump({**meta(), "device": str(jax.devices()[0]), "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -87,9 +87,7 @@ def main():
     rows: list = []
     import brax_compat  # (benchmarks/ on the path, as for ppo_stages above)
 
-    meta = {"device": jax.devices()[0].device_kind, "machine": brax_compat.machine(),
-            "versions": brax_compat.versions(), "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
-            "args": vars(args)}
+    meta = {**brax_compat.meta(), "device": jax.devices()[0].device_kind, "args": vars(args)}
 
     def save():
         if args.out:

@@ -152,12 +152,11 @@ def main():
             r = [x["eval_return"] for x in rows]
             stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
                         "min": min(r) if r else None, "max": max(r) if r else None}
-        return {"machine": brax_compat.machine(), "jax": jax.__version__, "versions": brax_compat.versions(), "backend": jax.default_backend(),
-                "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
+        return {**brax_compat.meta(), "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
                 "episodes_per_evaluation": args.episodes, "ours_target_entropy_per_dim": args.ours_target_entropy,
                 "ours_warmup_actions": args.ours_warmup_actions,
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
-                "runs": results, "across_seeds": stats, "date": time.strftime("%Y-%m-%d")}
+                "runs": results, "across_seeds": stats}
 
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     for seed in range(args.seeds):

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 
 import jax
 
@@ -39,8 +38,7 @@ def main():
     import sac_vs_brax  # imports brax's trainers (benchmarks/ on the path)
 
     env = envs.make(args.env)
-    out = {"args": vars(args), "device": jax.devices()[0].device_kind, "machine": brax_compat.machine(),
-           "jax": jax.__version__, "versions": brax_compat.versions(), "date": time.strftime("%Y-%m-%d")}
+    out = {**brax_compat.meta(), "args": vars(args), "device": jax.devices()[0].device_kind}
     c = dict(sac_vs_brax.CONFIG)
     prefill = -(-c["min_replay_size"] // c["num_envs"])
     # every timed call starts again from the prefilled state, so it writes at most `chunk` rows

@@ -152,8 +152,7 @@ def main():
             ms[name].append(best / args.updates * 1e3)
             print(f"round {r}: {name:7s} {ms[name][-1]:7.3f} ms per update", flush=True)
     med = {name: statistics.median(v) for name, v in ms.items()}
-    out = dict(machine=brax_compat.machine(), jax=jax.__version__, versions=brax_compat.versions(), backend=jax.default_backend(),
-               date=time.strftime("%Y-%m-%d"), args=vars(args), config={k: c[k] for k in
+    out = dict(**brax_compat.meta(), args=vars(args), config={k: c[k] for k in
                                                                         ("batch_size", "learning_rate", "tau")},
                hidden=list(sac_vs_brax.HIDDEN), ms_per_update=ms, median_ms_per_update=med, compile_s=compile_s,
                ratio_brax_time_over_rl_jax=med["brax"] / med["rl_jax"])

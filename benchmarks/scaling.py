@@ -114,9 +114,7 @@ def main():
         if args.out:
             os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
             with open(args.out, "w") as f:
-                json.dump({"machine": brax_compat.machine(), "jax": jax.__version__, "versions": brax_compat.versions(),
-                           "backend": jax.default_backend(), "date": time.strftime("%Y-%m-%d"),
-                           "iterations_per_call": iterations, "rows": rows}, f, indent=2)
+                json.dump({**brax_compat.meta(), "iterations_per_call": iterations, "rows": rows}, f, indent=2)
 
     for n in num_envs:
         r = training(args.algo, args.env, n, 1, iterations, args.rollout_length)

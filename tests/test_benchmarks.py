@@ -164,6 +164,11 @@ def test_sac_update_vs_brax_times_two_real_updates(tmp_path, monkeypatch, capsys
     from importlib import metadata
     assert r["versions"]["jax"] == jax.__version__ and r["versions"]["mujoco"] == metadata.version("mujoco")
     assert r["versions"]["brax"] == metadata.version("brax")
+    # and the rest of brax_compat.meta(), which every benchmark spreads into its JSON: the report reads
+    # machine and date from each file
+    import time as _time
+    assert f"{os.cpu_count()} cores" in r["machine"]
+    assert r["backend"] == jax.default_backend() and r["date"] == _time.strftime("%Y-%m-%d", _time.gmtime())
     assert r["hidden"] == [8, 8]
     monkeypatch.setattr(sys, "argv", ["sac_update_vs_brax.py", "--rounds", "0"])
     with pytest.raises(SystemExit):
