@@ -156,6 +156,8 @@ def test_sac_update_vs_brax_times_two_real_updates(tmp_path, monkeypatch, capsys
     out = tmp_path / "u.json"
     monkeypatch.setattr(sys, "argv", ["sac_update_vs_brax.py", "--obs-size", "3", "--action-size", "2", "--batch-size",
                                       "16", "--updates", "2", "--rounds", "2", "--out", str(out)])
+    import time as _time
+    day_before = _time.strftime("%Y-%m-%d", _time.gmtime())
     mod.main()
     r = json.loads(out.read_text())
     assert len(r["ms_per_update"]["rl_jax"]) == len(r["ms_per_update"]["brax"]) == 2
@@ -166,9 +168,9 @@ def test_sac_update_vs_brax_times_two_real_updates(tmp_path, monkeypatch, capsys
     assert r["versions"]["brax"] == metadata.version("brax")
     # and the rest of brax_compat.meta(), which every benchmark spreads into its JSON: the report reads
     # machine and date from each file
-    import time as _time
     assert f"{os.cpu_count()} cores" in r["machine"]
-    assert r["backend"] == jax.default_backend() and r["date"] == _time.strftime("%Y-%m-%d", _time.gmtime())
+    assert r["backend"] == jax.default_backend()
+    assert r["date"] in (day_before, _time.strftime("%Y-%m-%d", _time.gmtime()))  # UTC, even across midnight
     assert r["hidden"] == [8, 8]
     monkeypatch.setattr(sys, "argv", ["sac_update_vs_brax.py", "--rounds", "0"])
     with pytest.raises(SystemExit):
