@@ -3,6 +3,9 @@
 Two figures per task and batch size: ``raw`` (``jax.vmap(env.step)``, no resets) and
 ``batched`` (rl_jax's :class:`~rl_jax.wrappers.BatchedEnv`, with auto-reset and episode
 bookkeeping), so a trainer's throughput can be read against what the physics alone allows.
+``raw`` steps every env on past the end of its episode, into states a trainer never visits
+(a fallen pole, a cart at its rail): on a task whose episodes random actions end early it can
+be the slower of the two, and ``batched`` is then the ceiling to read (benchmarks/NOTES.md).
 
     python benchmarks/physics_ceiling.py --env brax:ant --num-envs 4096 --steps 100
     python benchmarks/physics_ceiling.py --env hopper --backend mjx   # our task on MJX (default: auto)

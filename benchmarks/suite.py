@@ -193,6 +193,9 @@ def report(machine: str, out_dir: str) -> str:
     several = mixes(v for _, v in phys)
     if phys:
         lines += ["## Physics ceiling (random actions in a compiled scan)", "",
+                  "`raw` steps every env on past the end of its episode (a fallen pole keeps falling, a cart stays "
+                  "at its rail), states a trainer never visits; where random actions end episodes early it can run "
+                  "slower than with auto-reset, which is then the ceiling to read (benchmarks/NOTES.md).", "",
                   "| task | physics | num_envs | raw env steps/s | with auto-reset |" + (" machine |" if several else ""),
                   "|---|---|---|---|---|" + ("---|" if several else "")]
         for r, v in phys:
