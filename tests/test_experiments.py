@@ -1,7 +1,8 @@
 """Each lecture script runs end to end at its tiny size and writes a complete report.
 
 The tiny sizes share one PPO shape (experiments.common.TINY_PPO, the conftest's SMALL_CONFIG), so
-the sweep program cache compiles it once for all four scripts and for tests/test_sweep.py.
+the sweep program cache compiles it once for the four PPO-using scripts and for tests/test_sweep.py;
+ppo_vs_sac and sac_components share their tiny SAC shape (ppo_vs_sac.TINY_SAC) the same way.
 """
 
 import json
@@ -10,10 +11,11 @@ import re
 
 import pytest
 
-from experiments import common, gae_lambda, is_collapse, kl_vs_clip, ppo_vs_sac
+from experiments import common, gae_lambda, is_collapse, kl_vs_clip, ppo_vs_sac, sac_components
 from tests.conftest import SMALL_CONFIG
 
-SCRIPTS = {"is_collapse": is_collapse, "kl_vs_clip": kl_vs_clip, "gae_lambda": gae_lambda, "ppo_vs_sac": ppo_vs_sac}
+SCRIPTS = {"is_collapse": is_collapse, "kl_vs_clip": kl_vs_clip, "gae_lambda": gae_lambda, "ppo_vs_sac": ppo_vs_sac,
+           "sac_components": sac_components}
 
 
 def test_tiny_shape_is_the_shared_one():
@@ -43,7 +45,7 @@ def test_script_runs_end_to_end(name, tmp_path):
     # the checks that compare two configurations' means over seeds say whether the seeds separate them
     compared = [c for c in checks if "separated" in c]
     # (is_collapse compares 5 steps with 1 only at sizes with three numbers of steps; tiny has two)
-    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0}[name]
+    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0, "sac_components": 4}[name]
     assert all(re.search(r"standard error [\d.]+ over \d+ and \d+ seeds", c["evidence"]) for c in compared)
     assert f"command: `python -m experiments.{name} --tiny --out" in text
     # the physics `auto` picked is named (MuJoCo's C engine here, on the CPU), once per task swept
@@ -103,6 +105,7 @@ def _full_specs():
     yield "kl_vs_clip", kl_vs_clip.spec("full")
     for k, s in ppo_vs_sac.specs("full").items():
         yield f"ppo_vs_sac/{'-'.join(k)}", s
+    yield "sac_components", sac_components.spec("full")
 
 
 def test_full_sizes_are_valid_and_keep_the_lecture_batch():
@@ -115,7 +118,7 @@ def test_full_sizes_are_valid_and_keep_the_lecture_batch():
         configs = sweep.expand(sweep.SweepSpec.from_dict(s))
         assert configs, name
         for c in configs:
-            if not name.startswith("ppo_vs_sac"):
+            if not name.startswith(("ppo_vs_sac", "sac_components")):
                 assert c.config.env_steps_per_iteration == 2048, (name, c.params)
                 # sequential env steps per program, what a GPU's time follows (latency-bound physics)
                 assert s["num_timesteps"] // c.config.num_envs <= 50_000, (name, c.params)
@@ -228,3 +231,24 @@ def test_a_difference_within_twice_its_standard_error_is_reported_as_not_separat
     assert "- A beats B: **matches** (not separated by these seeds). e1." in md
     assert "- C: **matches**. e2." in md and "- D: **does not match**. e3." in md
     assert "2 of 3 of the lecture's expectations held in this run; 1 of them by less than twice" in md
+
+
+def test_sac_components_changes_one_thing_per_variant():
+    """Each variant of sac_components differs from full SAC in the one field it names, at every
+    size, and full SAC is the preset's own (two critics, Polyak targets, learned α)."""
+    import dataclasses
+
+    from rl_jax import sweep
+
+    for size in ("tiny", "quick", "full"):
+        confs = sweep.expand(sweep.SweepSpec.from_dict(sac_components.spec(size)))
+        assert len(confs) == len(sac_components.VARIANTS) == 4
+        found = [next(c for c in confs if all(common._same(c.params.get(k), v) for k, v in pick.items()))
+                 for _, _, pick in sac_components.VARIANTS]
+        assert len({c.config_id for c in found}) == 4
+        base, one, no_target, fixed = found
+        assert base.config.num_critics == 2 and base.config.learn_alpha and 0 < base.hp.tau < 1
+        assert dataclasses.replace(one.config, num_critics=2) == base.config and one.hp == base.hp
+        assert no_target.config == base.config and no_target.hp == base.hp.replace(tau=1.0)
+        assert dataclasses.replace(fixed.config, learn_alpha=True) == base.config
+        assert fixed.hp == base.hp.replace(init_alpha=sac_components.FIXED_ALPHA)

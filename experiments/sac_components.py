@@ -1,0 +1,175 @@
+"""SAC's components (lecture 4.4): twin critics, target networks and a learned temperature.
+
+SAC as rl_jax trains it, against one change at a time:
+- **one critic** instead of two (``num_critics=1``): the critic target is that critic's value
+  at (s', a'), not the smaller of two;
+- **no target network** (``tau=1``): the target critics are the online critics, copied after
+  every update;
+- **a fixed temperature** α = 0.2 (``learn_alpha=False``) instead of one learned toward the
+  target entropy −|A|.
+
+All variants keep the lecture's off-policy critic target: r + γ (min Q(s', a') − α log π(a'|s'))
+with a' drawn from the *current* policy at s', not the action stored in the buffer. ``tau`` is
+traced, so the full SAC and the variant without a target network run in one vmapped program;
+the critic count and whether α learns change the program, so those two are programs of their own.
+Recorded per iteration: the training return, the critics' mean Q(s, a) on the sampled batch
+(``q_mean``), α and the policy's entropy.
+
+    python -m experiments.sac_components --quick     # CPU, minutes
+    python -m experiments.sac_components --full      # GPU
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import envs
+from experiments import common, ppo_vs_sac
+
+NAME = "sac_components"
+FIXED_ALPHA = 0.2
+
+SIZES = {
+    "tiny": dict(env="cartpole", preset="quick", num_timesteps=common.TINY_TIMESTEPS, set=dict(ppo_vs_sac.TINY_SAC),
+                 **common.TINY_COMMON),
+    # the quick preset on pendulum, as `rl-jax train --algo sac --env pendulum --preset quick` runs it
+    "quick": dict(env="pendulum", preset="quick", num_timesteps=12_000, seeds=3, segments=10, set={}),
+    # Playground's parallel configuration on halfcheetah, as ppo_vs_sac --full trains SAC: each of
+    # the three programs (5 or 10 runs vmapped) is sized to end inside one 10-minute GPU call
+    "full": dict(env="halfcheetah", preset="parallel", num_timesteps=500_000, seeds=5, segments=40, set={}),
+}
+
+# (label, the configuration's grid, how common.find picks it out of the sweep's configurations)
+VARIANTS = (
+    ("SAC (twin critics, target networks, learned α)", {"num_critics": [2]}, {"num_critics": 2}),
+    ("one critic", {"num_critics": [1]}, {"num_critics": 1}),
+    ("no target network (τ = 1)", {"tau": [1.0]}, {"tau": 1.0}),
+    (f"fixed α = {FIXED_ALPHA:g}", {"learn_alpha": [False], "init_alpha": [FIXED_ALPHA]}, {"learn_alpha": False}),
+)
+
+
+def spec(size: str, seeds: int | None = None) -> dict:
+    s = dict(SIZES[size], algo="sac", grid=[dict(g) for _, g, _ in VARIANTS])
+    if seeds:
+        s["seeds"] = seeds
+    return s
+
+
+def late(ms, key: str) -> np.ndarray:
+    """Per seed, the mean of ``key`` over the second half of the iterations (past the warm-up,
+    whose iterations run no update and record zeros)."""
+    y = common.stacked(ms, key)
+    return np.mean(y[:, y.shape[1] // 2:], axis=1)
+
+
+def as_summary(per_seed: np.ndarray) -> dict:
+    """Per-seed values in the form :func:`common.difference` compares."""
+    return {"final_mean": float(np.mean(per_seed)), "final_std": float(np.std(per_seed)), "seeds": int(len(per_seed))}
+
+
+def main(argv=None) -> str:
+    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
+    started = time.time()
+    out, data = common.folders(NAME, args)
+    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
+    sp = spec(args.size, args.seeds)
+    # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
+    result = common.run(sp, data, log, resumable=False)
+
+    fig, axes = common.figure(3)
+    summary, ms_of = {}, {}
+    for label, _, params in VARIANTS:
+        ms = common.metrics(result, common.find(result, **params))
+        ms_of[label] = ms
+        x = ms[0]["env_steps"]
+        common.band(axes[0, 0], x, common.stacked(ms, "episode_return", fill=True), label)
+        alpha = common.stacked(ms, "alpha")  # 0 in the warm-up's iterations, which run no update
+        common.band(axes[0, 1], x, np.where(alpha > 0, common.stacked(ms, "q_mean"), np.nan), label)
+        common.band(axes[0, 2], x, np.where(alpha > 0, alpha, np.nan), label, logy=True)
+        alive = alpha[0] > 0  # iterations that ran updates
+        first = int(np.argmax(alive)) if alive.any() else 0
+        summary[label] = dict(common.returns_summary(ms), q_late=float(np.mean(late(ms, "q_mean"))),
+                              alpha_first=float(np.mean(alpha[:, first])), alpha_last=float(np.mean(alpha[:, -1])),
+                              entropy_last=float(np.mean(common.stacked(ms, "entropy")[:, -1])))
+    axes[0, 0].set_title("training return (mean ± std over seeds)", fontsize=9)
+    axes[0, 1].set_title("critics' mean Q(s, a) on the sampled batch", fontsize=9)
+    axes[0, 2].set_title("temperature α", fontsize=9)
+    for a in axes[0]:
+        a.set_xlabel("env steps")
+        a.legend(fontsize=7)
+    fig_name = common.save(fig, out, "sac_components.png")
+
+    base, one, no_target, fixed = (label for label, _, _ in VARIANTS)
+    rows = [[label, f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["final_iqm"]),
+             common.fmt(s["auc"]), common.fmt(s["q_late"]), common.fmt(s["alpha_last"], 3),
+             common.fmt(s["entropy_last"], 2)] for label, s in summary.items()]
+    tbl = common.table(["variant", "final return ± std", "final IQM", "mean over training",
+                        "mean Q (second half)", "α (end)", "entropy (end)"], rows)
+
+    q_base, q_one = as_summary(late(ms_of[base], "q_mean")), as_summary(late(ms_of[one], "q_mean"))
+    sep_q, diff_q = common.difference(q_one, q_base)
+    sep_one, diff_one = common.difference(summary[base], summary[one])
+    sep_tgt, diff_tgt = common.difference(summary[base], summary[no_target])
+    sep_fix, diff_fix = common.difference(summary[base], summary[fixed])
+    learned = common.stacked(ms_of[base], "alpha")
+    base_conf = common.find(result, **VARIANTS[0][2])
+    target_entropy = (base_conf.hp.target_entropy if base_conf.hp.target_entropy is not None
+                      else -float(envs.make(sp["env"]).action_size))  # SAC's default, −|A|
+    checks = [
+        common.check("twin critics: one critic's value estimates run higher than the twin critics' (a target that "
+                     "takes one noisy estimate at face value overestimates; the smaller of two counters it)",
+                     q_one["final_mean"] > q_base["final_mean"],
+                     f"mean Q(s, a) over the second half of training: one critic {common.fmt(q_one['final_mean'])}, "
+                     f"twin {common.fmt(q_base['final_mean'])}; {diff_q}. Each variant trains its own policy, so "
+                     "read this beside their returns.", sep_q),
+        common.check("twin critics learn at least as well as one critic (final return)",
+                     summary[base]["final_mean"] >= summary[one]["final_mean"],
+                     f"twin {common.fmt(summary[base]['final_mean'])}, one {common.fmt(summary[one]['final_mean'])}; "
+                     f"{diff_one}.", sep_one),
+        common.check("target networks: without them (τ = 1, the critic chases its own moving estimate) SAC learns "
+                     "less well (final return)",
+                     summary[base]["final_mean"] >= summary[no_target]["final_mean"],
+                     f"τ = {common.fmt(float(base_conf.hp.tau), 3)}: "
+                     f"{common.fmt(summary[base]['final_mean'])}, τ = 1: "
+                     f"{common.fmt(summary[no_target]['final_mean'])}; {diff_tgt}.", sep_tgt),
+        common.check("a learned temperature adapts: α falls from its start on every seed as the policy's entropy "
+                     "nears its target",
+                     bool(np.all(learned[:, -1] < summary[base]["alpha_first"])),
+                     f"α {common.fmt(summary[base]['alpha_first'], 3)} at the first update, "
+                     + ", ".join(common.fmt(a, 3) for a in learned[:, -1]) + " at the end (per seed); entropy at the "
+                     f"end {common.fmt(summary[base]['entropy_last'], 2)}"
+                     f" (target {common.fmt(target_entropy, 2)})."),
+        common.check(f"a learned temperature does at least as well as a fixed α = {FIXED_ALPHA:g} that was not tuned "
+                     "for this task (final return)",
+                     summary[base]["final_mean"] >= summary[fixed]["final_mean"],
+                     f"learned {common.fmt(summary[base]['final_mean'])}, fixed "
+                     f"{common.fmt(summary[fixed]['final_mean'])}; {diff_fix}.", sep_fix),
+    ]
+    best = max(summary, key=lambda k: summary[k]["final_mean"])
+    level = [k for k in summary if k == best or not common.difference(summary[best], summary[k])[0]]
+    tied = (f"{len(level)} of the {len(summary)} variants ({', '.join(level)}) end within twice the standard error "
+            f"of the best final return ({common.fmt(summary[best]['final_mean'])}): the final return does not tell "
+            "them apart on this task and budget; the mean over training says how soon each learned.\n\n"
+            if len(level) > 1 else "")
+    c0 = base_conf.config
+    body = (
+        f"Task `{sp['env']}`, preset `{sp['preset']}`: {c0.updates_per_iteration} gradient update(s) of batch "
+        f"{c0.batch_size} per iteration of {c0.num_envs} envs × {c0.steps_per_iteration} step(s), "
+        f"{c0.warmup_steps:,} warm-up steps, {result.rows[0]['env_steps']:,} "
+        f"env steps per run, {len(result.rows[0]['per_seed_score'])} seeds per variant.\n\n"
+        f"![return, Q and α]({fig_name})\n\n{tbl}\n\n{tied}"
+        "Every variant draws the next action a' of its critic target from the current policy at s' (the lecture's "
+        "4.4.2); that choice is not ablated here. The mean Q is of the critics on the batch's own (s, a), averaged "
+        "over both critics where there are two; it counts the entropy bonus the soft value includes.\n\n"
+        "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
+    )
+    path = common.write_report(out, "SAC's components: twin critics, target networks, learned temperature", args,
+                               started, body, {"summary": summary, "checks": checks}, log)
+    print(f"wrote {path}")
+    return path
+
+
+if __name__ == "__main__":
+    common.cli(main)
