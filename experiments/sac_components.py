@@ -1,6 +1,11 @@
-"""SAC's components (lecture 4.4): twin critics, target networks and a learned temperature.
+"""SAC's components (lecture 4.4): the next action in the critic target, twin critics, target
+networks and a learned temperature.
 
 SAC as rl_jax trains it, against one change at a time:
+- **the next action from the buffer** (``next_action="buffer"``): the target critics value s'
+  at the action the same env took next, as stored, instead of a fresh sample of the current
+  policy (the lecture's 4.4.2: a Q-function learned that way is the value of the behaviour that
+  filled the buffer, a mixture of old policies; the entropy term keeps the policy's sample);
 - **one critic** instead of two (``num_critics=1``): the critic target is that critic's value
   at (s', a'), not the smaller of two;
 - **no target network** (``tau=1``): the target critics are the online critics, copied after
@@ -8,10 +13,10 @@ SAC as rl_jax trains it, against one change at a time:
 - **a fixed temperature** α = 0.2 (``learn_alpha=False``) instead of one learned toward the
   target entropy −|A|.
 
-All variants keep the lecture's off-policy critic target: r + γ (min Q(s', a') − α log π(a'|s'))
-with a' drawn from the *current* policy at s', not the action stored in the buffer. ``tau`` is
-traced, so the full SAC and the variant without a target network run in one vmapped program;
-the critic count and whether α learns change the program, so those two are programs of their own.
+The others keep the lecture's off-policy critic target: r + γ (min Q(s', a') − α log π(a'|s'))
+with a' drawn from the *current* policy at s'. ``tau`` is traced, so the full SAC and the
+variant without a target network run in one vmapped program; the next action's source, the
+critic count and whether α learns change the program, so those are programs of their own.
 Recorded per iteration: the training return, the critics' mean Q(s, a) on the sampled batch
 (``q_mean``), α and the policy's entropy.
 
@@ -44,6 +49,7 @@ SIZES = {
 # (label, the configuration's grid, how common.find picks it out of the sweep's configurations)
 VARIANTS = (
     ("SAC (twin critics, target networks, learned α)", {"num_critics": [2]}, {"num_critics": 2}),
+    ("next action from the buffer", {"next_action": ["buffer"]}, {"next_action": "buffer"}),
     ("one critic", {"num_critics": [1]}, {"num_critics": 1}),
     ("no target network (τ = 1)", {"tau": [1.0]}, {"tau": 1.0}),
     (f"fixed α = {FIXED_ALPHA:g}", {"learn_alpha": [False], "init_alpha": [FIXED_ALPHA]}, {"learn_alpha": False}),
@@ -101,7 +107,7 @@ def main(argv=None) -> str:
         a.legend(fontsize=7)
     fig_name = common.save(fig, out, "sac_components.png")
 
-    base, one, no_target, fixed = (label for label, _, _ in VARIANTS)
+    base, stored, one, no_target, fixed = (label for label, _, _ in VARIANTS)
     rows = [[label, f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["final_iqm"]),
              common.fmt(s["auc"]), common.fmt(s["q_late"]), common.fmt(s["alpha_last"], 3),
              common.fmt(s["entropy_last"], 2)] for label, s in summary.items()]
@@ -109,8 +115,11 @@ def main(argv=None) -> str:
                         "mean Q (second half)", "α (end)", "entropy (end)"], rows)
 
     q_base, q_one = as_summary(late(ms_of[base], "q_mean")), as_summary(late(ms_of[one], "q_mean"))
+    q_stored = as_summary(late(ms_of[stored], "q_mean"))
+    sep_qs, diff_qs = common.difference(q_base, q_stored)
     sep_q, diff_q = common.difference(q_one, q_base)
     sep_one, diff_one = common.difference(summary[base], summary[one])
+    sep_next, diff_next = common.difference(summary[base], summary[stored])
     sep_tgt, diff_tgt = common.difference(summary[base], summary[no_target])
     sep_fix, diff_fix = common.difference(summary[base], summary[fixed])
     learned = common.stacked(ms_of[base], "alpha")
@@ -118,6 +127,17 @@ def main(argv=None) -> str:
     target_entropy = (base_conf.hp.target_entropy if base_conf.hp.target_entropy is not None
                       else -float(envs.make(sp["env"]).action_size))  # SAC's default, −|A|
     checks = [
+        common.check("the next action from the current policy: a critic target at the buffer's next action learns "
+                     "the value of the old policies that filled the buffer, and SAC learns less well with it "
+                     "(final return)",
+                     summary[base]["final_mean"] >= summary[stored]["final_mean"],
+                     f"current policy's a' {common.fmt(summary[base]['final_mean'])}, buffer's a' "
+                     f"{common.fmt(summary[stored]['final_mean'])}; {diff_next}.", sep_next),
+        common.check("... and its critics value the buffer's (s, a) lower than SAC's do: they estimate the earlier, "
+                     "weaker policies that took the stored next actions, not the current one",
+                     q_stored["final_mean"] < q_base["final_mean"],
+                     f"mean Q(s, a) over the second half of training: buffer's a' {common.fmt(q_stored['final_mean'])}, "
+                     f"current policy's a' {common.fmt(q_base['final_mean'])}; {diff_qs}.", sep_qs),
         common.check("twin critics: one critic's value estimates run higher than the twin critics' (a target that "
                      "takes one noisy estimate at face value overestimates; the smaller of two counters it)",
                      q_one["final_mean"] > q_base["final_mean"],
@@ -160,12 +180,12 @@ def main(argv=None) -> str:
         f"{c0.warmup_steps:,} warm-up steps, {result.rows[0]['env_steps']:,} "
         f"env steps per run, {len(result.rows[0]['per_seed_score'])} seeds per variant.\n\n"
         f"![return, Q and α]({fig_name})\n\n{tbl}\n\n{tied}"
-        "Every variant draws the next action a' of its critic target from the current policy at s' (the lecture's "
-        "4.4.2); that choice is not ablated here. The mean Q is of the critics on the batch's own (s, a), averaged "
+        "With the buffer's next action, a transition that ended its episode keeps the policy's sample (the stored "
+        "next action belongs to the next episode). The mean Q is of the critics on the batch's own (s, a), averaged "
         "over both critics where there are two; it counts the entropy bonus the soft value includes.\n\n"
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
-    path = common.write_report(out, "SAC's components: twin critics, target networks, learned temperature", args,
+    path = common.write_report(out, "SAC's components: next action, twin critics, target networks, temperature", args,
                                started, body, {"summary": summary, "checks": checks}, log)
     print(f"wrote {path}")
     return path

@@ -157,7 +157,21 @@ class ReplayBuffer:
         return jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
 
     def sample(self, state: ReplayState, key: jax.Array, batch_size: int) -> Any:
-        idx = self.sample_indices(state, key, batch_size)
+        return self._gather(state, self.sample_indices(state, key, batch_size))
+
+    def sample_with_successor(self, state: ReplayState, key: jax.Array, batch_size: int, stride: int):
+        """``(items, successors)``: items drawn uniformly from the written slots that have a
+        written slot ``stride`` later, and the items in those later slots. With ``stride`` the
+        number of envs that insert one item each per env step (SAC's ``num_envs``), the successor
+        is the same env's next transition: ``stride`` slots later in write order, wrapping, and
+        never a slot about to be overwritten (the newest ``stride`` slots are not drawn). Needs
+        ``size > stride``; where the item ended an episode, its successor starts the next one."""
+        n = jnp.maximum(state.size - stride, 1)
+        start = (state.position - state.size) % self.capacity  # the oldest slot, in write order
+        idx = (start + jax.random.randint(key, (batch_size,), 0, n)) % self.capacity
+        return self._gather(state, idx), self._gather(state, (idx + stride) % self.capacity)
+
+    def _gather(self, state: ReplayState, idx: jax.Array) -> Any:
         if self.lanes == 1:
             return jax.tree_util.tree_map(lambda buf: buf[idx], state.data)
         row, lane = idx // self.lanes, idx % self.lanes

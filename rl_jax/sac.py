@@ -27,6 +27,7 @@ with the score-function (REINFORCE-style) gradient of E[Q], no entropy term):
 
 The next action a' in the critic target is drawn from the *current* policy at s' (not taken
 from the buffer): the Q-function is learned off-policy, for the current policy, from old data.
+(``SACConfig(next_action="buffer")`` takes it from the buffer instead, as an ablation.)
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from rl_jax.wrappers import PHYSICS_STATES, BatchedEnv, episode_metrics, episode
 
 UPDATE_GATES = {"auto": None, "cond": False, "select": True}  # -> rl_jax.utils.gated(select=...)
 WARMUP_ACTIONS = ("uniform", "policy")
+NEXT_ACTIONS = ("policy", "buffer")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +65,12 @@ class SACConfig:
     # SB3's and most SAC papers' choice) or "policy" (samples of the current policy, as brax's
     # prefill does; no update runs before learning starts, so this is the initial policy)
     warmup_actions: str = "uniform"
+    # the next action a' at which the target critics value s' in the critic target: "policy" (a
+    # fresh sample of the current policy, SAC's choice: the Q-function of the current policy) or
+    # "buffer" (the action the same env took next, as stored; a transition that ended its
+    # episode keeps the policy's sample). "buffer" is an ablation (experiments/sac_components.py):
+    # it learns the value of the behaviour that filled the buffer, a mixture of old policies.
+    next_action: str = "policy"
     actor_hidden: Tuple[int, ...] = (256, 256)
     critic_hidden: Tuple[int, ...] = (256, 256)
     activation: str = "relu"
@@ -94,6 +102,14 @@ class SACConfig:
                 raise ValueError(f"sac config: {name} must be a positive integer, got {v!r}")
         if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
             raise ValueError(f"sac config: warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        if self.next_action not in NEXT_ACTIONS:
+            raise ValueError(f"sac config: next_action must be one of {list(NEXT_ACTIONS)}, got {self.next_action!r}")
+        if self.next_action == "buffer" and max(self.batch_size, self.warmup_steps) <= self.num_envs:
+            raise ValueError(
+                f"sac config: next_action 'buffer' needs learning to start once the buffer holds more than one "
+                f"env step of every env: max(batch_size, warmup_steps) = {max(self.batch_size, self.warmup_steps)} "
+                f"must be > num_envs ({self.num_envs})"
+            )
         if self.warmup_actions not in WARMUP_ACTIONS:
             raise ValueError(
                 f"sac config: warmup_actions must be one of {list(WARMUP_ACTIONS)}, got {self.warmup_actions!r}")
@@ -240,8 +256,12 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
             return state
         return state.replace(obs_stats=normalization.update(state.obs_stats, obs))
 
-    def update(state: LearnerState, batch: Experience, hp: SACHyperparams, key: jax.Array):
-        """One SAC gradient step on ``batch`` (leaves ``[N, ...]``, raw observations)."""
+    def update(state: LearnerState, batch: Experience, hp: SACHyperparams, key: jax.Array, next_action=None):
+        """One SAC gradient step on ``batch`` (leaves ``[N, ...]``, raw observations).
+
+        ``next_action`` (``config.next_action="buffer"``): ``(actions [N, A], use [N])``, the
+        stored next actions at which the target critics value s' where ``use`` is true, in place
+        of the current policy's sample; the entropy term keeps the policy's own sample at s'."""
         hp = _resolve(hp, action_size)
         k_target, k_actor = jax.random.split(key)
         obs = normalize(state, batch.obs)
@@ -250,6 +270,9 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
 
         # Critics, toward targets from the target critics at a' ~ π(.|s').
         next_a, next_logp = sample_action(state.actor_params, next_obs, k_target)
+        if next_action is not None:
+            stored, use = next_action
+            next_a = jnp.where(use[:, None], stored, next_a)
         next_q = critic.apply(state.target_critic_params, next_obs, next_a)
         target = losses.sac_critic_target(batch.reward * hp.reward_scale, batch.termination, next_q, next_logp,
                                           hp.gamma, alpha)
@@ -392,9 +415,15 @@ def make_trainer(env, config: SACConfig, check_memory: bool = True) -> Trainer:
     def updates(learner_state: LearnerState, replay: ReplayState, hp, key):
         def one(carry: _UpdateCarry, _):
             key, k_sample, k_update = jax.random.split(carry.key, 3)
-            batch = buffer.sample(replay, k_sample, config.batch_size)
+            if config.next_action == "buffer":
+                batch, successor = buffer.sample_with_successor(replay, k_sample, config.batch_size, config.num_envs)
+                # the same env's next transition; after an episode's end it belongs to the next episode
+                ended = (batch.termination + batch.truncation) > 0
+                next_action = distributed.constrain_batch((successor.action, jnp.logical_not(ended)))
+            else:
+                batch, next_action = buffer.sample(replay, k_sample, config.batch_size), None
             batch = distributed.constrain_batch(batch)  # on several devices: split the batch
-            ls, metrics = learner.update(carry.learner, batch, hp, k_update)
+            ls, metrics = learner.update(carry.learner, batch, hp, k_update, next_action)
             return _UpdateCarry(ls, key), metrics
 
         final, metrics = jax.lax.scan(one, _UpdateCarry(learner_state, key), None, length=config.updates_per_iteration)

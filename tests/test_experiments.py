@@ -45,7 +45,7 @@ def test_script_runs_end_to_end(name, tmp_path):
     # the checks that compare two configurations' means over seeds say whether the seeds separate them
     compared = [c for c in checks if "separated" in c]
     # (is_collapse compares 5 steps with 1 only at sizes with three numbers of steps; tiny has two)
-    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0, "sac_components": 4}[name]
+    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0, "sac_components": 6}[name]
     assert all(re.search(r"standard error [\d.]+ over \d+ and \d+ seeds", c["evidence"]) for c in compared)
     assert f"command: `python -m experiments.{name} --tiny --out" in text
     # the physics `auto` picked is named (MuJoCo's C engine here, on the CPU), once per task swept
@@ -235,19 +235,22 @@ def test_a_difference_within_twice_its_standard_error_is_reported_as_not_separat
 
 def test_sac_components_changes_one_thing_per_variant():
     """Each variant of sac_components differs from full SAC in the one field it names, at every
-    size, and full SAC is the preset's own (two critics, Polyak targets, learned α)."""
+    size, and full SAC is the preset's own (a' from the policy, two critics, Polyak targets,
+    learned α)."""
     import dataclasses
 
     from rl_jax import sweep
 
     for size in ("tiny", "quick", "full"):
         confs = sweep.expand(sweep.SweepSpec.from_dict(sac_components.spec(size)))
-        assert len(confs) == len(sac_components.VARIANTS) == 4
+        assert len(confs) == len(sac_components.VARIANTS) == 5
         found = [next(c for c in confs if all(common._same(c.params.get(k), v) for k, v in pick.items()))
                  for _, _, pick in sac_components.VARIANTS]
-        assert len({c.config_id for c in found}) == 4
-        base, one, no_target, fixed = found
+        assert len({c.config_id for c in found}) == 5
+        base, stored, one, no_target, fixed = found
         assert base.config.num_critics == 2 and base.config.learn_alpha and 0 < base.hp.tau < 1
+        assert base.config.next_action == "policy"
+        assert dataclasses.replace(stored.config, next_action="policy") == base.config and stored.hp == base.hp
         assert dataclasses.replace(one.config, num_critics=2) == base.config and one.hp == base.hp
         assert no_target.config == base.config and no_target.hp == base.hp.replace(tau=1.0)
         assert dataclasses.replace(fixed.config, learn_alpha=True) == base.config

@@ -78,3 +78,25 @@ def test_lanes_store_the_same_slots_as_a_grid_and_sample_the_same_items():
         ReplayBuffer(6, _buffer(6).item_spec, lanes=4)
     with pytest.raises(ValueError, match="inserts must be whole rows of 2 lanes"):
         grid.insert(grid.init(), _items([1, 2, 3]))
+
+
+@pytest.mark.parametrize("capacity,lanes", [(12, 3), (13, 1)])
+def test_successor_is_the_same_envs_next_transition_and_never_about_to_be_overwritten(capacity, lanes):
+    """sample_with_successor (SAC's next_action="buffer"): 3 envs insert one item each per step,
+    item id = 10 * step + env; the successor of a drawn item is the same env's next step, before
+    the buffer wraps and after (as a grid of 3 lanes, and flat where 13 slots wrap mid-step)."""
+    buf = ReplayBuffer(capacity, {"x": jax.ShapeDtypeStruct((2,), jnp.float32), "id": jax.ShapeDtypeStruct((), jnp.int32)},
+                       lanes=lanes)
+    s = buf.init()
+    insert = jax.jit(buf.insert)
+    draw = jax.jit(lambda s, k: buf.sample_with_successor(s, k, 2048, 3))
+    for step in range(9):  # 27 items into 12 or 13 slots: wraps twice
+        s = insert(s, _items([10 * step + env for env in range(3)]))
+        if step == 0:
+            continue  # one step of each env: no successor yet (SAC refuses to learn this early)
+        item, succ = draw(s, jax.random.key(step))
+        item, succ = np.asarray(item["id"]), np.asarray(succ["id"])
+        np.testing.assert_array_equal(succ, item + 10)  # same env (id % 10), next step
+        # every item with a successor is drawn: all held steps of every env but the newest
+        held = {int(i) for i in np.asarray(s.data["id"]).reshape(-1)}
+        assert set(item.tolist()) == {i for i in held if i + 10 in held}, step

@@ -218,3 +218,48 @@ def test_warmup_actions_policy_acts_with_the_initial_policy(small_sac):
 def test_warmup_actions_is_validated():
     with pytest.raises(ValueError, match=r"warmup_actions must be one of \['uniform', 'policy'\], got 'random'"):
         sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, warmup_actions="random"))
+
+
+def test_next_action_is_validated():
+    with pytest.raises(ValueError, match=r"next_action must be one of \['policy', 'buffer'\], got 'stored'"):
+        sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, next_action="stored"))
+    too_early = dataclasses.replace(SMALL, next_action="buffer", batch_size=4, warmup_steps=4)
+    with pytest.raises(ValueError, match=r"next_action 'buffer' needs .* max\(batch_size, warmup_steps\) = 4 must be > num_envs \(4\)"):
+        sac.make_trainer(envs.make("pendulum"), too_early)
+
+
+def test_next_action_from_the_buffer_replaces_the_policys_sample_in_the_critic_target():
+    """The lecture's 4.4.2, as an ablation: with next_action given, the target critics value s' at
+    the stored action where ``use`` is true; where it is false the update is the policy's own."""
+    learner = sac.make_learner(SMALL, 3, 1)
+    hp = as_float_arrays(HP)
+    s = learner.init(jax.random.key(0), hp)
+    batch = _random_batch(jax.random.key(1), 16, 3, 1)
+    update = jax.jit(learner.update)
+    key = jax.random.key(2)
+    _, m_policy = update(s, batch, hp, key)
+    stored = jnp.full((16, 1), 0.9)
+    _, m_unused = update(s, batch, hp, key, (stored, jnp.zeros((16,), bool)))
+    for k in m_policy:
+        np.testing.assert_allclose(m_unused[k], m_policy[k], rtol=1e-6, err_msg=k)
+    _, m_a = update(s, batch, hp, key, (stored, jnp.ones((16,), bool)))
+    _, m_b = update(s, batch, hp, key, (-stored, jnp.ones((16,), bool)))
+    assert abs(float(m_a["target_mean"]) - float(m_policy["target_mean"])) > 1e-6
+    assert abs(float(m_a["target_mean"]) - float(m_b["target_mean"])) > 1e-6
+    # the entropy term keeps the policy's sample: only the critics' argument changed
+    np.testing.assert_allclose(m_a["entropy"], m_policy["entropy"], rtol=1e-6)
+
+
+def test_next_action_buffer_trains_and_takes_the_same_envs_stored_next_action():
+    """A whole trainer with next_action="buffer" runs, learns from the start of learning, and
+    its sampled successors are the same env's next steps (each stored next_obs is the
+    successor's obs unless the transition ended an episode)."""
+    cfg = dataclasses.replace(SMALL, next_action="buffer")
+    trainer = sac.make_trainer(envs.make("pendulum"), cfg)
+    hp = as_float_arrays(HP)
+    state = jax.jit(trainer.init)(jax.random.key(4), hp)
+    state, m = jax.jit(lambda s, hp: trainer.run(s, hp, 6))(state, hp)
+    assert int(state.learner.num_updates) > 0 and np.all(np.isfinite(np.asarray(m["critic_loss"])))
+    item, succ = trainer.buffer.sample_with_successor(state.replay, jax.random.key(5), 256, cfg.num_envs)
+    ended = np.asarray(item.termination + item.truncation) > 0
+    np.testing.assert_allclose(np.asarray(succ.obs)[~ended], np.asarray(item.next_obs)[~ended], rtol=1e-6)
