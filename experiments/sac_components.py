@@ -20,7 +20,7 @@ critic count and whether α learns change the program, so those are programs of 
 Recorded per iteration: the training return, the critics' mean Q(s, a) on the sampled batch
 (``q_mean``), α and the policy's entropy.
 
-    python -m experiments.sac_components --quick     # CPU, minutes
+    python -m experiments.sac_components --quick     # CPU: 9-13 minutes on the 2-core machine
     python -m experiments.sac_components --full      # GPU
 """
 
@@ -42,7 +42,8 @@ SIZES = {
     # the quick preset on pendulum, as `rl-jax train --algo sac --env pendulum --preset quick` runs it
     "quick": dict(env="pendulum", preset="quick", num_timesteps=12_000, seeds=3, segments=10, set={}),
     # Playground's parallel configuration on halfcheetah, as ppo_vs_sac --full trains SAC: each of
-    # the three programs (5 or 10 runs vmapped) is sized to end inside one 10-minute GPU call
+    # the four programs (5 or 10 runs vmapped) is sized to end inside one 10-minute GPU call (not
+    # run yet)
     "full": dict(env="halfcheetah", preset="parallel", num_timesteps=500_000, seeds=5, segments=40, set={}),
 }
 
@@ -115,8 +116,6 @@ def main(argv=None) -> str:
                         "mean Q (second half)", "α (end)", "entropy (end)"], rows)
 
     q_base, q_one = as_summary(late(ms_of[base], "q_mean")), as_summary(late(ms_of[one], "q_mean"))
-    q_stored = as_summary(late(ms_of[stored], "q_mean"))
-    sep_qs, diff_qs = common.difference(q_base, q_stored)
     sep_q, diff_q = common.difference(q_one, q_base)
     sep_one, diff_one = common.difference(summary[base], summary[one])
     sep_next, diff_next = common.difference(summary[base], summary[stored])
@@ -133,11 +132,6 @@ def main(argv=None) -> str:
                      summary[base]["final_mean"] >= summary[stored]["final_mean"],
                      f"current policy's a' {common.fmt(summary[base]['final_mean'])}, buffer's a' "
                      f"{common.fmt(summary[stored]['final_mean'])}; {diff_next}.", sep_next),
-        common.check("... and its critics value the buffer's (s, a) lower than SAC's do: they estimate the earlier, "
-                     "weaker policies that took the stored next actions, not the current one",
-                     q_stored["final_mean"] < q_base["final_mean"],
-                     f"mean Q(s, a) over the second half of training: buffer's a' {common.fmt(q_stored['final_mean'])}, "
-                     f"current policy's a' {common.fmt(q_base['final_mean'])}; {diff_qs}.", sep_qs),
         common.check("twin critics: one critic's value estimates run higher than the twin critics' (a target that "
                      "takes one noisy estimate at face value overestimates; the smaller of two counters it)",
                      q_one["final_mean"] > q_base["final_mean"],
@@ -182,7 +176,8 @@ def main(argv=None) -> str:
         f"![return, Q and α]({fig_name})\n\n{tbl}\n\n{tied}"
         "With the buffer's next action, a transition that ended its episode keeps the policy's sample (the stored "
         "next action belongs to the next episode). The mean Q is of the critics on the batch's own (s, a), averaged "
-        "over both critics where there are two; it counts the entropy bonus the soft value includes.\n\n"
+        "over both critics where there are two. It is a soft value: it counts the entropy bonus, about "
+        "α · entropy · γ / (1 − γ), so variants that end at different α are not comparable through it.\n\n"
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
     path = common.write_report(out, "SAC's components: next action, twin critics, target networks, temperature", args,

@@ -168,8 +168,14 @@ class ReplayBuffer:
         ``size > stride``; where the item ended an episode, its successor starts the next one."""
         n = jnp.maximum(state.size - stride, 1)
         start = (state.position - state.size) % self.capacity  # the oldest slot, in write order
-        idx = (start + jax.random.randint(key, (batch_size,), 0, n)) % self.capacity
-        return self._gather(state, idx), self._gather(state, (idx + stride) % self.capacity)
+        idx = self._add(start, jax.random.randint(key, (batch_size,), 0, n))
+        return self._gather(state, idx), self._gather(state, self._add(idx, stride))
+
+    def _add(self, a, b):
+        """``(a + b) % capacity`` for ``0 <= a, b < capacity`` without int32 overflow (capacity may be
+        up to 2**31 - 1)."""
+        d = a - (self.capacity - b)
+        return jnp.where(d < 0, d + self.capacity, d)
 
     def _gather(self, state: ReplayState, idx: jax.Array) -> Any:
         if self.lanes == 1:

@@ -69,7 +69,8 @@ class SACConfig:
     # fresh sample of the current policy, SAC's choice: the Q-function of the current policy) or
     # "buffer" (the action the same env took next, as stored; a transition that ended its
     # episode keeps the policy's sample). "buffer" is an ablation (experiments/sac_components.py):
-    # it learns the value of the behaviour that filled the buffer, a mixture of old policies.
+    # its critics learn the value of the behaviour that filled the buffer, a mixture of old
+    # policies (the target's entropy term stays the current policy's).
     next_action: str = "policy"
     actor_hidden: Tuple[int, ...] = (256, 256)
     critic_hidden: Tuple[int, ...] = (256, 256)

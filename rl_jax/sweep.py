@@ -456,9 +456,10 @@ def expand(spec: SweepSpec) -> List[Configuration]:
             raise SweepError(f"num_timesteps {spec.num_timesteps:,} is too large: env step counters are int32")
         payload = {
             "algo": spec.algo, "env": spec.env, "preset": spec.preset, "num_timesteps": spec.num_timesteps,
-            "eval_episodes": spec.eval_episodes, "config": dataclasses.asdict(config),
-            # (active_epochs left unset is left out, so configuration ids stay those of sweeps
-            # written before the field existed)
+            # (SAC's next_action and PPO's active_epochs at their defaults are left out, so
+            # configuration ids stay those of sweeps written before the fields existed)
+            "eval_episodes": spec.eval_episodes,
+            "config": {k: v for k, v in dataclasses.asdict(config).items() if not (k == "next_action" and v == "policy")},
             "hp": {k: v for k, v in dataclasses.asdict(hp).items() if not (k == "active_epochs" and v is None)},
             "env_updates": env_updates,
         }

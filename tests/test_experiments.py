@@ -45,7 +45,7 @@ def test_script_runs_end_to_end(name, tmp_path):
     # the checks that compare two configurations' means over seeds say whether the seeds separate them
     compared = [c for c in checks if "separated" in c]
     # (is_collapse compares 5 steps with 1 only at sizes with three numbers of steps; tiny has two)
-    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0, "sac_components": 6}[name]
+    assert len(compared) == {"is_collapse": 0, "kl_vs_clip": 2, "gae_lambda": 2, "ppo_vs_sac": 0, "sac_components": 5}[name]
     assert all(re.search(r"standard error [\d.]+ over \d+ and \d+ seeds", c["evidence"]) for c in compared)
     assert f"command: `python -m experiments.{name} --tiny --out" in text
     # the physics `auto` picked is named (MuJoCo's C engine here, on the CPU), once per task swept

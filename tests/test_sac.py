@@ -226,6 +226,8 @@ def test_next_action_is_validated():
     too_early = dataclasses.replace(SMALL, next_action="buffer", batch_size=4, warmup_steps=4)
     with pytest.raises(ValueError, match=r"next_action 'buffer' needs .* max\(batch_size, warmup_steps\) = 4 must be > num_envs \(4\)"):
         sac.make_trainer(envs.make("pendulum"), too_early)
+    # the larger of the two counts: a batch of 16 with no warm-up is enough
+    sac.make_trainer(envs.make("pendulum"), dataclasses.replace(SMALL, next_action="buffer", warmup_steps=0))
 
 
 def test_next_action_from_the_buffer_replaces_the_policys_sample_in_the_critic_target():
@@ -250,16 +252,29 @@ def test_next_action_from_the_buffer_replaces_the_policys_sample_in_the_critic_t
     np.testing.assert_allclose(m_a["entropy"], m_policy["entropy"], rtol=1e-6)
 
 
-def test_next_action_buffer_trains_and_takes_the_same_envs_stored_next_action():
-    """A whole trainer with next_action="buffer" runs, learns from the start of learning, and
-    its sampled successors are the same env's next steps (each stored next_obs is the
-    successor's obs unless the transition ended an episode)."""
-    cfg = dataclasses.replace(SMALL, next_action="buffer")
-    trainer = sac.make_trainer(envs.make("pendulum"), cfg)
+def test_next_action_buffer_trains_on_the_same_envs_stored_next_action():
+    """The trainer's own update with next_action="buffer": after the buffer has wrapped and
+    episodes have ended (5-step episodes), one iteration's critic target is the learner's update
+    on the item and successor that sample_with_successor draws with the iteration's keys, with
+    the policy's sample wherever the item ended its episode."""
+    cfg = dataclasses.replace(SMALL, next_action="buffer", updates_per_iteration=1)
+    trainer = sac.make_trainer(envs.make("pendulum", episode_length=5), cfg)
     hp = as_float_arrays(HP)
     state = jax.jit(trainer.init)(jax.random.key(4), hp)
-    state, m = jax.jit(lambda s, hp: trainer.run(s, hp, 6))(state, hp)
-    assert int(state.learner.num_updates) > 0 and np.all(np.isfinite(np.asarray(m["critic_loss"])))
-    item, succ = trainer.buffer.sample_with_successor(state.replay, jax.random.key(5), 256, cfg.num_envs)
+    state, m = jax.jit(lambda s, hp: trainer.run(s, hp, 10))(state, hp)  # 80 transitions into 64 slots
+    assert int(state.replay.size) == cfg.buffer_capacity and np.all(np.isfinite(np.asarray(m["critic_loss"])))
+    new, m1 = jax.jit(trainer.iteration)(state, hp)
+    # the iteration's keys, as sac.make_trainer splits them: (next, collect, update), then per update
+    # (next, sample, update)
+    k_update = jax.random.split(state.key, 3)[2]
+    _, k_sample, k_upd = jax.random.split(k_update, 3)
+    item, succ = trainer.buffer.sample_with_successor(new.replay, k_sample, cfg.batch_size, cfg.num_envs)
     ended = np.asarray(item.termination + item.truncation) > 0
+    assert ended.any() and not ended.all()
+    # each successor is the same env's next step: its obs is the item's next_obs unless an episode ended
     np.testing.assert_allclose(np.asarray(succ.obs)[~ended], np.asarray(item.next_obs)[~ended], rtol=1e-6)
+    _, m_manual = trainer.learner.update(state.learner, item, hp, k_upd, (succ.action, jnp.asarray(~ended)))
+    np.testing.assert_allclose(m1["target_mean"], m_manual["target_mean"], rtol=1e-5)
+    np.testing.assert_allclose(m1["critic_loss"], m_manual["critic_loss"], rtol=1e-5)
+    _, m_policy = trainer.learner.update(state.learner, item, hp, k_upd)
+    assert abs(float(m1["target_mean"]) - float(m_policy["target_mean"])) > 1e-6

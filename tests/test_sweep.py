@@ -489,3 +489,14 @@ def test_the_progress_line_shows_each_runs_latest_finished_episodes():
     np.testing.assert_array_equal(got, [5.0, 4.0, 6.0])
     none = {k: np.zeros_like(v[:, :1]) for k, v in m.items()}  # a call that ended no episode
     np.testing.assert_array_equal(_latest_returns(got, none, 3), got)
+
+
+def test_sac_configuration_ids_are_those_of_sweeps_written_before_next_action_existed():
+    """SACConfig.next_action at its default is left out of a configuration's id, so SAC sweep
+    folders written before the field existed still resume (ids computed at commit c466609)."""
+    spec = sw.SweepSpec.from_dict(dict(algo="sac", env="pendulum", preset="quick", num_timesteps=12000,
+                                       grid={"tau": [0.01, 1.0]}, seeds=[0]))
+    assert [c.config_id for c in sw.expand(spec)] == ["f38dcc0eee", "a73b4f8468"]
+    spec = sw.SweepSpec.from_dict(dict(algo="sac", env="pendulum", preset="quick", num_timesteps=12000,
+                                       grid={"next_action": ["buffer"]}, seeds=[0]))
+    assert [c.config_id for c in sw.expand(spec)] != ["f38dcc0eee"]
