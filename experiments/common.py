@@ -381,6 +381,15 @@ def save(fig, out: str, name: str) -> str:
     return name
 
 
+def start(name: str, doc: str, argv) -> tuple:
+    """What every script's ``main`` begins with: ``(args, start time, report folder, data folder,
+    log)`` from its name, its module docstring (the first line describes the command) and argv."""
+    args = parse(parser(doc.split("\n")[0]), argv)
+    started = time.time()
+    out, data = folders(name, args)
+    return args, started, out, data, Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
+
+
 def parse(p: argparse.ArgumentParser, argv):
     argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)

@@ -14,8 +14,6 @@ returns minus V), with λ = 0.95 a common default.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from experiments import common
@@ -45,10 +43,7 @@ def spec(size: str, seeds: int | None = None) -> dict:
 
 
 def main(argv=None) -> str:
-    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
-    started = time.time()
-    out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
     sp = spec(args.size, args.seeds)
     result = common.run(sp, data, log)
 

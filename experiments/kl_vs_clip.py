@@ -15,8 +15,6 @@ choice, and keeps the policy close to the old one without an explicit KL term.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from experiments import common
@@ -65,10 +63,7 @@ def ceiling_note(summary: dict) -> str:
 
 
 def main(argv=None) -> str:
-    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
-    started = time.time()
-    out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
     sp = spec(args.size, args.seeds)
     target = sp["set"]["kl_target"]
     result = common.run(sp, data, log)

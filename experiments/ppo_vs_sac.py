@@ -14,8 +14,6 @@ stable of the two and the choice where simulated data is cheap.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from experiments import common
@@ -80,10 +78,7 @@ def return_at(x: float, xs: np.ndarray, ym: np.ndarray) -> tuple[float, int | No
 
 
 def main(argv=None) -> str:
-    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
-    started = time.time()
-    out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
     sp = specs(args.size, args.seeds)
     # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
     results = {key: common.run(s, f"{data}/{key[0]}-{key[1]}", log, resumable=key[1] != "sac")

@@ -26,8 +26,6 @@ Recorded per iteration: the training return, the critics' mean Q(s, a) on the sa
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 import envs
@@ -77,10 +75,7 @@ def as_summary(per_seed: np.ndarray) -> dict:
 
 
 def main(argv=None) -> str:
-    args = common.parse(common.parser(__doc__.split("\n")[0]), argv)
-    started = time.time()
-    out, data = common.folders(NAME, args)
-    log = common.Log(max_seconds=args.max_seconds, tensorboard=args.tensorboard)
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
     sp = spec(args.size, args.seeds)
     # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
     result = common.run(sp, data, log, resumable=False)
