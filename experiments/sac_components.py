@@ -30,6 +30,7 @@ import numpy as np
 
 import envs
 from experiments import common, ppo_vs_sac
+from rl_jax import sac
 
 NAME = "sac_components"
 FIXED_ALPHA = 0.2
@@ -118,8 +119,8 @@ def main(argv=None) -> str:
     sep_fix, diff_fix = common.difference(summary[base], summary[fixed])
     learned = common.stacked(ms_of[base], "alpha")
     base_conf = common.find(result, **VARIANTS[0][2])
-    target_entropy = (base_conf.hp.target_entropy if base_conf.hp.target_entropy is not None
-                      else -float(envs.make(sp["env"]).action_size))  # SAC's default, −|A|
+    # the target SAC's update used: the run's own, or SAC's default for the task's action size
+    target_entropy = float(sac._resolve(base_conf.hp, envs.make(sp["env"]).action_size).target_entropy)
     checks = [
         common.check("the next action from the current policy: a critic target at the buffer's next action learns "
                      "the value of the old policies that filled the buffer, and SAC learns less well with it "

@@ -238,14 +238,16 @@ def test_sac_components_changes_one_thing_per_variant():
     size, and full SAC is the preset's own (a' from the policy, two critics, Polyak targets,
     learned α)."""
     import dataclasses
+    import types
 
     from rl_jax import sweep
 
     for size in ("tiny", "quick", "full"):
         confs = sweep.expand(sweep.SweepSpec.from_dict(sac_components.spec(size)))
         assert len(confs) == len(sac_components.VARIANTS) == 5
-        found = [next(c for c in confs if all(common._same(c.params.get(k), v) for k, v in pick.items()))
-                 for _, _, pick in sac_components.VARIANTS]
+        # picked as the script picks them (common.find reads only the result's configurations)
+        result = types.SimpleNamespace(configurations=confs)
+        found = [common.find(result, **pick) for _, _, pick in sac_components.VARIANTS]
         assert len({c.config_id for c in found}) == 5
         base, stored, one, no_target, fixed = found
         assert base.config.num_critics == 2 and base.config.learn_alpha and 0 < base.hp.tau < 1
