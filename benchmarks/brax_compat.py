@@ -89,35 +89,51 @@ def machine() -> str:
 
 
 def compare(label: str, env: str, config: dict, timesteps: int, epochs: int, rounds: int, out: str,
-            run_brax, run_ours) -> dict:
+            run_brax, run_ours, settings: dict | None = None, more: dict | None = None) -> dict:
     """Runs brax's trainer and ours alternately ``rounds`` times, writes and prints the ratio.
 
     ``run_*(env, timesteps, epochs, config)`` return dicts with ``steady_sps`` and ``wall_s``.
+    ``settings`` (how each side was run, brax's logging among them) goes into the JSON as it is;
+    ``more`` names further runners of ours (``{"rl_jax_native": fn}``), each timed in the same
+    rounds and given its own ratio against brax. The JSON is rewritten after every run, so a run
+    cut short keeps what it finished.
     """
     import json
     import statistics
 
-    results = {"brax": [], "rl_jax": []}
+    runners = {"brax": run_brax, "rl_jax": run_ours, **(more or {})}
+    results = {name: [] for name in runners}
+    summary = {}
+
+    def write():
+        done = {k: statistics.median(x["steady_sps"] for x in v) for k, v in results.items() if v}
+        summary.clear()
+        summary.update({
+            **meta(), "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
+            "rounds": rounds, "settings": settings or {},
+            "statistic": "steady_sps = total steps / total time over the second half of the timed segments",
+            "runs": results,
+        })
+        if "brax" in done and "rl_jax" in done:
+            summary.update({"brax_steady_sps": done["brax"], "rl_jax_steady_sps": done["rl_jax"],
+                            "ratio_rl_jax_over_brax": done["rl_jax"] / done["brax"]})
+        summary["ratios_over_brax"] = {k: v / done["brax"] for k, v in done.items() if k != "brax" and "brax" in done}
+        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+        with open(out, "w") as f:
+            json.dump(summary, f, indent=2)
+        return done
+
     for r in range(rounds):
-        for name, fn in (("brax", run_brax), ("rl_jax", run_ours)):
+        for name, fn in runners.items():
             res = fn(env, timesteps, epochs, config)
             results[name].append(res)
-            print(f"round {r}: {name:7s} steady {res['steady_sps']:>10,.0f} env steps/s  (wall {res['wall_s']:.1f} s)",
+            write()
+            print(f"round {r}: {name:13s} steady {res['steady_sps']:>10,.0f} env steps/s  (wall {res['wall_s']:.1f} s)",
                   flush=True)
-    brax_sps = statistics.median(x["steady_sps"] for x in results["brax"])
-    ours_sps = statistics.median(x["steady_sps"] for x in results["rl_jax"])
-    summary = {
-        **meta(), "device": str(jax.devices()[0]), "env": env, "config": config, "timesteps_per_run": timesteps,
-        "rounds": rounds,
-        "statistic": "steady_sps = total steps / total time over the second half of the timed segments",
-        "brax_steady_sps": brax_sps, "rl_jax_steady_sps": ours_sps, "ratio_rl_jax_over_brax": ours_sps / brax_sps,
-        "runs": results,
-    }
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(summary, f, indent=2)
-    print(f"\n{label} on {env}, {config['num_envs']} envs: rl_jax {ours_sps:,.0f} env steps/s, "
-          f"brax {brax_sps:,.0f}; ratio {ours_sps / brax_sps:.2f} (wrote {out})")
+    done = write()
+    print(f"\n{label} on {env}, {config['num_envs']} envs: " + ", ".join(
+        f"{k} {v:,.0f}" for k, v in done.items()) + " env steps/s; " + ", ".join(
+        f"{k}/brax {v:.2f}" for k, v in summary["ratios_over_brax"].items()) + f" (wrote {out})")
     return summary
 
 

@@ -2,6 +2,9 @@
 # One GPU session of the comparison benchmarks (several modes run in order: gpu_run.sh sac stages), for the device tool (wheels carried in .whl/).
 #   bash benchmarks/gpu_run.sh ppo    # PPO on ant, brax's published config, vs brax ppo.train
 #   bash benchmarks/gpu_run.sh sac    # SAC on halfcheetah, Playground's config, vs brax sac.train
+#   bash benchmarks/gpu_run.sh baseline # brax PPO ant: log_training_metrics on/off x short/long epochs, then ours (brax_settings.py)
+#   bash benchmarks/gpu_run.sh sac_native # SAC halfcheetah, Playground's config: brax on MJX against ours on MJX and on native (host) physics
+#   bash benchmarks/gpu_run.sh native_physics # the native (host C engine) physics ceiling at PPO's and SAC's batch sizes
 #   bash benchmarks/gpu_run.sh stages # PPO ant / SAC halfcheetah: stage times and top kernels of an iteration
 #   bash benchmarks/gpu_run.sh suite1 # one part (1-8) of benchmarks/suite.py --machine gpu (4: PPO ant returns vs brax, 3 seeds; 5: SAC halfcheetah; 6: ours alone in 5 with brax's target entropy; 7: with brax's warm-up, then both; 8: PPO halfcheetah returns vs brax)
 #   bash benchmarks/gpu_run.sh learner # the PPO update alone at brax's Ant shape, one-change variants (learner_variants.py), then under WHILE command buffers
@@ -35,6 +38,21 @@ case "$mode" in
   sac)
     python3 benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 74752 --epochs 4 --rounds 1 \
       --out "$OUT/sac_vs_brax_halfcheetah_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/sac.log" ;;
+  baseline)
+    # brax's PPO on ant at both logging settings and two epoch lengths (5.2M and 21M env steps in 4
+    # epochs), then ours at both lengths: which setting of brax's is its fastest (issue 35)
+    timeout 480 python3 benchmarks/brax_settings.py --env ant --out "$OUT/brax_settings_ant_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/baseline.log" ;;
+  sac_native)
+    # brax's SAC on MJX, ours on brax's env (MJX), on our halfcheetah on MJX, and on the native
+    # backend (MuJoCo's C engine on the host's cores through the callback, the learner on the GPU)
+    timeout 520 python3 benchmarks/sac_vs_brax.py --env halfcheetah --timesteps 74752 --epochs 4 --rounds 1 \
+      --also native --also mjx --brax-evals skip --out "$OUT/sac_vs_brax_halfcheetah_native_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/sac_native.log" ;;
+  native_physics)
+    # random-action physics on the host's cores: SAC's 128 halfcheetah envs, PPO's 2048 and 4096 (halfcheetah, ant)
+    timeout 100 python3 benchmarks/physics_ceiling.py --backend native --env halfcheetah --num-envs 128 --num-envs 2048 \
+      --steps 50 --out "$OUT/physics_native_halfcheetah_gpu_host.json" 2>&1 | grep -v -i warn | tee "$OUT/native_physics.log"
+    timeout 100 python3 benchmarks/physics_ceiling.py --backend native --env ant --num-envs 4096 \
+      --steps 20 --out "$OUT/physics_native_ant_gpu_host.json" 2>&1 | grep -v -i warn | tee -a "$OUT/native_physics.log" ;;
   stages)
     # Where PPO's time goes on ant (brax's published config as ppo_vs_brax maps it: 4096 envs, 80
     # steps per env per update), with the top GPU kernels of one iteration; then SAC on halfcheetah

@@ -109,9 +109,13 @@ def ours_config(c):
     return config, hp
 
 
-def run_brax(env_name, timesteps, num_epochs, c):
+def run_brax(env_name, timesteps, num_epochs, c, log_training_metrics=False):
+    """brax's ``ppo.train`` at its own logging default (``log_training_metrics=False``): with it
+    on, every training step's episode metrics go to the host through a ``jax.debug.callback``
+    inside the compiled loop, which on an H100 cost brax a large share of its Ant throughput
+    (``benchmarks/brax_settings.py``)."""
     env = brax_envs.get_environment(env_name, backend="mjx")
-    sps, returns = [], []
+    sps = []
     network_factory = functools.partial(
         brax_ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=POLICY_HIDDEN,
         value_hidden_layer_sizes=VALUE_HIDDEN)
@@ -119,12 +123,10 @@ def run_brax(env_name, timesteps, num_epochs, c):
     def progress(step, metrics):
         if "training/sps" in metrics:
             sps.append(float(metrics["training/sps"]))
-        if "training/episode/reward" in metrics:
-            returns.append(float(metrics["training/episode/reward"]))
 
     t0 = time.perf_counter()
     brax_ppo.train(environment=env, num_timesteps=timesteps, num_evals=num_epochs + 1, run_evals=False,
-                   log_training_metrics=True, progress_fn=progress, network_factory=network_factory,
+                   log_training_metrics=log_training_metrics, progress_fn=progress, network_factory=network_factory,
                    seed=0, **c)
     wall = time.perf_counter() - t0
     steady = sps[1:] or sps
@@ -133,7 +135,8 @@ def run_brax(env_name, timesteps, num_epochs, c):
     # The first epoch includes compilation: its time minus a steady epoch's time.
     compile_s = steps_per_epoch / sps[0] - steps_per_epoch / statistics.median(steady)
     return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": wall,
-            "compile_s_estimate": compile_s}
+            "compile_s_estimate": compile_s, "log_training_metrics": log_training_metrics,
+            "env_steps_per_epoch": steps_per_epoch}
 
 
 OUR_BACKEND = "brax"  # set by --backend: "brax" (the brax:<env> adapter), "native" or "mjx"
@@ -174,6 +177,8 @@ def main():
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--config", default=None, help=f"one of {sorted(CONFIGS)} (default: --env's)")
     brax_compat.add_backend_argument(p)
+    p.add_argument("--brax-log-metrics", action="store_true",
+                   help="brax with log_training_metrics=True (a host callback per training step; default off, as brax's)")
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/ppo_vs_brax_<env>[_<backend>]_<cpu|gpu>.json)")
     args = p.parse_args()
     global OUR_BACKEND
@@ -183,7 +188,9 @@ def main():
     args.out = args.out or brax_compat.default_out("ppo_vs_brax", args.env, args.backend)
     if args.num_envs:
         c["num_envs"] = args.num_envs
-    brax_compat.compare("PPO", args.env, c, args.timesteps, args.epochs, args.rounds, args.out, run_brax, run_ours)
+    run_b = functools.partial(run_brax, log_training_metrics=args.brax_log_metrics)
+    brax_compat.compare("PPO", args.env, c, args.timesteps, args.epochs, args.rounds, args.out, run_b, run_ours,
+                        settings={"brax_log_training_metrics": args.brax_log_metrics, "epochs": args.epochs})
 
 
 if __name__ == "__main__":

@@ -48,7 +48,20 @@ CONFIG = dict(num_envs=128, batch_size=512, grad_updates_per_step=8, learning_ra
 HIDDEN = (256, 256)
 
 
-def run_brax(env_name, timesteps, num_epochs, c):
+class _NoEvaluator:
+    """Stands in for brax's ``acting.Evaluator`` when ``--brax-evals skip``: brax's SAC always
+    evaluates before and after each epoch (1,000 sequential steps, ~20 s each on a GPU at
+    halfcheetah's latency), outside the time its ``training/sps`` counts; skipping them saves
+    wall clock and changes no figure."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def run_evaluation(self, policy_params, training_metrics, aggregate_episodes=True):
+        return {f"training/{k}" if not k.startswith("training/") else k: v for k, v in training_metrics.items()}
+
+
+def run_brax(env_name, timesteps, num_epochs, c, evals=True):
     env = brax_envs.get_environment(env_name, backend="mjx")
     sps = []
 
@@ -57,11 +70,18 @@ def run_brax(env_name, timesteps, num_epochs, c):
             sps.append(float(metrics["training/sps"]))
 
     network_factory = functools.partial(brax_sac_networks.make_sac_networks, hidden_layer_sizes=HIDDEN)
+    evaluator = brax_sac.acting.Evaluator
+    if not evals:
+        brax_sac.acting.Evaluator = _NoEvaluator
     t0 = time.perf_counter()
-    brax_sac.train(environment=env, num_timesteps=timesteps, num_evals=num_epochs + 1, progress_fn=progress,
-                   network_factory=network_factory, max_replay_size=timesteps, seed=0, num_eval_envs=1,
-                   **c)
-    return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0}
+    try:
+        brax_sac.train(environment=env, num_timesteps=timesteps, num_evals=num_epochs + 1, progress_fn=progress,
+                       network_factory=network_factory, max_replay_size=timesteps, seed=0, num_eval_envs=1,
+                       **c)
+    finally:
+        brax_sac.acting.Evaluator = evaluator
+    return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0,
+            "evals": evals}
 
 
 def ours_config(c, timesteps):
@@ -81,11 +101,10 @@ def iterations_for(c, timesteps):
     return prefill, (timesteps - prefill * c["num_envs"]) // c["num_envs"]
 
 
-OUR_BACKEND = "brax"  # set by --backend: "brax" (the brax:<env> adapter), "native" or "mjx"
-
-
-def run_ours(env_name, timesteps, num_epochs, c):
-    env = brax_compat.our_env(env_name, OUR_BACKEND, c["episode_length"])
+def run_ours(env_name, timesteps, num_epochs, c, backend="brax"):
+    """Ours on ``backend``: "brax" (brax's env through the ``brax:<name>`` adapter), or our own
+    task of that name on "native" or "mjx" physics."""
+    env = brax_compat.our_env(env_name, backend, c["episode_length"])
     config, hp = ours_config(c, timesteps)
     trainer = sac.make_trainer(env, config)
     prefill, iterations = iterations_for(c, timesteps)
@@ -105,7 +124,8 @@ def run_ours(env_name, timesteps, num_epochs, c):
         done = np.asarray(m["episodes"]) > 0
         returns.append(float(np.asarray(m["episode_return"])[done][-1]) if done.any() else float("nan"))
     return {"steady_sps": brax_compat.time_weighted(sps), "epoch_sps": sps, "wall_s": time.perf_counter() - t0,
-            "compile_s": compile_s, "training_return_last": returns[-1]}
+            "compile_s": compile_s, "training_return_last": returns[-1], "backend": backend,
+            "physics": envs.describe_backend(env)}
 
 
 def main():
@@ -115,14 +135,22 @@ def main():
     p.add_argument("--epochs", type=int, default=4, help="timed segments per run (first one is warm-up)")
     p.add_argument("--rounds", type=int, default=2)
     brax_compat.add_backend_argument(p)
+    p.add_argument("--also", action="append", default=[], choices=["brax", "native", "mjx"],
+                   help="a further backend of ours timed in the same rounds (repeatable): --also native")
+    p.add_argument("--brax-evals", default="run", choices=["run", "skip"],
+                   help="skip: brax's per-epoch evaluations are not run (they lie outside its timed steps)")
     p.add_argument("--out", default=None)
     args = p.parse_args()
-    global OUR_BACKEND
-    OUR_BACKEND = args.backend
-    brax_compat.check_backend(p, args, envs.names())
+    for backend in [args.backend, *args.also]:
+        brax_compat.check_backend(p, argparse.Namespace(env=args.env, backend=backend), envs.names())
     out = args.out or brax_compat.default_out("sac_vs_brax", args.env, args.backend)
     c = dict(CONFIG)
-    brax_compat.compare("SAC", args.env, c, args.timesteps, args.epochs, args.rounds, out, run_brax, run_ours)
+    more = {f"rl_jax_{b}": functools.partial(run_ours, backend=b) for b in args.also}
+    brax_compat.compare("SAC", args.env, c, args.timesteps, args.epochs, args.rounds, out,
+                        functools.partial(run_brax, evals=args.brax_evals == "run"),
+                        functools.partial(run_ours, backend=args.backend), more=more,
+                        settings={"rl_jax_backend": args.backend, "brax_evals": args.brax_evals,
+                                  "epochs": args.epochs})
 
 
 if __name__ == "__main__":
