@@ -30,12 +30,11 @@ from typing import Any, Dict, List, Optional
 
 import numpy as np
 
+from rl_jax.config import (UserError, apply_overrides, check_int as _check_int, env_backend as _env_backend,
+                           fit_length, make_env as _make_env, parse_set)
+
 DEFAULTS = {"algo": "ppo", "env": "cartpole", "preset": "quick", "seed": 0, "num_timesteps": 200_000}
 EXIT_USER_ERROR, EXIT_NONFINITE, EXIT_INTERRUPTED = 2, 3, 130
-
-
-class UserError(ValueError):
-    """A problem with what the user asked for: reported without a traceback."""
 
 
 class TrainingStopped(RuntimeError):
@@ -51,107 +50,8 @@ class TrainingStopped(RuntimeError):
         self.checkpoint_step = checkpoint_step
 
 
-def parse_set(items: List[str]) -> Dict[str, Any]:
-    """``["a=1", "b=(64,64)", "c=linear"]`` -> ``{"a": 1, "b": (64, 64), "c": "linear"}``."""
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise UserError(f"--set expects key=value, got {item!r}")
-        key, raw = item.split("=", 1)
-        try:
-            value = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            try:
-                value = float(raw)  # inf, -inf, nan
-            except ValueError:
-                value = raw
-        out[key.strip()] = value
-    return out
-
-
-def _coerce(field: str, value: Any, default: Any) -> Any:
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise UserError(f"--set {field}: expected True or False, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise UserError(f"--set {field}: expected an integer, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise UserError(f"--set {field}: expected a number, got {value!r}")
-        return float(value)
-    if isinstance(default, tuple):
-        if isinstance(value, int) and not isinstance(value, bool):
-            value = (value,)
-        if not isinstance(value, (tuple, list)):
-            raise UserError(f"--set {field}: expected a tuple such as (64,64), got {value!r}")
-        return tuple(value)
-    if isinstance(default, str):
-        return str(value)
-    return value
-
-
-def apply_overrides(config, hp, overrides: Dict[str, Any]):
-    """Splits ``--set`` values between the static config, the hyperparameters and the env."""
-    cfg_fields = {f.name: f for f in dataclasses.fields(config)}
-    hp_fields = {f.name: f for f in dataclasses.fields(hp)}
-    cfg_updates, hp_updates, env_updates = {}, {}, {}
-    for key, value in overrides.items():
-        if key.startswith("env."):
-            env_updates[key[4:]] = value
-        elif key in cfg_fields:
-            cfg_updates[key] = _coerce(key, value, getattr(config, key))
-        elif key in hp_fields:
-            default = getattr(hp, key)
-            if default is None and value is None:  # back to the algorithm's own default
-                hp_updates[key] = None
-            else:
-                hp_updates[key] = _coerce(key, value, 0.0 if default is None else float(default))
-        else:
-            allowed = sorted(cfg_fields) + sorted(hp_fields) + ["env.<task field>"]
-            raise UserError(f"unknown --set key {key!r}; allowed: {', '.join(allowed)}")
-    return dataclasses.replace(config, **cfg_updates), hp.replace(**hp_updates), env_updates
-
-
-
-def _iteration_words(config) -> str:
-    if hasattr(config, "rollout_length"):
-        return f"num_envs × rollout_length = {config.num_envs} × {config.rollout_length}"
-    return f"num_envs × steps_per_iteration = {config.num_envs} × {config.steps_per_iteration}"
-
-
-def _make_env(name: str, env_updates: Dict[str, Any], backend: str = "auto"):
-    import envs
-
-    updates = dict(env_updates)
-    length = updates.pop("episode_length", None)
-    return envs.make(name, backend=backend, episode_length=length, **updates)
-
-
-def _env_backend(env) -> str:
-    """The physics backend an env was built with (``native`` or ``mjx``), for the run's metadata."""
-    return str(getattr(env.unwrapped, "backend", "mjx"))
-
-
-def _check_int(flag: str, value: Any, low: int, high: Optional[int] = None) -> None:
-    ok = isinstance(value, int) and not isinstance(value, bool) and value >= low and (high is None or value < high)
-    if not ok:
-        allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high})"
-        raise UserError(f"{flag} must be {allowed}, got {value!r}")
-
-
 # static fields that change how the program computes, not what: a resumed run may set them anew
 RESUME_MAY_CHANGE = ("physics_state", "update_gate")
-
-
-def validate_before_length(config) -> None:
-    """``config.validate()`` before the run's length is known: a learning-rate schedule whose
-    length is left at 0 counts as set (it becomes the run's number of iterations)."""
-    if getattr(config, "lr_schedule", "constant") != "constant":
-        config = dataclasses.replace(config, schedule_iterations=max(1, config.schedule_iterations))
-    config.validate()
 
 
 def _hp_dict(hp) -> Dict[str, Any]:
@@ -332,31 +232,8 @@ def plan_run(
                 notes.append(f"note: {k} changes from {was} to {v} at iteration {start}; "
                              "the run no longer replays an uninterrupted one")
 
-    try:
-        hp.validate()
-        scheduled = getattr(config, "lr_schedule", "constant") != "constant"
-        validate_before_length(config)
-        per_iteration = config.env_steps_per_iteration
-        num_iterations = num_timesteps // per_iteration
-        if num_iterations == 0:
-            raise UserError(
-                f"--num-timesteps {num_timesteps} is less than one iteration of {algo} "
-                f"({per_iteration} env steps: {_iteration_words(config)})"
-            )
-        if scheduled and config.schedule_iterations == 0:  # anneal over this run unless told otherwise
-            config = dataclasses.replace(config, schedule_iterations=num_iterations)
-        if num_iterations * per_iteration >= 2**31:
-            raise UserError(
-                f"--num-timesteps {num_timesteps:,} is too large: env step counters are int32 "
-                f"(at most {2**31 - 1:,}); split the run and resume it"
-            )
-        config.validate()
-        if algo == "ppo":
-            ppo.check_active_epochs(config, hp)
-    except UserError:
-        raise
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    config, num_iterations = fit_length(algo, config, hp, num_timesteps)
+    per_iteration = config.env_steps_per_iteration
     if meta is not None and num_iterations <= start:
         raise UserError(
             f"--resume {resume}: the checkpoint is at iteration {start} ({start * per_iteration:,} env steps) "
@@ -452,7 +329,7 @@ def _evaluate(env, policy, params, key, episodes: int) -> Dict[str, np.ndarray]:
 
     from rl_jax import evaluation
 
-    max_steps = env.episode_length or 1000
+    max_steps = evaluation.step_cap(env)
     ev = jax.jit(lambda p, k: evaluation.evaluate(env, lambda o: policy(p, o), k, episodes, max_steps))(params, key)
     return {k: np.asarray(v) for k, v in ev.items()}
 

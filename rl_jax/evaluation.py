@@ -11,6 +11,16 @@ from flax import struct
 from envs.base import Env
 
 
+# an evaluation episode of a task without a time limit stops here
+UNLIMITED_EPISODE_STEPS = 1000
+
+
+def step_cap(env: Env) -> int:
+    """The most steps an evaluation episode of ``env`` takes: its time limit, or
+    :data:`UNLIMITED_EPISODE_STEPS` for a task that has none."""
+    return env.episode_length or UNLIMITED_EPISODE_STEPS
+
+
 @struct.dataclass
 class _EvalCarry:
     env_state: object

@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rl_jax import evaluation
+
 FORMATS = (".mp4", ".gif", ".png")
 MAX_SIZE = 4096
 MAX_FPS = 60.0
@@ -156,7 +158,7 @@ def render_episode(env, policy: Callable, params: Any, key: jax.Array, width: in
     above 60 frames per second).
     """
     model = mujoco_model(env)
-    max_steps = max_steps or env.episode_length or 1000
+    max_steps = max_steps or evaluation.step_cap(env)
     dt = float(getattr(env, "dt", model.opt.timestep))
     stride = max(1, int(round((1.0 / dt) / MAX_FPS)))
     renderer = Renderer(model, width, height, camera)  # first: a missing GL or camera fails fast

@@ -73,7 +73,10 @@ DISTRIBUTIONS = ("uniform", "loguniform", "choice", "randint")
 FINAL_FRACTION = 0.1  # final_return averages the last 10 % of iterations
 
 
-class SweepError(ValueError):
+from rl_jax.config import UserError, make_env
+
+
+class SweepError(UserError):
     """A problem with the sweep specification, found before anything is compiled."""
 
 
@@ -412,7 +415,7 @@ def _module(algo: str):
 def expand(spec: SweepSpec) -> List[Configuration]:
     """Every configuration of ``spec``, resolved and validated (no compilation)."""
     from rl_jax import presets
-    from rl_jax.cli import UserError, apply_overrides
+    from rl_jax.config import apply_overrides, fit_length
 
     spec.validate()
     try:
@@ -430,30 +433,9 @@ def expand(spec: SweepSpec) -> List[Configuration]:
         overrides = dict(spec.set, **params)
         try:
             config, hp, env_updates = apply_overrides(base_config, base_hp, overrides)
-            hp.validate()
-            if spec.algo == "ppo":
-                from rl_jax import ppo
-
-                ppo.check_active_epochs(config, hp)
-        except (UserError, ValueError) as e:
+            config, num_iterations = fit_length(spec.algo, config, hp, spec.num_timesteps)
+        except UserError as e:
             raise SweepError(f"configuration {params}: {e}") from None
-        per_iteration = config.env_steps_per_iteration if _valid_ints(config) else None
-        try:
-            if per_iteration is None:
-                config.validate()
-            num_iterations = spec.num_timesteps // per_iteration
-            if num_iterations == 0:
-                raise SweepError(f"configuration {params}: num_timesteps {spec.num_timesteps} is less than one "
-                                 f"iteration ({per_iteration} env steps)")
-            if getattr(config, "lr_schedule", "constant") != "constant" and config.schedule_iterations == 0:
-                config = dataclasses.replace(config, schedule_iterations=num_iterations)
-            config.validate()
-        except SweepError:
-            raise
-        except ValueError as e:
-            raise SweepError(f"configuration {params}: {e}") from None
-        if num_iterations * per_iteration >= 2**31:
-            raise SweepError(f"num_timesteps {spec.num_timesteps:,} is too large: env step counters are int32")
         payload = {
             "algo": spec.algo, "env": spec.env, "preset": spec.preset, "num_timesteps": spec.num_timesteps,
             # (SAC's next_action and PPO's active_epochs at their defaults are left out, so
@@ -547,16 +529,6 @@ def fuse(spec: "SweepSpec", configs: List[Configuration]) -> List[Configuration]
 def _finite_or_str(d: Dict[str, Any]) -> Dict[str, Any]:
     """inf as the string "inf" (strict JSON has no Infinity)."""
     return {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
-
-
-def _valid_ints(config) -> bool:
-    from rl_jax.cli import validate_before_length
-
-    try:
-        validate_before_length(config)  # (a schedule's length is set from the run below)
-        return True
-    except ValueError:
-        return False
 
 
 def classify_fields(spec: SweepSpec) -> Dict[str, List[str]]:
@@ -693,14 +665,6 @@ def clear_program_cache() -> None:
     _INITS.clear()
 
 
-def _make_env(name: str, env_updates: Dict[str, Any]):
-    import envs
-
-    updates = dict(env_updates)
-    length = updates.pop("episode_length", None)
-    return envs.make(name, episode_length=length, **updates)
-
-
 def _batched_hp(algo: str, hps: Sequence[Any], action_size: int):
     """Every hyperparameter as a float32 array with a leading run axis."""
     import jax.numpy as jnp
@@ -746,7 +710,7 @@ def _make_evaluate(env, trainer, episodes: int, sharding) -> Callable:
 
     from rl_jax import evaluation
 
-    max_steps = env.episode_length or 1000
+    max_steps = evaluation.step_cap(env)
     fn = jax.vmap(lambda s, k: evaluation.evaluate(env, lambda o: trainer.mode(s, o), k, episodes, max_steps))
     return jax.jit(per_device(fn, sharding), in_shardings=(sharding, sharding), out_shardings=sharding)
 
@@ -788,7 +752,7 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
                                                                       program.sharding)
             return program
         t0 = time.perf_counter()
-        env = _make_env(spec.env, conf.env_updates)
+        env = make_env(spec.env, conf.env_updates)
         trainer = _module(spec.algo).make_trainer(env, conf.program_config)
         hp = _batched_hp(spec.algo, [conf.program_hp] * chunk, env.action_size)
         keys = _keys(range(chunk), 0)
@@ -954,7 +918,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
 
     physics = ""
     if pending:
-        record = _physics_record(_make_env(spec.env, pending[0][0].env_updates))
+        record = _physics_record(make_env(spec.env, pending[0][0].env_updates))
         physics = record["physics"]
         # before anything compiles: a chunk saved part way by a call under other physics
         _check_partials(out, record, log)
@@ -1011,7 +975,7 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                 log(f"group {gi + 1}/{len(groups)}: chunk_size {spec.chunk_size} rounded up to {chunk}, "
                     f"a multiple of {num_devices} devices")
         else:
-            env = _make_env(spec.env, conf0.env_updates)
+            env = make_env(spec.env, conf0.env_updates)
             trainer = _module(spec.algo).make_trainer(env, conf0.program_config)
             hp1 = _batched_hp(spec.algo, [conf0.program_hp], env.action_size)
             hp1 = jax.tree_util.tree_map(lambda x: x[0], hp1)
