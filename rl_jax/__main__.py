@@ -1,5 +1,3 @@
-import sys
+from rl_jax.cli import run_main
 
-from rl_jax.cli import main
-
-sys.exit(main())
+run_main()

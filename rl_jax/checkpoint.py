@@ -26,6 +26,7 @@ continues exactly (bit for bit on CPU) where the saved run stood.
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any, Dict, List, Optional
 
 import jax
@@ -114,6 +115,47 @@ def _abstract_flat(like: Any) -> Dict[str, jax.ShapeDtypeStruct]:
     return dict(zip(_leaf_names(len(leaves)), specs))
 
 
+def state_from_flat(flat: Dict[str, Any], meta: Dict[str, Any], like: Any, where: str) -> Any:
+    """A checkpoint's flat leaves (:meth:`RunCheckpoints.read_state`) in the structure of
+    ``like``; raises ``ValueError`` naming the first leaf whose shape or dtype differs."""
+    abstract = _abstract_flat(like)
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+    if len(abstract) != len(meta["leaf_shapes"]):
+        raise ValueError(f"checkpoint {where} holds a train state of {len(meta['leaf_shapes'])} arrays; "
+                         f"this trainer's has {len(abstract)}")
+    for path, spec, shape, dtype in zip(paths, abstract.values(), meta["leaf_shapes"], meta["leaf_dtypes"]):
+        if list(spec.shape) != shape or str(spec.dtype) != dtype:
+            raise ValueError(f"checkpoint {where}: train state leaf {path} is {dtype}{shape}; "
+                             f"this trainer expects {spec.dtype}{list(spec.shape)}")
+    flat = {k: np.asarray(v) for k, v in flat.items()}
+    return unflatten_state(flat, like, meta["key_impls"])
+
+
+def quiet_aborted_reads() -> None:
+    """After a read of a damaged checkpoint failed: tensorstore may still complete the read's
+    other requests and hand their results to orbax's event loop, closed by then, which Python
+    reports as an ignored ``RuntimeError('Event loop is closed')`` traceback, sometimes at
+    exit. Those late results are of no use; every other unraisable error is reported as usual."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_rl_jax_quiet", False):
+        return
+
+    def hook(unraisable):
+        e = unraisable.exc_value
+        if not (isinstance(e, RuntimeError) and str(e) == "Event loop is closed"):
+            previous(unraisable)
+
+    hook._rl_jax_quiet = True
+    sys.unraisablehook = hook
+
+
+def short_error(e: BaseException, limit: int = 160) -> str:
+    """The first line of an exception, cut to ``limit`` characters: orbax's and tensorstore's
+    messages about a damaged file run to pages."""
+    text = (str(e).strip().splitlines() or [""])[0] or type(e).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def find_checkpoint_dir(path: str) -> Optional[str]:
     """``path`` itself or ``path/checkpoints`` if either holds run checkpoints, else None."""
     for d in (os.path.join(path, CHECKPOINT_DIR), path):
@@ -169,28 +211,14 @@ class RunCheckpoints:
         step = self.latest_step() if step is None else step
         return self._mngr.restore(step, args=ocp.args.Composite(policy=ocp.args.StandardRestore()))["policy"]
 
-    def restore_state(self, step: int, like: Any) -> Any:
-        """The train state of ``step`` in the structure of ``like`` (a state or its ``eval_shape``).
+    def read_state(self, step: int) -> Dict[str, Any]:
+        """The train state of ``step`` as saved (its flat leaves, no template): reading it
+        whole is also what tells an intact checkpoint from a damaged one."""
+        return self._mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
 
-        Raises ``ValueError`` naming the first leaf whose shape or dtype differs.
-        """
-        meta = self.meta(step)
-        abstract = _abstract_flat(like)
-        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-        if len(abstract) != len(meta["leaf_shapes"]):
-            raise ValueError(
-                f"checkpoint {self.directory}/{step} holds a train state of {len(meta['leaf_shapes'])} arrays; "
-                f"this trainer's has {len(abstract)}"
-            )
-        for path, spec, shape, dtype in zip(paths, abstract.values(), meta["leaf_shapes"], meta["leaf_dtypes"]):
-            if list(spec.shape) != shape or str(spec.dtype) != dtype:
-                raise ValueError(
-                    f"checkpoint {self.directory}/{step}: train state leaf {path} is {dtype}{shape}; "
-                    f"this trainer expects {spec.dtype}{list(spec.shape)}"
-                )
-        flat = self._mngr.restore(step, args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(_nonempty(abstract))))["state"]
-        return unflatten_state(flat, like, meta["key_impls"])
+    def restore_state(self, step: int, like: Any) -> Any:
+        """The train state of ``step`` in the structure of ``like`` (a state or its ``eval_shape``)."""
+        return state_from_flat(self.read_state(step), self.meta(step), like, f"{self.directory}/{step}")
 
     def close(self) -> None:
         self._mngr.close()

@@ -57,3 +57,28 @@ def evaluate(
     init = _EvalCarry(state, zeros, zeros, jnp.ones((num_episodes,), jnp.float32))
     final, _ = jax.lax.scan(step, init, None, length=max_steps)
     return {"return": final.episode_return, "length": final.episode_length}
+
+
+def evaluate_policy(env: Env, policy: Callable, params, key: jax.Array, episodes: int) -> Dict[str, "np.ndarray"]:
+    """Deterministic returns and lengths of ``policy(params, obs)`` as host arrays: the one
+    evaluation a training's end and ``rl-jax eval`` share, so the two agree exactly."""
+    import numpy as np
+
+    ev = jax.jit(lambda p, k: evaluate(env, lambda o: policy(p, o), k, episodes, step_cap(env)))(params, key)
+    return {k: np.asarray(v) for k, v in ev.items()}
+
+
+def describe_returns(returns, lengths) -> Dict[str, float]:
+    return {
+        "eval_return_mean": float(returns.mean()),
+        "eval_return_std": float(returns.std()),
+        "eval_return_min": float(returns.min()),
+        "eval_return_max": float(returns.max()),
+        "eval_length_mean": float(lengths.mean()),
+    }
+
+
+def returns_line(episodes: int, d: Dict[str, float]) -> str:
+    return (f"evaluation ({episodes} episodes, deterministic policy): return "
+            f"{d['eval_return_mean']:.1f} ± {d['eval_return_std']:.1f} "
+            f"(min {d['eval_return_min']:.1f}, max {d['eval_return_max']:.1f})")

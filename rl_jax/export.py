@@ -89,8 +89,25 @@ def read_run_config(run_dir: str) -> Dict[str, Any]:
     path = os.path.join(run_dir, "config.json")
     if not os.path.isfile(path):
         raise ValueError(f"{run_dir!r} is not a run directory: it has no config.json (written by rl-jax train --out)")
-    with open(path) as f:
-        return json.load(f)
+    try:
+        with open(path) as f:
+            run = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path} cannot be read as a run's config: {e}") from None
+    missing = [k for k in ("algo", "env", "env_overrides", "config", "action_size", "seed") if k not in run] \
+        if isinstance(run, dict) else ["(not a JSON object)"]
+    if missing:
+        raise ValueError(f"{path} is not a run's config: it lacks {missing}")
+    return run
+
+
+def _read(where: str, fn, *args):
+    """``fn(*args)``, with a damaged file reported as one ``ValueError`` naming ``where``."""
+    try:
+        return fn(*args)
+    except Exception as e:  # orbax and tensorstore raise many types for a damaged file
+        checkpoint.quiet_aborted_reads()
+        raise ValueError(f"{where} cannot be read, the policy there is damaged ({checkpoint.short_error(e)})") from None
 
 
 def load_policy(run_dir: str, step: Optional[int] = None) -> Tuple[Policy, Any]:
@@ -102,7 +119,7 @@ def load_policy(run_dir: str, step: Optional[int] = None) -> Tuple[Policy, Any]:
     run = read_run_config(run_dir)
     final = os.path.join(run_dir, "policy")
     if step is None and os.path.isdir(final) and os.listdir(final):
-        params = checkpoint.load_tree(final)
+        params = _read(final, checkpoint.load_tree, final)
     else:
         ckpt_dir = checkpoint.find_checkpoint_dir(run_dir)
         if ckpt_dir is None:
@@ -111,7 +128,8 @@ def load_policy(run_dir: str, step: Optional[int] = None) -> Tuple[Policy, Any]:
             steps = ckpts.steps()
             if step is not None and step not in steps:
                 raise ValueError(f"{run_dir!r} has no checkpoint at iteration {step}; it has {steps}")
-            params = ckpts.policy(step)
+            step = ckpts.latest_step() if step is None else step
+            params = _read(os.path.join(ckpt_dir, str(step)), ckpts.policy, step)
     params = jax.tree_util.tree_map(jnp.asarray, params)
     config = config_from_dict(run["algo"], run["config"])
     return make_policy(run["algo"], config, int(run["action_size"])), params

@@ -87,6 +87,13 @@ def default_compile():
 
 
 @pytest.fixture(autouse=True)
+def _in_an_empty_folder(tmp_path, monkeypatch):
+    """Every test runs in a folder of its own: a default output (``runs/...``) lands there, and
+    nothing a user left in their working folder (a quick start's ``runs/``) is read."""
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.fixture(autouse=True)
 def _compile_mode(request):
     if request.node.get_closest_marker("optimized") is None:
         yield

@@ -54,12 +54,13 @@ def _ppo():
 def devices(out: str) -> None:
     import jax
 
-    from rl_jax import cli, distributed, ppo, sac
+    import rl_jax
+    from rl_jax import distributed, plan, ppo, sac
     from rl_jax.utils import as_float_arrays
     from tests import probe_env
 
     assert jax.device_count() == 2, jax.devices()
-    cli._make_env = lambda name, updates, *backend: probe_env.make()  # the CLI's path, without building MJX models
+    plan.make_env = lambda name, updates, *backend: probe_env.make()  # the training's path, without building MJX models
     res, arrays = {}, {}
     mesh = distributed.make_mesh()
     assert mesh.size == 2
@@ -90,9 +91,10 @@ def devices(out: str) -> None:
     # --- The CLI: 3 iterations on 2 devices with checkpoints, resumed with --devices 1 to 6.
     cli_dir = os.path.join(os.path.dirname(out), "cli_run")
     steps = PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]
-    a = cli.train("ppo", "point", "quick", 0, steps, overrides=dict(PPO_CONFIG, learning_rate=3e-3), out=cli_dir,
-                  eval_episodes=1, progress=False, devices=2)
-    b = cli.train(resume=cli_dir, num_timesteps=2 * steps, eval_episodes=1, progress=False, devices=1)
+    a = rl_jax.train(algo="ppo", env="point", preset="quick", seed=0, num_timesteps=steps,
+                     overrides=dict(PPO_CONFIG, learning_rate=3e-3), out=cli_dir, eval_episodes=1, progress=False,
+                     devices=2)
+    b = rl_jax.train(resume=cli_dir, num_timesteps=2 * steps, eval_episodes=1, progress=False, devices=1)
     res["cli_resume"] = [a["env_steps"], b["env_steps"], b["resumed_from_iteration"]]
     res["cli_resume_devices"] = sorted({str(d) for x in jax.tree_util.tree_leaves(b["state"]) for d in x.devices()})
     res["cli_resume_diff"] = _max_diff(b["state"].learner.params, s2.learner.params)  # = 6 iterations on 2 devices
@@ -150,9 +152,10 @@ def devices(out: str) -> None:
     for name, kwargs in {"num_envs": dict(overrides={"num_envs": 3}), "devices": dict(devices=3),
                          "buffer": dict(algo="sac", overrides={"num_envs": 4, "buffer_capacity": 1002, "warmup_steps": 0})}.items():
         try:
-            cli.train(kwargs.pop("algo", "ppo"), "point", "quick", 0, 10_000, out=None, progress=False, **kwargs)
+            rl_jax.train(algo=kwargs.pop("algo", "ppo"), env="point", preset="quick", seed=0, num_timesteps=10_000,
+                         progress=False, **kwargs)
             errors[name] = None
-        except cli.UserError as e:
+        except rl_jax.UserError as e:
             errors[name] = str(e)
     res["cli_errors"] = errors
 
@@ -220,7 +223,7 @@ def sweep(out: str) -> None:
 
     import jax
 
-    from experiments import sweep as sweep_cli
+    from rl_jax import cli
     from rl_jax import sweep as sw
 
     assert jax.device_count() == 2, jax.devices()
@@ -287,7 +290,7 @@ def sweep(out: str) -> None:
     cli_out = os.path.join(root, "sweep_refused")
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        rc = sweep_cli.main(["--algo", "ppo", "--env", "cartpole", "--devices", "3", "--out", cli_out])
+        rc = cli.main(["sweep", "--algo", "ppo", "--env", "cartpole", "--devices", "3", "--out", cli_out])
     errors["cli"] = [rc, err.getvalue(), os.path.exists(cli_out)]
     res["sweep_errors"] = errors
     with open(out, "w") as f:
@@ -296,18 +299,20 @@ def sweep(out: str) -> None:
 
 def process(process_id: int, port: int, out: str) -> None:
     """One of two processes of a run over loopback: the CLI's train, on the probe env."""
-    from rl_jax import cli, distributed
+    import rl_jax
+    from rl_jax import distributed, plan
     from tests import probe_env
 
     distributed.initialize(f"127.0.0.1:{port}", 2, process_id)
     import jax
 
-    cli._make_env = lambda name, updates, *backend: probe_env.make()  # the CLI's path, a cheap env
+    plan.make_env = lambda name, updates, *backend: probe_env.make()  # the training's path, a cheap env
     run_dir = os.path.join(os.path.dirname(out), f"run{process_id}")  # distinct, to see who wrote
     overrides = {k: v for k, v in PPO_CONFIG.items()}
-    summary = cli.train("ppo", "point", "quick", 0, 2 * PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"],
-                        overrides=dict(overrides, learning_rate=3e-3), out=run_dir, eval_episodes=2, progress=False,
-                        devices=1)
+    summary = rl_jax.train(algo="ppo", env="point", preset="quick", seed=0,
+                           num_timesteps=2 * PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"],
+                           overrides=dict(overrides, learning_rate=3e-3), out=run_dir, eval_episodes=2, progress=False,
+                           devices=1)
     state = summary["state"]
     res = {
         "process_index": jax.process_index(),
@@ -332,12 +337,13 @@ def process_stop(process_id: int, port: int, out: str) -> None:
     the checkpoint, neither waits forever in a collective the other never enters."""
     import signal
 
-    from rl_jax import cli, distributed
+    import rl_jax
+    from rl_jax import distributed, plan, run
     from tests import probe_env
 
     distributed.initialize(f"127.0.0.1:{port}", 2, process_id)
-    cli._make_env = lambda name, updates, *backend: probe_env.make()
-    check = cli.first_nonfinite  # called once per chunk on every process
+    plan.make_env = lambda name, updates, *backend: probe_env.make()
+    check = run.first_nonfinite  # called once per chunk on every process
     fired = []
 
     def first_nonfinite(metrics):
@@ -346,15 +352,15 @@ def process_stop(process_id: int, port: int, out: str) -> None:
             signal.raise_signal(signal.SIGINT)  # handled by the CLI's handler, on this process only
         return check(metrics)
 
-    cli.first_nonfinite = first_nonfinite
+    run.first_nonfinite = first_nonfinite
     run_dir = os.path.join(os.path.dirname(out), "run")  # the same for both: process 0 writes it
     steps = 2 * PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]
     res = {}
     try:
-        cli.train("ppo", "point", "quick", 0, steps, overrides=dict(PPO_CONFIG), out=run_dir, eval_episodes=2,
-                  progress=False, devices=1)
+        rl_jax.train(algo="ppo", env="point", preset="quick", seed=0, num_timesteps=steps, overrides=dict(PPO_CONFIG),
+                     out=run_dir, eval_episodes=2, progress=False, devices=1)
         res["stopped"] = None
-    except cli.TrainingStopped as e:
+    except rl_jax.TrainingStopped as e:
         res.update(stopped=str(e), exit_code=e.exit_code, checkpoint_step=e.checkpoint_step)
     ckpts = os.path.join(run_dir, "checkpoints")
     res["checkpoints"] = sorted(os.listdir(ckpts)) if os.path.isdir(ckpts) else None

@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rl_jax import checkpoint, cli, export, ppo
+from rl_jax import checkpoint, cli, export, ppo, run, saved
+from rl_jax.plan import TrainRequest, plan_run
 
 # 600 iterations of a tiny PPO on cartpole: 25 chunks of 24 iterations, a checkpoint at the end
 # of the first chunk past every 50 iterations (72, 144, ...), about 3 s of training.
@@ -163,7 +164,7 @@ def test_render_writes_videos_with_frames_of_the_right_size(ref_run, tmp_path):
 
     from rl_jax import render
 
-    gif = cli.render_run(str(ref_run), str(tmp_path / "v.gif"), width=64, height=48, max_steps=6)
+    gif = saved.render_run(str(ref_run), str(tmp_path / "v.gif"), width=64, height=48, max_steps=6)
     steps = gif["steps"]
     assert 1 <= steps <= 6 and gif["frames"] == steps + 1  # the reset state, then one frame per step
     with Image.open(tmp_path / "v.gif") as im:
@@ -256,7 +257,7 @@ def test_python_api_refuses_bad_hyperparameters_before_compiling(small_trainer, 
 def test_nan_flags_name_the_first_bad_iteration(small_trainer, small_init, small_run, small_hp):
     state = small_init(jax.random.key(0), small_hp)
     _, metrics = small_run(state, small_hp)
-    assert cli.first_nonfinite(jax.device_get(metrics)) is None
+    assert run.first_nonfinite(jax.device_get(metrics)) is None
     leaves, treedef = jax.tree_util.tree_flatten(state.learner.params["value"])
     leaves[0] = leaves[0].at[0].set(jnp.nan)  # one NaN in one value-network weight
     params = dict(state.learner.params, value=jax.tree_util.tree_unflatten(treedef, leaves))
@@ -265,7 +266,7 @@ def test_nan_flags_name_the_first_bad_iteration(small_trainer, small_init, small
     metrics = jax.device_get(metrics)
     assert metrics["nonfinite_params"].tolist() == [1.0, 1.0]
     assert metrics["nonfinite_loss"][0] == 1.0  # a NaN value function makes the value loss NaN
-    index, what = cli.first_nonfinite(metrics)
+    index, what = run.first_nonfinite(metrics)
     assert index == 0 and what[0] == "loss" and "parameters" in what
 
 
@@ -319,9 +320,117 @@ def test_bad_operations_are_refused_with_a_clear_message(argv, message, ref_run,
 def test_resume_may_change_how_the_program_computes_but_not_what(ref_run, tmp_path):
     # physics_state (and SAC's update_gate) change the compiled program, not its shapes or
     # results: a run started on one machine may be resumed with another setting
-    plan = cli.plan_run(resume=str(ref_run), num_timesteps=2 * int(TINY_STEPS), overrides={"physics_state": "live"},
-                        out=str(tmp_path))
+    plan = plan_run(TrainRequest(resume=str(ref_run), num_timesteps=2 * int(TINY_STEPS),
+                                 overrides={"physics_state": "live"}, out=str(tmp_path)))
     assert plan.config.physics_state == "live" and plan.start_iteration > 0
     with pytest.raises(cli.UserError, match="only physics_state, update_gate and hyperparameters may change"):
-        cli.plan_run(resume=str(ref_run), num_timesteps=2 * int(TINY_STEPS), overrides={"num_epochs": 2},
-                     out=str(tmp_path))
+        plan_run(TrainRequest(resume=str(ref_run), num_timesteps=2 * int(TINY_STEPS), overrides={"num_epochs": 2},
+                              out=str(tmp_path)))
+
+
+def _damage(step_dir):
+    """Overwrites every data file of a checkpoint's train state, as a disk fault or a stray write might."""
+    files = [p for p in (step_dir / "state").rglob("*") if p.is_file() and p.parent.name == "d"]
+    assert files
+    for p in files:
+        p.write_bytes(b"\0" * 64)
+
+
+def test_resume_skips_a_damaged_checkpoint_and_ends_as_the_uninterrupted_run(ref_run, cli_env, tmp_path):
+    run = tmp_path / "damaged"
+    shutil.copytree(ref_run, run)
+    steps = _steps(run)  # [504, 576, 600]
+    for name in ("summary.json", "policy"):  # as if the run had been stopped after its last checkpoint
+        shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+    _damage(run / "checkpoints" / str(steps[-1]))
+    (run / "checkpoints" / str(steps[-2]) / "meta" / "metadata").write_text("{not json")
+    r = _run(cli_env, "train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr[-3000:]
+    for step in steps[-2:]:
+        assert f"note: checkpoint {run / 'checkpoints' / str(step)} is damaged and was skipped (" in r.stdout
+    assert f"resuming from {run / 'checkpoints' / str(steps[0])}: iteration {steps[0]}" in r.stdout
+    assert "Traceback" not in r.stderr
+    # the damaged files are kept aside, and the iterations they held are trained again, exactly
+    assert sorted(os.listdir(run / "damaged_checkpoints")) == sorted(str(s) for s in steps[-2:])
+    _assert_same_state(_saved_state(run, ITERATIONS), _saved_state(ref_run, ITERATIONS))
+    assert json.loads((run / "summary.json").read_text())["eval_return_mean"] == \
+        json.loads((ref_run / "summary.json").read_text())["eval_return_mean"]
+
+
+def test_resume_with_no_intact_checkpoint_says_so_in_one_line(ref_run, tmp_path, capsys):
+    run = tmp_path / "all_damaged"
+    shutil.copytree(ref_run, run)
+    for step in _steps(run):
+        _damage(run / "checkpoints" / str(step))
+    assert cli.main(["train", "--resume", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--resume {run}: no intact checkpoint in {run / 'checkpoints'}: checkpoint" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_damaged_run_files_are_named_in_one_line(ref_run, tmp_path, capsys):
+    run = tmp_path / "bad_config"
+    shutil.copytree(ref_run, run)
+    (run / "config.json").write_text('{"algo": "ppo", ')
+    assert cli.main(["eval", "--run", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {run / 'config.json'} cannot be read as a run's config" in err and "Traceback" not in err
+    shutil.copy(ref_run / "config.json", run / "config.json")
+    for p in (run / "policy").rglob("*"):
+        if p.is_file() and p.parent.name == "d":
+            p.write_bytes(b"\0" * 64)
+    assert cli.main(["eval", "--run", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert f"{run / 'policy'} cannot be read, the policy there is damaged" in err and "Traceback" not in err
+    # a result that cannot be written names the file, after the evaluation it could not save
+    assert cli.main(["eval", "--run", str(ref_run), "--json", str(tmp_path / "no" / "such" / "eval.json")]) == 1
+    err = capsys.readouterr().err
+    assert f"error: cannot read or write {tmp_path / 'no' / 'such' / 'eval.json'}: No such file or directory" in err
+
+
+@pytest.mark.parametrize("where", ["file", "unwritable", "resume_unwritable"])
+def test_output_folders_are_checked_before_compiling(where, ref_run, tmp_path, capsys):
+    # /proc takes no new files, for root too (whose permission bits a chmod cannot take away)
+    argv = {"file": ["--out", str(tmp_path / "a_file")], "unwritable": ["--out", "/proc/rl_jax_run"],
+            "resume_unwritable": ["--resume", str(ref_run), "--num-timesteps", str(2 * int(TINY_STEPS)),
+                                  "--out", "/proc/rl_jax_run"]}[where]
+    (tmp_path / "a_file").write_text("")
+    assert cli.main(["train", *(TINY if where != "resume_unwritable" else ["--no-progress"]), *argv]) == 2
+    err = capsys.readouterr().err
+    message = ("is a file, not a folder" if where == "file"
+               else "--out /proc/rl_jax_run: cannot write in /proc (read-only or no permission)")
+    assert message in err and "Traceback" not in err
+    assert (tmp_path / "a_file").read_text() == ""
+
+
+SIGNAL_CHILD = """
+import sys, time
+import jax
+from rl_jax import cli, distributed
+real = distributed.Sharded.__init__
+def slow(self, *a, **k):  # compiling: the parent's signal arrives in here
+    print("compiling", flush=True)
+    time.sleep(30)
+    real(self, *a, **k)
+distributed.Sharded.__init__ = slow
+sys.argv = ["rl-jax"] + sys.argv[1:]
+cli.run_main()
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_compiling_ends_with_130_and_a_message(sig, cli_env, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", SIGNAL_CHILD, "train", *TINY, "--num-timesteps", TINY_STEPS,
+                             "--out", str(tmp_path / "run")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=cli_env)
+    line = ""
+    while "compiling" not in line:
+        line = proc.stdout.readline()
+        assert line or proc.poll() is None, proc.communicate()
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    name = signal.Signals(sig).name
+    assert proc.returncode == 130, (proc.returncode, stderr[-3000:])
+    assert f"stopped: {name} before training began: nothing was trained and no checkpoint written" in stderr
+    assert "Traceback" not in stderr
+    assert not (tmp_path / "run" / "checkpoints").exists()

@@ -148,10 +148,10 @@ def test_ppo_solves_cartpole():
     On the native backend (what ``auto`` picks on CPU; MJX is covered by tests/test_native.py
     and the env contract tests, and passed this test before the native backend existed).
     """
-    from rl_jax import cli
+    import rl_jax
 
-    summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=300_000, progress=False,
-                        backend="native")
+    summary = rl_jax.train(algo="ppo", env="cartpole", preset="quick", seed=0, num_timesteps=300_000,
+                           progress=False, backend="native")
     assert summary["env_steps"] == 299_008  # 146 iterations × 2048: never more than asked
     assert summary["eval_return_mean"] >= 400.0, summary
 
@@ -265,10 +265,10 @@ def test_tanh_normal_ppo_solves_cartpole():
     """Learning test for the squashed policy: the quick preset with brax's policy distribution.
     It learns slower than the Gaussian at this preset (179 at 300k steps against ≥ 400); seeds
     0 and 1 scored 484 and 500 at 600k steps and 500 at 1M, so 800k steps and 400 leave margin."""
-    from rl_jax import cli
+    import rl_jax
 
-    summary = cli.train("ppo", "cartpole", "quick", seed=0, num_timesteps=800_000, progress=False,
-                        backend="native", overrides={"policy_distribution": "tanh_normal"})
+    summary = rl_jax.train(algo="ppo", env="cartpole", preset="quick", seed=0, num_timesteps=800_000,
+                           progress=False, backend="native", overrides={"policy_distribution": "tanh_normal"})
     assert summary["eval_return_mean"] >= 400.0, summary
 
 

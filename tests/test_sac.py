@@ -117,15 +117,16 @@ def test_sac_solves_pendulum_with_fewer_env_steps_than_ppo():
     the pendulum up and holds it (a good policy scores about -150 to -200, a random one about
     -1200), while PPO at the same number of env steps is still far from it. Both on the native
     backend (``auto`` on CPU)."""
-    from rl_jax import cli
+    import rl_jax
 
     threshold = -400.0
     steps = 12_000
-    s = cli.train("sac", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False, backend="native")
+    s = rl_jax.train(algo="sac", env="pendulum", preset="quick", seed=0, num_timesteps=steps, progress=False,
+                     backend="native")
     assert s["env_steps"] == steps
     assert s["eval_return_mean"] >= threshold, s
-    p = cli.train("ppo", "pendulum", "quick", seed=0, num_timesteps=steps, progress=False,
-                  overrides={"gamma": 0.95, "gae_lambda": 0.9}, backend="native")
+    p = rl_jax.train(algo="ppo", env="pendulum", preset="quick", seed=0, num_timesteps=steps, progress=False,
+                     overrides={"gamma": 0.95, "gae_lambda": 0.9}, backend="native")
     assert p["eval_return_mean"] < threshold, p
 
 

@@ -15,7 +15,7 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import sweep as sweep_cli
+from rl_jax import cli
 from rl_jax import sweep as sw
 from rl_jax.utils import as_float_arrays
 from tests.conftest import SMALL_CONFIG
@@ -287,12 +287,12 @@ def test_cli_flags_and_yaml_spec_give_the_same_sweep(swept, tmp_path, capsys):
     flags += [a for k, v in TINY_SET.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
     ids = {c.config_id for c in result.configurations}
     for argv in (flags, ["--spec", str(yaml_path)], ["--spec", str(py_path)]):
-        spec = sweep_cli.spec_from_args(sweep_cli.build_parser().parse_args(argv))
+        spec = cli.sweep_spec(cli.build_parser().parse_args(["sweep", *argv]))
         assert {c.config_id for c in sw.expand(spec)} == ids, argv
     # the launcher end to end, resuming into a copy of the finished sweep: nothing to run
     copy = str(tmp_path / "copy")
     shutil.copytree(out, copy)
-    assert sweep_cli.main(flags + ["--out", copy]) == 0
+    assert cli.main(["sweep", *flags, "--out", copy]) == 0
     printed = capsys.readouterr().out
     assert "4 runs already finished, 0 to run" in printed and "best configuration" in printed
 
@@ -466,14 +466,12 @@ def test_fusion_edge_cases_are_refused_or_kept_apart():
 
 
 def test_the_launcher_passes_fuse_and_refuses_grid_flags_on_a_list_of_grids(tmp_path):
-    args = sweep_cli.build_parser().parse_args(["--algo", "ppo", "--env", "cartpole", "--grid", "num_epochs=1,2",
-                                                "--fuse", "all"])
-    assert sweep_cli.spec_from_args(args).fuse == "all"
+    parse = lambda *argv: cli.build_parser().parse_args(["sweep", *argv])  # noqa: E731
+    assert cli.sweep_spec(parse("--algo", "ppo", "--env", "cartpole", "--grid", "num_epochs=1,2", "--fuse", "all")).fuse == "all"
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "specs", "cartpole_objectives.yaml")
-    args = sweep_cli.build_parser().parse_args(["--spec", path, "--grid", "learning_rate=1e-3"])
-    with pytest.raises(sw.SweepError, match="--grid cannot extend a spec file whose grid is a list of grids"):
-        sweep_cli.spec_from_args(args)
-    assert sweep_cli.spec_from_args(sweep_cli.build_parser().parse_args(["--spec", path])).fuse == "auto"
+    with pytest.raises(cli.UserError, match="--grid cannot extend a spec file whose grid is a list of grids"):
+        cli.sweep_spec(parse("--spec", path, "--grid", "learning_rate=1e-3"))
+    assert cli.sweep_spec(parse("--spec", path)).fuse == "auto"
 
 
 def test_the_progress_line_shows_each_runs_latest_finished_episodes():

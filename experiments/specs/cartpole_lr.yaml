@@ -1,4 +1,4 @@
-# python -m experiments.sweep --spec experiments/specs/cartpole_lr.yaml --out runs/sweeps/cartpole_lr
+# rl-jax sweep --spec experiments/specs/cartpole_lr.yaml --out runs/sweeps/cartpole_lr
 algo: ppo
 env: cartpole
 preset: quick

@@ -1,4 +1,4 @@
-# python -m experiments.sweep --spec experiments/specs/cartpole_objectives.yaml --out runs/sweeps/objectives
+# rl-jax sweep --spec experiments/specs/cartpole_objectives.yaml --out runs/sweeps/objectives
 # The lecture's PPO objectives side by side: a grid that is a list of grids, whose products are
 # joined. Off the CPU (--fuse auto) the fixed-β penalty, adaptive β, clipping and plain importance
 # sampling train in one program (all are clip_kl with ε = ∞ and/or β = 0; adaptive β's runs adapt it).

@@ -1,4 +1,4 @@
-"""python -m experiments.sweep --spec experiments/specs/cartpole_random.py --out runs/sweeps/cartpole_random"""
+"""rl-jax sweep --spec experiments/specs/cartpole_random.py --out runs/sweeps/cartpole_random"""
 
 SPEC = dict(
     algo="ppo",
