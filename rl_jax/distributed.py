@@ -224,6 +224,21 @@ def constrain_batch(tree, axis: int = 0):
     return jax.tree_util.tree_map(one, tree)
 
 
+def per_device(fn: Callable, mesh: Mesh, in_specs=None, check_vma: bool = True) -> Callable:
+    """``fn`` (batched along a leading axis of every input and output) as one ``shard_map`` over
+    the one-axis ``mesh`` when it spans several devices, else ``fn`` itself: each device computes
+    its own slice of the batch, and nothing (a host physics callback's inputs included) is
+    gathered onto every device. ``in_specs`` replaces the inputs' leading-axis spec (``P()`` for
+    an input every device takes whole). ``check_vma=False`` where ``fn`` is a whole trainer: the
+    checker cannot type what a host callback returns as varying along the axis, and independent
+    runs need no collective for it to check."""
+    if mesh.size == 1:
+        return fn
+    (axis,) = mesh.axis_names
+    return jax.shard_map(fn, mesh=mesh, in_specs=P(axis) if in_specs is None else in_specs, out_specs=P(axis),
+                         check_vma=check_vma)
+
+
 # ---------------------------------------------------------------------------------------------
 # Compiled, sharded programs.
 
@@ -343,9 +358,8 @@ def sweep_run(trainer, num_iterations: int, hp, keys: jax.Array, mesh: Optional[
     states = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
 
     runs_fn = jax.vmap(lambda s, h: trainer.run(s, h, num_iterations), in_axes=(0, hp_axes))
-    if mesh.size > 1:  # each device its own runs; nothing (a host physics callback included) gathered
-        hp_specs = jax.tree_util.tree_map(lambda sh: sh.spec, hp_shardings)
-        runs_fn = jax.shard_map(runs_fn, mesh=mesh, in_specs=(P(axis), hp_specs), out_specs=P(axis), check_vma=False)
+    hp_specs = jax.tree_util.tree_map(lambda sh: sh.spec, hp_shardings)
+    runs_fn = per_device(runs_fn, mesh, in_specs=(P(axis), hp_specs), check_vma=False)
     run = jax.jit(runs_fn, in_shardings=(by_run, hp_shardings), out_shardings=by_run, donate_argnums=0)
     return run(place(states, by_run), place(hp, hp_shardings))
 

@@ -708,24 +708,12 @@ def _make_evaluate(env, trainer, episodes: int, sharding) -> Callable:
     """``evaluate(states, keys)`` of a chunk, each device evaluating its own runs."""
     import jax
 
-    from rl_jax import evaluation
+    from rl_jax import distributed, evaluation
 
     max_steps = evaluation.step_cap(env)
     fn = jax.vmap(lambda s, k: evaluation.evaluate(env, lambda o: trainer.mode(s, o), k, episodes, max_steps))
-    return jax.jit(per_device(fn, sharding), in_shardings=(sharding, sharding), out_shardings=sharding)
-
-
-def per_device(fn: Callable, sharding) -> Callable:
-    """``fn`` (vmapped over runs; every input and output has the run axis first) as one
-    ``shard_map`` over the sweep's mesh when it has several devices: each device computes its
-    own runs, and nothing (a host physics callback included) is gathered across devices."""
-    import jax
-
-    if sharding.mesh.size == 1:
-        return fn
-    # check_vma off: no collectives run inside (the runs are independent), and host callbacks
-    # return values the checker cannot type as varying over the run axis
-    return jax.shard_map(fn, mesh=sharding.mesh, in_specs=sharding.spec, out_specs=sharding.spec, check_vma=False)
+    fn = distributed.per_device(fn, sharding.mesh, check_vma=False)
+    return jax.jit(fn, in_shardings=(sharding, sharding), out_shardings=sharding)
 
 
 def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, budget: int, log,
@@ -761,8 +749,8 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
         init = _init_function(spec, conf, trainer)
         state_shape = jax.eval_shape(jax.vmap(trainer.init), keys, hp)
         # every leaf of the states, the hyperparameters and the metrics has the run axis first
-        run = (jax.jit(per_device(jax.vmap(lambda s, h: trainer.run(s, h, seg)), by_run), in_shardings=(by_run, by_run),
-                       out_shardings=(by_run, by_run), donate_argnums=0)
+        runs = distributed.per_device(jax.vmap(lambda s, h: trainer.run(s, h, seg)), mesh, check_vma=False)
+        run = (jax.jit(runs, in_shardings=(by_run, by_run), out_shardings=(by_run, by_run), donate_argnums=0)
                .lower(state_shape, hp).compile())
         measured = _measured_bytes(run)  # of one device's part of the program
         if measured is not None and measured > budget and chunk > n:

@@ -71,8 +71,7 @@ def _per_device(env: Env, fn, num_envs: int):
     mesh = distributed.tracing_mesh()
     if mesh is None or num_envs % mesh.shape[distributed.AXIS]:
         return fn
-    spec = jax.sharding.PartitionSpec(distributed.AXIS)
-    return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec)
+    return distributed.per_device(fn, mesh)
 
 
 def _select(mask: jax.Array, on_true, on_false):
