@@ -36,7 +36,7 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    inside a chunk, ``checkpoint_every`` (and a ``run_sweep(max_seconds=...)`` budget running out)
    saves the chunk's whole state under ``partial/``, and the next call goes on from it (on the
    same physics backend only: a chunk saved on one backend is refused on another, see
-   ``_check_partials``);
+   ``partial._check_partials``);
 5. writes the table ``results.csv`` / ``results.json`` (per configuration: mean, standard
    deviation and interquartile mean across seeds), ``best.json`` and ``curves.png`` (mean
    return against env steps with a band of ± one standard deviation across seeds).
@@ -54,9 +54,15 @@ score across seeds.
 from rl_jax.sweep.spec import (ALGOS, DISTRIBUTIONS, FUSE, SweepError, SweepSpec, literal, load_spec, parse_bytes,
                                parse_seeds, split_values)
 from rl_jax.sweep.expand import Configuration, classify_fields, expand, fuse, fuse_enabled
-from rl_jax.sweep.plan import _tree_bytes, default_memory_budget, estimate_run_bytes, plan_chunk_size
-from rl_jax.sweep.program import _INITS, _PROGRAMS, Program, _batched_hp, clear_program_cache
+from rl_jax.sweep.plan import default_memory_budget, estimate_run_bytes, plan_chunk_size
+from rl_jax.sweep.program import Program, clear_program_cache
 from rl_jax.sweep.results import (FINAL_FRACTION, aggregate, atomic_write_json, config_dir, final_return, forward_fill,
                                   iqm, load_run_metrics, plot_curves, run_dir, write_tables)
 from rl_jax.sweep.partial import PHYSICS_FILE
-from rl_jax.sweep.execute import SweepResult, _latest_returns, run_sweep
+from rl_jax.sweep.execute import SweepResult, run_sweep
+
+# internals the tests read (the program caches are the submodule's own dicts, so clearing or
+# updating them here acts on the cache itself)
+from rl_jax.sweep.execute import _latest_returns
+from rl_jax.sweep.plan import _tree_bytes
+from rl_jax.sweep.program import _INITS, _PROGRAMS, _batched_hp

@@ -16,10 +16,12 @@ from rl_jax.config import make_env
 from rl_jax.sweep.expand import Configuration, classify_fields, expand, fuse
 from rl_jax.sweep.partial import _check_partials, _load_partial, _partial_dir, _physics_record, _save_partial
 from rl_jax.sweep.plan import _segment_length, default_memory_budget, estimate_run_bytes, plan_chunk_size
-from rl_jax.sweep.program import Program, _batched_hp, _get_program, _keys, _module
-from rl_jax.sweep.results import (_finite_or_str, _write_config_result, atomic_write_json, config_dir, final_return,
-                                  run_dir, write_tables)
+from rl_jax.sweep.program import Program, _batched_hp, _get_program, _keys, make_trainer
+from rl_jax.sweep.results import (ChunkInfo, _write_config_result, atomic_write_json, run_dir, write_config_file,
+                                  write_run, write_tables)
 from rl_jax.sweep.spec import SweepSpec
+
+Run = Tuple[Configuration, int]  # a configuration and a seed
 
 
 @dataclasses.dataclass
@@ -46,10 +48,52 @@ class SweepResult:
     unfinished_seconds: float = 0.0
 
 
+@dataclasses.dataclass(frozen=True)
+class _Context:
+    """What every group and chunk of one ``run_sweep`` call shares."""
+
+    spec: SweepSpec
+    out: str
+    log: Callable[[str], None]
+    num_devices: int
+    budget: int  # bytes per device
+    static: List[str]  # the varied fields that make separate programs
+
+
+@dataclasses.dataclass
+class _Call:
+    """What one ``run_sweep`` call has done so far, and when it stops (see its arguments)."""
+
+    deadline: Optional[float]  # perf_counter() time of max_seconds
+    max_seconds: Optional[float]
+    max_chunks: Optional[int]
+    start_late: bool
+    pending: int  # runs left to train when the call began
+    ran: List[Tuple[str, int]] = dataclasses.field(default_factory=list)
+    chunks_done: int = 0
+    started: bool = False  # a chunk of this call has started
+    stopped: Optional[str] = None  # see SweepResult
+    resumed_seconds: float = 0.0
+    unfinished_seconds: float = 0.0
+
+    def past_deadline(self) -> bool:
+        return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def too_late(self, log) -> bool:
+        """Whether the next chunk may not start: past the deadline (a first chunk of this call
+        still starts when ``start_late``, so every call makes progress)."""
+        if not self.past_deadline() or (self.start_late and not self.started):
+            return False
+        log(f"stopping: this call's time budget ({self.max_seconds:g} s of this sweep) was spent before "
+            f"{self.pending - len(self.ran)} more runs started; run again to resume")
+        self.stopped = "not_started"
+        return True
+
+
 def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
               max_chunks: Optional[int] = None, max_seconds: Optional[float] = None,
               start_late: bool = True) -> SweepResult:
-    """Runs (or resumes) ``spec`` into the folder ``out``; see the module docstring.
+    """Runs (or resumes) ``spec`` into the folder ``out``; see :mod:`rl_jax.sweep`.
 
     ``max_chunks`` stops after that many compiled chunks, ``max_seconds`` after the first
     compiled call that ends past that many seconds of this call (a budgeted job, e.g. one
@@ -60,221 +104,226 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     ``start_late`` (so every call makes progress; a caller running several sweeps passes False
     once an earlier one trained)."""
     t_start = time.perf_counter()
-    deadline = None if max_seconds is None else t_start + max_seconds
-    import jax
-
-    from rl_jax.logging import RunLogger
-
     spec.validate()
     num_devices = spec.num_devices()
     configs = fuse(spec, expand(spec))
     os.makedirs(out, exist_ok=True)
     atomic_write_json(os.path.join(out, "sweep.json"), dict(spec.to_json(), devices=num_devices))
-    kinds = classify_fields(spec)
     runs = [(c, s) for c in configs for s in spec.seeds]
     pending = [(c, s) for c, s in runs if not os.path.exists(os.path.join(run_dir(out, c.config_id, s), "result.json"))]
     skipped = [(c.config_id, s) for c, s in runs if (c, s) not in pending]
-    groups: Dict[str, List[Tuple[Configuration, int]]] = {}
-    for c, s in pending:
-        groups.setdefault(c.static_key, []).append((c, s))
-    fused = sorted({f for c in configs for f in c.fused})
-    # a field stays static where some of its values cannot fuse (num_epochs under a schedule)
-    static = [k for k in kinds["static"] if not all(k in c.fused for c in configs)]
-    import envs
-
-    physics = ""
-    if pending:
-        record = _physics_record(make_env(spec.env, pending[0][0].env_updates))
-        physics = record["physics"]
-        # before anything compiles: a chunk saved part way by a call under other physics
-        _check_partials(out, record, log)
-    on = f"; physics {physics}" if physics else ""
-    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}{on}), {len(configs)} configurations × "
-        f"{len(spec.seeds)} seeds = {len(runs)} runs; static (separate programs): {static or 'none'}, "
-        f"traced (vmapped): {kinds['traced'] + fused or 'none'} and the seed"
-        + (f" ({', '.join(fused)} fused into shared programs)" if fused else "")
-        + f"; runs split over {num_devices} {jax.default_backend()} device{'s' if num_devices > 1 else ''}")
+    physics = _check_physics(spec, out, pending, log)
+    static = _announce(spec, configs, len(runs), physics, num_devices, log)
     if skipped:
         log(f"resuming in {out}: {len(skipped)} runs already finished, {len(pending)} to run")
     for c in configs:
-        os.makedirs(config_dir(out, c.config_id), exist_ok=True)
-        if not os.path.exists(os.path.join(config_dir(out, c.config_id), "config.json")):
-            atomic_write_json(os.path.join(config_dir(out, c.config_id), "config.json"), {
-                "config_id": c.config_id, "params": c.params, "algo": spec.algo, "env": spec.env,
-                "preset": spec.preset, "num_timesteps": spec.num_timesteps,
-                "env_steps": c.num_iterations * c.config.env_steps_per_iteration,
-                "config": dataclasses.asdict(c.config), "hyperparams": dataclasses.asdict(c.hp),
-                "env_overrides": c.env_updates,
-                **({"fused": list(c.fused), "program_config": dataclasses.asdict(c.program_config),
-                    "program_hyperparams": _finite_or_str(dataclasses.asdict(c.program_hp))} if c.fused else {}),
-            })
-    budget = spec.memory_budget or default_memory_budget(num_devices)  # per device
-    ran: List[Tuple[str, int]] = []
+        write_config_file(spec, out, c)
+    ctx = _Context(spec, out, log, num_devices, spec.memory_budget or default_memory_budget(num_devices), static)
+    call = _Call(None if max_seconds is None else t_start + max_seconds, max_seconds, max_chunks, start_late,
+                 len(pending))
+    groups: Dict[str, List[Run]] = {}
+    for c, s in pending:
+        groups.setdefault(c.static_key, []).append((c, s))
     programs: List[Dict[str, Any]] = []
-    chunks_done = 0
-    seconds = {"resumed": 0.0, "unfinished": 0.0}  # see SweepResult
-    stop = False
-    started = False  # a chunk of this call has started
-    stopped = None
-
-    def too_late() -> bool:
-        nonlocal stopped
-        if deadline is None or time.perf_counter() < deadline or (start_late and not started):
-            return False
-        left = len(pending) - len(ran)
-        log(f"stopping: this call's time budget ({max_seconds:g} s of this sweep) was spent before {left} more "
-            "runs started; run again to resume")
-        stopped = "not_started"
-        return True
-
     for gi, members in enumerate(groups.values()):
-        if stop or too_late():
+        if call.stopped or call.too_late(log):
             break
-        conf0 = members[0][0]
-        num_it = conf0.num_iterations
-        seg = _segment_length(num_it, spec.segments)
-        if spec.chunk_size:
-            # fixed: the same program serves sweeps of any size (padded), rounded up to a
-            # multiple of the device count so that every device runs as many runs
-            chunk = math.ceil(spec.chunk_size / num_devices) * num_devices
-            if chunk != spec.chunk_size:
-                log(f"group {gi + 1}/{len(groups)}: chunk_size {spec.chunk_size} rounded up to {chunk}, "
-                    f"a multiple of {num_devices} devices")
-        else:
-            env = make_env(spec.env, conf0.env_updates)
-            trainer = _module(spec.algo).make_trainer(env, conf0.program_config)
-            hp1 = _batched_hp(spec.algo, [conf0.program_hp], env.action_size)
-            hp1 = jax.tree_util.tree_map(lambda x: x[0], hp1)
-            run_bytes = estimate_run_bytes(spec.algo, trainer, conf0.program_config, hp1, seg)
-            chunk = plan_chunk_size(len(members), run_bytes, budget, num_devices)
-            log(f"group {gi + 1}/{len(groups)}: one run needs about {run_bytes / 2**20:.2f} MiB; budget "
-                f"{budget / 2**20:.0f} MiB per device × {num_devices} -> chunks of {chunk} runs")
-        program = _get_program(spec, conf0, chunk, seg, budget, log, num_devices)
-        chunk = program.chunk
-        programs.append({"static": {k: conf0.params[k] for k in static if k in conf0.params and k not in conf0.fused},
-                         "fused": {f: sorted({c.params[f] for c, _ in members if f in c.params}, key=str)
-                                   for f in conf0.fused},
-                         "runs": len(members), "chunk": chunk, "devices": num_devices,
-                         "compile_seconds": program.compile_seconds, "measured_bytes": program.measured_bytes})
-        label = " ".join(str(x) for x in (programs[-1]["static"], programs[-1]["fused"] and
-                                           f"fused {programs[-1]['fused']}") if x)
-        log(f"group {gi + 1}/{len(groups)} {label}: {len(members)} runs in "
-            f"{math.ceil(len(members) / chunk)} chunks of {chunk} ({chunk // num_devices} per device on "
-            f"{num_devices} devices); {num_it} iterations in {num_it // seg} calls of {seg}; program ready in "
-            f"{program.compile_seconds:.1f} s")
-        for start in range(0, len(members), chunk):
-            if max_chunks is not None and chunks_done >= max_chunks:
-                stop, stopped = True, "max_chunks"
-                log(f"stopping after {chunks_done} chunks (max_chunks); run again to resume")
-                break
-            part = members[start:start + chunk]
-            if too_late():
-                stop = True
-                break
-            started = True
-            if not _run_chunk(spec, out, program, part, num_it, log, RunLogger, deadline, seconds):
-                stop, stopped = True, "inside_chunk"
-                log(f"stopping: max_seconds ({max_seconds:g} s) reached inside a chunk, whose state is saved; "
-                    "run again to resume")
-                break
-            ran.extend((c.config_id, s) for c, s in part)
-            chunks_done += 1
-            for c in {c.config_id: c for c, _ in part}.values():
-                _write_config_result(spec, out, c)
+        programs.append(_run_group(ctx, call, members, f"group {gi + 1}/{len(groups)}"))
     rows, best = write_tables(spec, out, configs)
-    return SweepResult(out, rows, best, ran, skipped, programs, configs, stopped, physics, seconds["resumed"],
-                       seconds["unfinished"])
+    return SweepResult(out, rows, best, call.ran, skipped, programs, configs, call.stopped, physics,
+                       call.resumed_seconds, call.unfinished_seconds)
 
 
-def _run_chunk(spec, out, program: Program, part, num_iterations, log, RunLogger, deadline,
-               seconds: Dict[str, float]) -> bool:
-    """Trains one chunk and writes its runs' results; False if it stopped at ``deadline``
-    (its state saved for the next call) instead. A chunk resumed part way and finished here
-    adds the training seconds of its earlier calls to ``seconds["resumed"]``; one stopped part
-    way adds this call's training in it to ``seconds["unfinished"]``."""
+def _check_physics(spec: SweepSpec, out: str, pending: List[Run], log) -> str:
+    """The physics the pending runs step with ("" when none is pending), after refusing a chunk
+    that a call under another physics backend saved part way (before anything compiles)."""
+    if not pending:
+        return ""
+    record = _physics_record(make_env(spec.env, pending[0][0].env_updates))
+    _check_partials(out, record, log)
+    return record["physics"]
+
+
+def _announce(spec: SweepSpec, configs: List[Configuration], num_runs: int, physics: str, num_devices: int,
+              log) -> List[str]:
+    """Logs what the sweep trains and how; returns the varied fields that make separate programs."""
     import jax
 
+    kinds = classify_fields(spec)
+    fused = sorted({f for c in configs for f in c.fused})
+    # a field stays static where some of its values cannot fuse (num_epochs under a schedule)
+    static = [k for k in kinds["static"] if not all(k in c.fused for c in configs)]
+    on = f"; physics {physics}" if physics else ""
+    log(f"sweep: {spec.algo} on {spec.env} (preset {spec.preset}{on}), {len(configs)} configurations × "
+        f"{len(spec.seeds)} seeds = {num_runs} runs; static (separate programs): {static or 'none'}, "
+        f"traced (vmapped): {kinds['traced'] + fused or 'none'} and the seed"
+        + (f" ({', '.join(fused)} fused into shared programs)" if fused else "")
+        + f"; runs split over {num_devices} {jax.default_backend()} device{'s' if num_devices > 1 else ''}")
+    return static
+
+
+def _run_group(ctx: _Context, call: _Call, members: List[Run], name: str) -> Dict[str, Any]:
+    """Compiles (or takes from the cache) the program of one group of runs that share their
+    static values and trains them chunk by chunk; returns what ``SweepResult.programs`` shows."""
+    spec, n = ctx.spec, ctx.num_devices
+    conf0 = members[0][0]
+    num_it = conf0.num_iterations
+    seg = _segment_length(num_it, spec.segments)
+    chunk = _chunk_size(ctx, conf0, len(members), seg, name)
+    program = _get_program(spec, conf0, chunk, seg, ctx.budget, ctx.log, n)
     chunk = program.chunk
-    padded = list(part) + [part[-1]] * (chunk - len(part))
+    summary = {"static": {k: conf0.params[k] for k in ctx.static if k in conf0.params and k not in conf0.fused},
+               "fused": {f: sorted({c.params[f] for c, _ in members if f in c.params}, key=str) for f in conf0.fused},
+               "runs": len(members), "chunk": chunk, "devices": n,
+               "compile_seconds": program.compile_seconds, "measured_bytes": program.measured_bytes}
+    label = " ".join(str(x) for x in (summary["static"], summary["fused"] and f"fused {summary['fused']}") if x)
+    ctx.log(f"{name} {label}: {len(members)} runs in {math.ceil(len(members) / chunk)} chunks of {chunk} "
+            f"({chunk // n} per device on {n} devices); {num_it} iterations in {num_it // seg} calls of {seg}; "
+            f"program ready in {program.compile_seconds:.1f} s")
+    for start in range(0, len(members), chunk):
+        if call.max_chunks is not None and call.chunks_done >= call.max_chunks:
+            call.stopped = "max_chunks"
+            ctx.log(f"stopping after {call.chunks_done} chunks (max_chunks); run again to resume")
+            break
+        part = members[start:start + chunk]
+        if call.too_late(ctx.log):
+            break
+        call.started = True
+        if not _run_chunk(ctx, call, program, part, num_it):
+            call.stopped = "inside_chunk"
+            ctx.log(f"stopping: max_seconds ({call.max_seconds:g} s) reached inside a chunk, whose state is saved; "
+                    "run again to resume")
+            break
+        call.ran.extend((c.config_id, s) for c, s in part)
+        call.chunks_done += 1
+        for c in {c.config_id: c for c, _ in part}.values():
+            _write_config_result(spec, ctx.out, c)
+    return summary
+
+
+def _chunk_size(ctx: _Context, conf: Configuration, num_runs: int, seg: int, name: str) -> int:
+    """Runs per chunk of a group: ``chunk_size`` rounded up to a multiple of the device count, or
+    as many as the memory budget holds (the compiled program may still lower it)."""
+    spec, n = ctx.spec, ctx.num_devices
+    if spec.chunk_size:
+        # fixed: the same program serves sweeps of any size (padded), rounded up to a multiple of
+        # the device count so that every device runs as many runs
+        chunk = math.ceil(spec.chunk_size / n) * n
+        if chunk != spec.chunk_size:
+            ctx.log(f"{name}: chunk_size {spec.chunk_size} rounded up to {chunk}, a multiple of {n} devices")
+        return chunk
+    import jax
+
+    env, trainer = make_trainer(spec, conf)
+    hp = jax.tree_util.tree_map(lambda x: x[0], _batched_hp(spec.algo, [conf.program_hp], env.action_size))
+    run_bytes = estimate_run_bytes(spec.algo, trainer, conf.program_config, hp, seg)
+    chunk = plan_chunk_size(num_runs, run_bytes, ctx.budget, n)
+    ctx.log(f"{name}: one run needs about {run_bytes / 2**20:.2f} MiB; budget {ctx.budget / 2**20:.0f} MiB per "
+            f"device × {n} -> chunks of {chunk} runs")
+    return chunk
+
+
+@dataclasses.dataclass
+class _Calls:
+    """A chunk's compiled calls so far (earlier invocations' included)."""
+
+    state: Any  # the chunk's train state after them
+    pieces: List[Dict[str, Any]]  # their metrics, iterations on axis 1 (a resumed chunk's saved calls as one)
+    times: List[float]  # training seconds at the end of each call
+    first: int = 0  # calls done before this invocation
+
+
+def _run_chunk(ctx: _Context, call: _Call, program: Program, part: List[Run], num_iterations: int) -> bool:
+    """Trains one chunk and writes its runs' results; False if it stopped at the deadline (its
+    state saved for the next call) instead. A chunk resumed part way and finished here adds the
+    training seconds of its earlier calls to ``call.resumed_seconds``; one stopped part way adds
+    this call's training in it to ``call.unfinished_seconds``."""
+    import jax
+
+    spec = ctx.spec
+    padded = list(part) + [part[-1]] * (program.chunk - len(part))
     hp = _batched_hp(spec.algo, [c.program_hp for c, _ in padded], program.env.action_size)
     seeds = [s for _, s in padded]
     t0 = time.perf_counter()
-    keys = _keys(seeds, 0)
-    states = [program.init(keys[i], jax.tree_util.tree_map(lambda x: x[i], hp)) for i in range(chunk)]
-    # stacked along the run axis, then split over the devices: chunk / N runs on each
-    state = program.place(jax.tree_util.tree_map(lambda *xs: jax.numpy.stack(xs), *states))
-    hp = program.place(hp)
-    jax.block_until_ready(state)
+    state, hp = _init_chunk(program, hp, seeds)
     init_s = time.perf_counter() - t0
-    seg = program.segment_iterations
-    pieces, times, first = [], [], 0
-    partial = _partial_dir(out, padded, program, num_iterations)
-    saved = _load_partial(partial, state, seg)
-    if saved is not None:
-        restored, pieces, times, first = saved
-        state = program.place(restored)
-        log(f"  [{len(part)} runs] resuming inside the chunk at call {first}/{num_iterations // seg} "
-            f"(checkpoint in {partial})")
-    t_train = time.perf_counter() - (times[-1] if times else 0.0)
-    calls = num_iterations // seg
-    latest = np.full(len(part), np.nan)
-    for p in pieces:  # a resumed chunk's progress line starts from its saved calls' episodes
-        latest = _latest_returns(latest, p, len(part))
-    for j in range(first, calls):
-        state, metrics = program.run(state, hp)
-        metrics = jax.device_get(metrics)
-        times.append(time.perf_counter() - t_train)
-        pieces.append(metrics)
-        late = deadline is not None and time.perf_counter() >= deadline and j + 1 < calls
-        if late or (spec.checkpoint_every and (j + 1) % spec.checkpoint_every == 0 and j + 1 < calls):
-            _save_partial(partial, state, pieces, times, _physics_record(program.env))
-        if late:
-            seconds["unfinished"] += times[-1] - (times[first - 1] if first else 0.0)
-            return False
-        latest = _latest_returns(latest, metrics, len(part))
-        shown = (f"mean return {np.nanmean(latest):.1f} (latest finished episodes of "
-                 f"{int(np.isfinite(latest).sum())}/{len(part)} runs)" if np.isfinite(latest).any()
-                 else "no episode finished yet")
-        log(f"  [{len(part)} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
-            f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: {shown} ({times[-1]:.1f} s)")
-    train_s = times[-1]
-    if first:
-        seconds["resumed"] += float(times[first - 1])
-    metrics = {k: np.concatenate([np.asarray(p[k]) for p in pieces], axis=1) for k in pieces[0]}
+    partial = _partial_dir(ctx.out, padded, program, num_iterations)
+    calls = _resume(partial, state, program, len(part), num_iterations, ctx.log)
+    if not _train(ctx, call, program, hp, calls, len(part), num_iterations, partial):
+        return False
+    times, seg = calls.times, program.segment_iterations
+    if calls.first:
+        call.resumed_seconds += float(times[calls.first - 1])
+    metrics = {k: np.concatenate([np.asarray(p[k]) for p in calls.pieces], axis=1) for k in calls.pieces[0]}
     # wall-clock seconds at the end of each iteration, interpolated within each compiled call
     wall = np.concatenate([np.linspace(t_prev, t, seg + 1)[1:] for t_prev, t in zip([0.0] + times[:-1], times)])
     ev = None
     if spec.eval_episodes:
-        ev = jax.device_get(program.evaluate[spec.eval_episodes](state, program.place(_keys(seeds, 1))))
+        ev = jax.device_get(program.evaluate[spec.eval_episodes](calls.state, program.place(_keys(seeds, 1))))
+    info = ChunkInfo(times[-1], init_s, len(part), program.chunk, program.num_devices)
     for i, (c, s) in enumerate(part):
-        d = run_dir(out, c.config_id, s)
-        if os.path.exists(d):
-            shutil.rmtree(d)  # a partial run from an interrupted sweep
-        logger = RunLogger(d, tensorboard=spec.tensorboard)
-        logger.log_chunk({k: v[i] for k, v in metrics.items()}, extra={"wall_seconds": wall})
-        rows = logger.rows
-        if ev is not None:
-            logger.log_scalars("eval", {"return_mean": float(np.mean(ev["return"][i]))}, int(rows[-1]["env_steps"]))
-        logger.close()
-        returns = np.array([r["episode_return"] for r in rows])
-        result = {
-            "config_id": c.config_id, "seed": s, "params": c.params,
-            "env_steps": int(rows[-1]["env_steps"]), "iterations": len(rows),
-            "final_return": final_return(returns),
-            "max_return": float(np.nanmax(returns)) if np.isfinite(returns).any() else float("nan"),
-            "train_seconds_chunk": train_s, "init_seconds_chunk": init_s, "runs_in_chunk": len(part),
-            "chunk_size": chunk, "devices": program.num_devices,
-            # how it trained: in a program fused with other configurations' (see fuse), or its own
-            "fused": list(c.fused),
-        }
-        if ev is not None:
-            result["eval_return"] = float(np.mean(ev["return"][i]))
-            result["eval_return_std"] = float(np.std(ev["return"][i]))
-            result["eval_length_mean"] = float(np.mean(ev["length"][i]))
-        result["score"] = result.get("eval_return", result["final_return"])
-        atomic_write_json(os.path.join(d, "result.json"), result)
+        write_run(ctx.out, c, s, {k: v[i] for k, v in metrics.items()}, wall,
+                  None if ev is None else {k: v[i] for k, v in ev.items()}, info, spec.tensorboard)
     if os.path.exists(partial):
         shutil.rmtree(partial)  # the chunk's runs are finished
+    return True
+
+
+def _init_chunk(program: Program, hp, seeds: List[int]):
+    """The chunk's initial train state and ``hp``, stacked along the run axis and split over the
+    devices (``chunk / N`` runs on each); the runs are initialised one by one (``Program.init``)."""
+    import jax
+
+    keys = _keys(seeds, 0)
+    states = [program.init(keys[i], jax.tree_util.tree_map(lambda x: x[i], hp)) for i in range(program.chunk)]
+    state = program.place(jax.tree_util.tree_map(lambda *xs: jax.numpy.stack(xs), *states))
+    hp = program.place(hp)
+    jax.block_until_ready(state)
+    return state, hp
+
+
+def _resume(partial: str, state, program: Program, num_runs: int, num_iterations: int, log) -> _Calls:
+    """The calls a chunk saved part way (``partial``) had done, or none."""
+    seg = program.segment_iterations
+    saved = _load_partial(partial, state, seg)
+    if saved is None:
+        return _Calls(state, [], [])
+    restored, pieces, times, first = saved
+    log(f"  [{num_runs} runs] resuming inside the chunk at call {first}/{num_iterations // seg} "
+        f"(checkpoint in {partial})")
+    return _Calls(program.place(restored), pieces, times, first)
+
+
+def _train(ctx: _Context, call: _Call, program: Program, hp, calls: _Calls, num_runs: int, num_iterations: int,
+           partial: str) -> bool:
+    """Runs the chunk's remaining compiled calls, saving it every ``checkpoint_every`` calls and
+    when the deadline passes; False if it stopped there."""
+    import jax
+
+    seg = program.segment_iterations
+    t_train = time.perf_counter() - (calls.times[-1] if calls.times else 0.0)
+    num_calls = num_iterations // seg
+    latest = np.full(num_runs, np.nan)
+    for p in calls.pieces:  # a resumed chunk's progress line starts from its saved calls' episodes
+        latest = _latest_returns(latest, p, num_runs)
+    every = ctx.spec.checkpoint_every
+    for j in range(calls.first, num_calls):
+        calls.state, metrics = program.run(calls.state, hp)
+        metrics = jax.device_get(metrics)
+        calls.times.append(time.perf_counter() - t_train)
+        calls.pieces.append(metrics)
+        late = call.past_deadline() and j + 1 < num_calls
+        if late or (every and (j + 1) % every == 0 and j + 1 < num_calls):
+            _save_partial(partial, calls.state, calls.pieces, calls.times, _physics_record(program.env))
+        if late:
+            call.unfinished_seconds += calls.times[-1] - (calls.times[calls.first - 1] if calls.first else 0.0)
+            return False
+        latest = _latest_returns(latest, metrics, num_runs)
+        shown = (f"mean return {np.nanmean(latest):.1f} (latest finished episodes of "
+                 f"{int(np.isfinite(latest).sum())}/{num_runs} runs)" if np.isfinite(latest).any()
+                 else "no episode finished yet")
+        ctx.log(f"  [{num_runs} runs] iteration {(j + 1) * seg}/{num_iterations}, env steps "
+                f"{int(np.asarray(metrics['env_steps'])[0, -1]):,}: {shown} ({calls.times[-1]:.1f} s)")
     return True
 
 

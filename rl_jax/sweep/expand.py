@@ -121,45 +121,53 @@ def fuse(spec: "SweepSpec", configs: List[Configuration]) -> List[Configuration]
     A fused run trains as its own program would, up to float rounding, except metrics that
     name the program's objective (``clip_fraction`` is 0 where ε = ∞, ``kl_beta`` 0 where β = 0).
     """
-    from rl_jax import losses
-
     if spec.algo != "ppo" or not fuse_enabled(spec):
         return configs
-
-    def neutral(c: Configuration):
-        cfg = c.config
-        fusable = []
-        if cfg.objective in losses.AS_CLIP_KL:
-            fusable.append("objective")
-        if cfg.lr_schedule == "constant":
-            fusable.append("num_epochs")
-        blank = dataclasses.replace(cfg, **{k: None for k in fusable})
-        return json.dumps([dataclasses.asdict(blank), c.env_updates, c.num_iterations, fusable], sort_keys=True,
-                          default=_jsonable)
-
     groups: Dict[str, List[Configuration]] = {}
     for c in configs:
-        groups.setdefault(neutral(c), []).append(c)
+        groups.setdefault(_fusion_key(c), []).append(c)
     for members in groups.values():
-        objectives = {c.config.objective for c in members}
-        epochs = {c.config.num_epochs for c in members}
-        fuse_objective = len(objectives) > 1 and objectives <= set(losses.AS_CLIP_KL)
-        fuse_epochs = len(epochs) > 1 and all(c.config.lr_schedule == "constant" and c.hp.active_epochs is None
-                                              for c in members)  # (a run's own active_epochs: left static)
-        for c in members:
-            cfg, hp, fused = c.config, c.hp, []
-            if fuse_objective:
-                if "kl_adaptive" in objectives and hp.adapt_kl_beta is None:  # every run carries the flag
-                    hp = hp.replace(adapt_kl_beta=0.0)  # (one pytree to stack); a value the user set stays
-                hp = hp.replace(**losses.AS_CLIP_KL[cfg.objective])
-                cfg = dataclasses.replace(cfg, objective="clip_kl")
-                fused.append("objective")
-            if fuse_epochs:
-                hp = hp.replace(active_epochs=float(cfg.num_epochs))
-                cfg = dataclasses.replace(cfg, num_epochs=max(epochs))
-                fused.append("num_epochs")
-            c.program_config, c.program_hp, c.fused = cfg, hp, tuple(fused)
+        _fuse_group(members)
     return configs
+
+
+def _fusion_key(c: Configuration) -> str:
+    """What configurations must share to fuse: everything but their fusable static fields."""
+    from rl_jax import losses
+
+    cfg = c.config
+    fusable = []
+    if cfg.objective in losses.AS_CLIP_KL:
+        fusable.append("objective")
+    if cfg.lr_schedule == "constant":
+        fusable.append("num_epochs")
+    blank = dataclasses.replace(cfg, **{k: None for k in fusable})
+    return json.dumps([dataclasses.asdict(blank), c.env_updates, c.num_iterations, fusable], sort_keys=True,
+                      default=_jsonable)
+
+
+def _fuse_group(members: List[Configuration]) -> None:
+    """Sets the program config and hyperparameters of configurations of one fusion key."""
+    from rl_jax import losses
+
+    objectives = {c.config.objective for c in members}
+    epochs = {c.config.num_epochs for c in members}
+    fuse_objective = len(objectives) > 1 and objectives <= set(losses.AS_CLIP_KL)
+    fuse_epochs = len(epochs) > 1 and all(c.config.lr_schedule == "constant" and c.hp.active_epochs is None
+                                          for c in members)  # (a run's own active_epochs: left static)
+    for c in members:
+        cfg, hp, fused = c.config, c.hp, []
+        if fuse_objective:
+            if "kl_adaptive" in objectives and hp.adapt_kl_beta is None:  # every run carries the flag
+                hp = hp.replace(adapt_kl_beta=0.0)  # (one pytree to stack); a value the user set stays
+            hp = hp.replace(**losses.AS_CLIP_KL[cfg.objective])
+            cfg = dataclasses.replace(cfg, objective="clip_kl")
+            fused.append("objective")
+        if fuse_epochs:
+            hp = hp.replace(active_epochs=float(cfg.num_epochs))
+            cfg = dataclasses.replace(cfg, num_epochs=max(epochs))
+            fused.append("num_epochs")
+        c.program_config, c.program_hp, c.fused = cfg, hp, tuple(fused)
 
 
 def classify_fields(spec: SweepSpec) -> Dict[str, List[str]]:

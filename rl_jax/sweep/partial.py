@@ -100,8 +100,8 @@ def _load_partial(path: str, like, seg: int):
         metrics = {k: z[k][:, : step * seg] for k in z.files}  # (a crash may leave one call more)
     short = {k: v.shape[1] for k, v in metrics.items() if v.shape[1] != step * seg}
     if len(meta["times"]) != step or short:
-        # (rl_jax before 2026-12-17 saved a chunk resumed twice with too small a count: more call
-        # times than calls, the state and the metrics of the later call)
+        # (a save that counted a resumed chunk's metric pieces as calls wrote too small a count:
+        # more call times than calls, the state and the metrics of the later call)
         raise SweepError(
             f"{path} holds a chunk saved after {step} compiled calls of {seg} iterations, but with "
             f"{len(meta['times'])} call times and metrics of {short or step * seg} iterations; it cannot be resumed "

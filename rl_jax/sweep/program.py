@@ -27,6 +27,8 @@ def _measured_bytes(compiled) -> Optional[int]:
 
 @dataclasses.dataclass
 class Program:
+    """The compiled program of ``chunk`` runs of one group, and what its chunks are trained with."""
+
     trainer: Any
     env: Any
     chunk: int
@@ -57,10 +59,12 @@ def clear_program_cache() -> None:
     _INITS.clear()
 
 
-def _module(algo: str):
+def make_trainer(spec: SweepSpec, conf: Configuration):
+    """``(env, trainer)`` of the program that trains ``conf``."""
     from rl_jax import ppo, sac
 
-    return {"ppo": ppo, "sac": sac}[algo]
+    env = make_env(spec.env, conf.env_updates)
+    return env, {"ppo": ppo, "sac": sac}[spec.algo].make_trainer(env, conf.program_config)
 
 
 def _batched_hp(algo: str, hps: Sequence[Any], action_size: int):
@@ -138,12 +142,11 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
                                                                       program.sharding)
             return program
         t0 = time.perf_counter()
-        env = make_env(spec.env, conf.env_updates)
-        trainer = _module(spec.algo).make_trainer(env, conf.program_config)
+        env, trainer = make_trainer(spec, conf)
         hp = _batched_hp(spec.algo, [conf.program_hp] * chunk, env.action_size)
         keys = _keys(range(chunk), 0)
-        # Runs are initialised one by one and stacked: jit(vmap(init)) of the PPO trainer hung
-        # (never finished, 0 % CPU) on jax 0.10.2 CPU for 3 runs × 16 cartpole envs.
+        # runs are initialised one by one and stacked, not by jit(vmap(init)): that never
+        # finished compiling for the PPO trainer on the CPU runtime (benchmarks/NOTES.md)
         init = _init_function(spec, conf, trainer)
         state_shape = jax.eval_shape(jax.vmap(trainer.init), keys, hp)
         # every leaf of the states, the hyperparameters and the metrics has the run axis first

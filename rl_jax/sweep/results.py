@@ -4,6 +4,7 @@ seeds (final return, IQM), the per-configuration results, the table, ``best.json
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -90,6 +91,73 @@ def aggregate(values: Sequence[float]) -> Dict[str, float]:
 def _finite_or_str(d: Dict[str, Any]) -> Dict[str, Any]:
     """inf as the string "inf" (strict JSON has no Infinity)."""
     return {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def write_config_file(spec: SweepSpec, out: str, c: Configuration) -> None:
+    """``runs/<config_id>/config.json``: what the configuration is and, fused, what its program
+    trains; written once (a resumed sweep keeps the file)."""
+    os.makedirs(config_dir(out, c.config_id), exist_ok=True)
+    path = os.path.join(config_dir(out, c.config_id), "config.json")
+    if os.path.exists(path):
+        return
+    atomic_write_json(path, {
+        "config_id": c.config_id, "params": c.params, "algo": spec.algo, "env": spec.env,
+        "preset": spec.preset, "num_timesteps": spec.num_timesteps,
+        "env_steps": c.num_iterations * c.config.env_steps_per_iteration,
+        "config": dataclasses.asdict(c.config), "hyperparams": dataclasses.asdict(c.hp),
+        "env_overrides": c.env_updates,
+        **({"fused": list(c.fused), "program_config": dataclasses.asdict(c.program_config),
+            "program_hyperparams": _finite_or_str(dataclasses.asdict(c.program_hp))} if c.fused else {}),
+    })
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkInfo:
+    """What a run's ``result.json`` records of the chunk it trained in."""
+
+    train_seconds: float
+    init_seconds: float
+    runs: int  # the runs it trained (without the padding)
+    chunk_size: int
+    devices: int
+
+
+def write_run(out: str, c: Configuration, seed: int, metrics: Dict[str, np.ndarray], wall: np.ndarray,
+              ev: Optional[Dict[str, np.ndarray]], chunk: ChunkInfo, tensorboard: bool) -> None:
+    """A finished run's folder: its metrics (``[iterations]`` each; ``wall`` the seconds at the
+    end of each) as ``metrics.jsonl``/``metrics.csv``/TensorBoard, then its ``result.json``, last
+    and atomically: the run is finished exactly when that file exists. ``ev``: its evaluation
+    episodes' ``return`` and ``length``, or None."""
+    import shutil
+
+    from rl_jax.logging import RunLogger
+
+    d = run_dir(out, c.config_id, seed)
+    if os.path.exists(d):
+        shutil.rmtree(d)  # a partial run from an interrupted sweep
+    logger = RunLogger(d, tensorboard=tensorboard)
+    logger.log_chunk(metrics, extra={"wall_seconds": wall})
+    rows = logger.rows
+    if ev is not None:
+        logger.log_scalars("eval", {"return_mean": float(np.mean(ev["return"]))}, int(rows[-1]["env_steps"]))
+    logger.close()
+    returns = np.array([r["episode_return"] for r in rows])
+    result = {
+        "config_id": c.config_id, "seed": seed, "params": c.params,
+        "env_steps": int(rows[-1]["env_steps"]), "iterations": len(rows),
+        "final_return": final_return(returns),
+        "max_return": float(np.nanmax(returns)) if np.isfinite(returns).any() else float("nan"),
+        "train_seconds_chunk": chunk.train_seconds, "init_seconds_chunk": chunk.init_seconds,
+        "runs_in_chunk": chunk.runs, "chunk_size": chunk.chunk_size, "devices": chunk.devices,
+        # how it trained: in a program fused with other configurations' (see fuse), or its own
+        "fused": list(c.fused),
+    }
+    if ev is not None:
+        result["eval_return"] = float(np.mean(ev["return"]))
+        result["eval_return_std"] = float(np.std(ev["return"]))
+        result["eval_length_mean"] = float(np.mean(ev["length"]))
+    result["score"] = result.get("eval_return", result["final_return"])
+    atomic_write_json(os.path.join(d, "result.json"), result)
 
 
 def _write_config_result(spec: SweepSpec, out: str, c: Configuration) -> Optional[Dict[str, Any]]:
