@@ -139,95 +139,260 @@ def run_steps(machine: str, out_dir: str, steps) -> None:
 
 
 def _fmt(x, unit=""):
-    if x is None:
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
         return "–"
     if isinstance(x, float) and x < 100:
         return f"{x:.2f}{unit}"
     return f"{x:,.0f}{unit}"
 
 
-def report(machine: str, out_dir: str) -> str:
-    files = sorted(glob.glob(os.path.join(out_dir, "*.json")))
-    data = {os.path.basename(f)[:-5]: json.load(open(f)) for f in files}
-    lines = [f"# Benchmark results: {machine}", ""]
-    described = sorted({d["machine"] for d in data.values() if "machine" in d})
-    dates = sorted({d.get("date") for d in data.values() if d.get("date")})
-    mixed = " (a table whose rows come from several of them names each row's)" if len(described) > 1 else ""
-    lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}{mixed}. "
-              f"Dates: {', '.join(dates) or 'not recorded'}.", ""]
+def _n(x):
+    """A count as it is (num_envs, threads, seeds), "–" where absent."""
+    return str(x) if isinstance(x, int) and not isinstance(x, bool) else "–"
 
-    def short(m):  # "NVIDIA H100 80GB HBM3 (gpu), host 16 cores" -> "NVIDIA H100 80GB HBM3"
-        return re.sub(r" \((gpu|cuda|rocm)\)|, host \d+ cores|, \d+ cores, \w+$", "", m)
+
+def _get(d, *path):
+    """``d[path[0]][path[1]]...``, or None where a step of the path is missing (an older JSON)."""
+    for p in path:
+        if isinstance(d, dict) and p in d:
+            d = d[p]
+        elif isinstance(d, list) and isinstance(p, int) and -len(d) <= p < len(d):
+            d = d[p]
+        else:
+            return None
+    return d
+
+
+def _ratio(x):
+    return f"**{x:.2f}**" if isinstance(x, (int, float)) else "–"
+
+
+def _pct(x):
+    return f"{100 * x:.0f} %" if isinstance(x, (int, float)) and x else "–"
+
+
+def _mean_std(st, digits=1):
+    """"mean ± std (min–max)" of an ``across_seeds`` entry, "–" where absent."""
+    if not isinstance(st, dict) or not isinstance(st.get("mean"), (int, float)):
+        return "–"
+    text = f"{st['mean']:.{digits}f}"
+    if isinstance(st.get("std"), (int, float)):
+        text += f" ± {st['std']:.{digits}f}"
+    if isinstance(st.get("min"), (int, float)) and isinstance(st.get("max"), (int, float)):
+        text += f" ({st['min']:.{digits}f}–{st['max']:.{digits}f})"
+    return text
+
+
+def machine_of(v: dict) -> str:
+    """Where a JSON's figures were measured: its ``machine``, or for a multi-device run on an
+    accelerator the accelerator (its ``machine`` is the host's), or its ``device``; "–" if none."""
+    kind = v.get("device_kind")
+    if kind and kind != "cpu":
+        return kind
+    return v.get("machine") or v.get("device") or "–"
+
+
+def short(m: str) -> str:
+    """"NVIDIA H100 80GB HBM3 (gpu), host 16 cores" -> "NVIDIA H100 80GB HBM3"."""
+    return re.sub(r" \((gpu|cuda|rocm)\)|, host \d+ cores|, \d+ cores, \w+$", "", m)
+
+
+# What the files that no table reads measure, by the start of their name (the index of the rest).
+OTHER = {
+    "compile_": "compile time of each part of PPO's program (`compile_time.py`)",
+    "learner_variants_": "the PPO update alone under one-change variants (`learner_variants.py`)",
+    "rollout_ablation_": "the PPO rollout keeping less of each step (`ppo_stages.py --ablate`)",
+    "sac_update_gate_": "SAC's warm-up gate as a conditional against a select (`sac_stages.py`)",
+    "sac_warmup_actions_": "our SAC with uniform against policy warm-up actions, over seeds (`rl-jax train`)",
+    "stages_ppo_": "time of each stage of one PPO iteration (`ppo_stages.py`)",
+    "stages_sac_": "env step against update time inside SAC's compiled loop (`sac_stages.py`)",
+    "trainer_physics_state_": "a trainer with `physics_state` full against live (`physics_state.py`)",
+    "xla_loops_": "the MJX step under XLA options that change how loops are launched (`xla_loops.py`)",
+}
+
+
+def tables(data: dict, link=None, per_row: bool = False, image: str | None = "scaling.png") -> list[str]:
+    """Markdown lines of the tables built from ``data`` (file name without ``.json`` -> its JSON).
+
+    ``link(name)`` (optional) gives the text that names a file in its row (a Markdown link, say).
+    With ``per_row`` every row names its machine and date; otherwise a table names each row's
+    machine only where its rows come from several. ``image``: where the scaling runs' plot is,
+    shown under their table (None: not shown). A field that a JSON lacks shows as "–".
+    """
+    name = link or (lambda k: k)
+    used = set()
 
     def mixes(files):  # whether a table's rows come from several machines (then each row names its own)
-        return len({v.get("machine") for v in files}) > 1
+        return per_row or len({machine_of(v) for v in files}) > 1
 
-    def card(v, several):  # the machine column of such a table
-        return f" {short(v.get('machine', '–'))} |" if several else ""
-    # (whole-trainer comparisons only: sac_update_vs_brax_* times one update alone, in NOTES.md)
-    comps = {k: v for k, v in data.items() if "_vs_brax_" in k and not k.startswith("returns_") and "runs" in v}
+    def head(several):
+        return (" machine | date |" if per_row else " machine |") if several else ""
+
+    def rule(several):
+        return ("---|---|" if per_row else "---|") if several else ""
+
+    def card(v, several):  # the machine (and date) cells of a row
+        if not several:
+            return ""
+        return f" {short(machine_of(v))} |" + (f" {v.get('date') or '–'} |" if per_row else "")
+
+    def pick(test):
+        picked = {k: v for k, v in data.items() if k not in used and test(k, v)}
+        used.update(picked)
+        return picked
+
+    lines = []
+    # (whole-trainer comparisons only: sac_update_vs_brax_* times one update alone, a table of its own)
+    comps = pick(lambda k, v: "_vs_brax_" in k and not k.startswith("returns_") and "runs" in v)
     several = mixes(comps.values())
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
                   "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |"
-                  + (" machine |" if several else ""), "|---|---|---|---|---|---|" + ("---|" if several else "")]
+                  + head(several), "|---|---|---|---|---|---|" + rule(several)]
         for k, v in comps.items():
-            compile_s = [r.get("compile_s") for r in v["runs"]["rl_jax"] if r.get("compile_s")]
-            lines.append(f"| {k} | {v['config']['num_envs']} | {_fmt(v['rl_jax_steady_sps'])} | "
-                         f"{_fmt(v['brax_steady_sps'])} | **{v['ratio_rl_jax_over_brax']:.2f}** | "
+            compile_s = [r.get("compile_s") for r in (_get(v, "runs", "rl_jax") or []) if isinstance(r, dict)]
+            compile_s = [c for c in compile_s if isinstance(c, (int, float))]
+            envs = _get(v, "config", "num_envs") or _get(v, "brax_config", "num_envs")
+            lines.append(f"| {name(k)} | {_n(envs)} | {_fmt(v.get('rl_jax_steady_sps'))} | "
+                         f"{_fmt(v.get('brax_steady_sps'))} | {_ratio(v.get('ratio_rl_jax_over_brax'))} | "
                          f"{_fmt(min(compile_s) if compile_s else None)} |{card(v, several)}")
         lines.append("")
-    rets = {k: v for k, v in data.items() if k.startswith("returns_")}
+    rets = pick(lambda k, v: k.startswith("returns_"))
     several = mixes(rets.values())
     if rets:
         lines += ["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
                   "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |"
-                  + (" machine |" if several else ""), "|---|---|---|---|---|" + ("---|" if several else "")]
+                  + head(several), "|---|---|---|---|---|" + rule(several)]
         for k, v in rets.items():
-            cell = {t: (f"{st['mean']:.1f} ± {st['std']:.1f} ({st['min']:.1f}–{st['max']:.1f})" if st["mean"] is not None
-                        else "–") for t, st in v["across_seeds"].items()}
-            lines.append(f"| {k} | {_fmt(v['timesteps_per_run'])} | {len(v['runs']['rl_jax'])} | {cell['rl_jax']} | "
-                         f"{cell['brax']} |{card(v, several)}")
+            seeds = _get(v, "runs", "rl_jax")
+            lines.append(f"| {name(k)} | {_fmt(v.get('timesteps_per_run'))} | "
+                         f"{len(seeds) if isinstance(seeds, list) else '–'} | "
+                         f"{_mean_std(_get(v, 'across_seeds', 'rl_jax'))} | {_mean_std(_get(v, 'across_seeds', 'brax'))} |"
+                         f"{card(v, several)}")
         lines.append("")
-    phys = [(r, v) for k, v in data.items() if k.startswith("physics") for r in v.get("rows", [])]
+    upd = pick(lambda k, v: k.startswith("sac_update_vs_brax"))
+    several = mixes(upd.values())
+    if upd:
+        lines += ["## One SAC update alone, ours against brax's own `sgd_step` on the same batches", "",
+                  "| comparison | batch | rl_jax ms per update | brax ms per update | brax time / rl_jax time |"
+                  + head(several), "|---|---|---|---|---|" + rule(several)]
+        for k, v in upd.items():
+            lines.append(f"| {name(k)} | {_n(_get(v, 'args', 'batch_size') or _get(v, 'config', 'batch_size'))} | "
+                         f"{_fmt(_get(v, 'median_ms_per_update', 'rl_jax'))} | {_fmt(_get(v, 'median_ms_per_update', 'brax'))} | "
+                         f"{_ratio(v.get('ratio_brax_time_over_rl_jax'))} |{card(v, several)}")
+        lines.append("")
+    multi = pick(lambda k, v: k.startswith("multi_device"))
+    several = mixes(multi.values())
+    if multi:
+        lines += ["## Several devices (`multi_device.py`: one run per device count)", "",
+                  "`forced` devices are XLA host devices that split one CPU, sharing its cores: they test "
+                  "the code path, not a speed-up. Efficiency: throughput per device against one device's.", "",
+                  "| run | algo | task | scaling | devices | num_envs | env steps/s | efficiency | return mean ± std | "
+                  "compile s |" + head(several), "|---|---|---|---|---|---|---|---|---|---|" + rule(several)]
+        for k, v in multi.items():
+            devices = v.get("devices") if isinstance(v.get("devices"), dict) else {}
+            forced = " (forced)" if v.get("forced_cpu_devices") else ""
+            for n, r in sorted(devices.items(), key=lambda kv: int(kv[0]) if str(kv[0]).isdigit() else 0):
+                ret = _mean_std({"mean": r.get("return_mean"), "std": r.get("return_std")})
+                lines.append(f"| {name(k)} | {v.get('algo', 'ppo')} | {v.get('env', '–')} | {v.get('scaling', '–')} | "
+                             f"{n}{forced} | {_n(r.get('num_envs'))} | {_fmt(r.get('steps_per_second'))} | "
+                             f"{_fmt(r.get('scaling_efficiency'))} | {ret} | {_fmt(r.get('compile_s'))} |{card(v, several)}")
+        lines.append("")
+    phys = [(r, v) for k, v in pick(lambda k, v: k.startswith("physics")).items() for r in v.get("rows", [])]
     several = mixes(v for _, v in phys)
     if phys:
         lines += ["## Physics ceiling (random actions in a compiled scan)", "",
                   "`raw` steps every env on past the end of its episode (a fallen pole keeps falling, a cart stays "
                   "at its rail), states a trainer never visits; where random actions end episodes early it can run "
                   "slower than with auto-reset, which is then the ceiling to read (benchmarks/NOTES.md).", "",
-                  "| task | physics | num_envs | raw env steps/s | with auto-reset |" + (" machine |" if several else ""),
-                  "|---|---|---|---|---|" + ("---|" if several else "")]
+                  "| task | physics | num_envs | raw env steps/s | with auto-reset |" + head(several),
+                  "|---|---|---|---|---|" + rule(several)]
         for r, v in phys:
-            lines.append(f"| {r['env']} | {r.get('physics', 'mjx')} | {r['num_envs']} | {_fmt(r['raw_sps'])} | "
-                         f"{_fmt(r['batched_sps'])} |{card(v, several)}")
+            lines.append(f"| {r.get('env', '–')} | {r.get('physics', 'mjx')} | {_n(r.get('num_envs'))} | "
+                         f"{_fmt(r.get('raw_sps'))} | {_fmt(r.get('batched_sps'))} |{card(v, several)}")
         lines.append("")
-    native = [r for k, v in data.items() if k.startswith("native_ceiling") for r in v.get("rows", [])]
+    native = [(r, v) for k, v in pick(lambda k, v: k.startswith("native_ceiling")).items() for r in v.get("rows", [])]
+    several = per_row
     if native:
         lines += ["## Native MuJoCo backend against raw `mujoco.rollout` (same states, controls, threads)", "",
-                  "| task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |",
-                  "|---|---|---|---|---|---|---|"]
-        for r in native:
-            lines.append(f"| {r['env']} | {r['num_envs']} | {r['threads']} | {_fmt(r['rollout_sps'])} | "
-                         f"{_fmt(r['native_sps'])} | {100 * r['native_over_rollout']:.0f} % | {_fmt(r.get('mjx_sps'))} |")
+                  "| task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |"
+                  + head(several), "|---|---|---|---|---|---|---|" + rule(several)]
+        for r, v in native:
+            lines.append(f"| {r.get('env', '–')} | {_n(r.get('num_envs'))} | {_n(r.get('threads'))} | "
+                         f"{_fmt(r.get('rollout_sps'))} | {_fmt(r.get('native_sps'))} | {_pct(r.get('native_over_rollout'))} | "
+                         f"{_fmt(r.get('mjx_sps'))} |{card(v, several)}")
         lines.append("")
-    scal = {k: v for k, v in data.items() if k.startswith("scaling")}
+    scal = pick(lambda k, v: k.startswith("scaling"))
     several = mixes(scal.values())
     if scal:
         lines += ["## Training throughput against num_envs and vmapped seeds", "",
                   "| run | algo | task | num_envs | seeds | training env steps/s | physics env steps/s | kept | "
-                  "compile s | program MiB |" + (" machine |" if several else ""),
-                  "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if several else "")]
+                  "compile s | program MiB |" + head(several),
+                  "|---|---|---|---|---|---|---|---|---|---|" + rule(several)]
         for k, v in scal.items():
-            for r in v["rows"]:
-                mib = r["program_bytes"] / 2**20 if r.get("program_bytes") else None
-                kept = f"{100 * r['overhead']:.0f} %" if r.get("overhead") else "–"
-                lines.append(f"| {k} | {r['algo']} | {r['env']} | {r['num_envs']} | {r['seeds']} | {_fmt(r['sps'])} | "
-                             f"{_fmt(r.get('physics_sps'))} | {kept} | {_fmt(r['compile_s'])} | {_fmt(mib)} |{card(v, several)}")
+            for r in v.get("rows", []):
+                mib = r["program_bytes"] / 2**20 if isinstance(r.get("program_bytes"), (int, float)) else None
+                lines.append(f"| {name(k)} | {r.get('algo', '–')} | {r.get('env', '–')} | {_n(r.get('num_envs'))} | "
+                             f"{_n(r.get('seeds'))} | {_fmt(r.get('sps'))} | {_fmt(r.get('physics_sps'))} | "
+                             f"{_pct(r.get('overhead'))} | {_fmt(r.get('compile_s'))} | {_fmt(mib)} |{card(v, several)}")
         lines.append("")
+        lines += [f"![scaling]({image})", ""] if image else []
+    ctrl = pick(lambda k, v: k.startswith("matmul_control"))
+    several = mixes(ctrl.values())
+    if ctrl:
+        lines += ["## Bare-matmul control (`matmul_control.py`: tells machines under one name apart)", "",
+                  "| file | GFLOP/s (best of 5) |" + head(several), "|---|---|" + rule(several)]
+        for k, v in ctrl.items():
+            lines.append(f"| {name(k)} | {_fmt(v.get('gflops_best'))} |{card(v, several)}")
+        lines.append("")
+    rest = pick(lambda k, v: True)
+    if rest:
+        lines += ["## Other measurements (read in benchmarks/NOTES.md)", "",
+                  "| file | what it measures | machine | date |", "|---|---|---|---|"]
+        for k, v in rest.items():
+            what = next((w for p, w in OTHER.items() if k.startswith(p)), "–")
+            lines.append(f"| {name(k)} | {what} | {short(machine_of(v))} | {v.get('date') or '–'} |")
+        lines.append("")
+    return lines
+
+
+def load_file(path: str) -> dict | None:
+    """One result's JSON, or None where the file is missing."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        return None
+
+
+def load(out_dir: str) -> dict:
+    """Every ``*.json`` directly in ``out_dir``: file name without ``.json`` -> its contents."""
+    data = {}
+    for f in sorted(glob.glob(os.path.join(out_dir, "*.json"))):
+        with open(f) as fh:
+            data[os.path.basename(f)[:-5]] = json.load(fh)
+    return data
+
+
+def summary(machine: str, out_dir: str) -> str:
+    """The text of ``out_dir/SUMMARY.md``, built from every JSON there (writes nothing)."""
+    data = load(out_dir)
+    lines = [f"# Benchmark results: {machine}", ""]
+    described = sorted({d["machine"] for d in data.values() if "machine" in d})
+    dates = sorted({d.get("date") for d in data.values() if d.get("date")})
+    mixed = " (a table whose rows come from several of them names each row's)" if len(described) > 1 else ""
+    lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}{mixed}. "
+              f"Dates: {', '.join(dates) or 'not recorded'}.", ""]
+    lines += tables(data)
+    return "\n".join(lines)
+
+
+def report(machine: str, out_dir: str) -> str:
+    """Writes ``out_dir/SUMMARY.md`` (:func:`summary`) and, where there are scaling runs, ``scaling.png``."""
+    text = summary(machine, out_dir)
+    scal = {k: v for k, v in load(out_dir).items() if k.startswith("scaling")}
+    if scal:
         _plot(scal, os.path.join(out_dir, "scaling.png"))
-        lines += ["![scaling](scaling.png)", ""]
-    text = "\n".join(lines)
     with open(os.path.join(out_dir, "SUMMARY.md"), "w") as f:
         f.write(text)
     return text

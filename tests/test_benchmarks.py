@@ -37,7 +37,10 @@ def test_report_tables_speed_and_returns(tmp_path):
         json.dump({"machine": "test box", "date": "2026-12-15", "median_ms_per_update": {"rl_jax": 1.0, "brax": 1.1}}, f)
     text = _script("suite").report("cpu", str(tmp_path))
     assert "Machine: test box. Dates: 2026-12-15." in text
-    assert "sac_update_vs_brax" not in text
+    # ... it is a table of its own (with no ratio recorded, that cell is a dash)
+    comparisons = text.split("## rl_jax against brax's own trainers")[1].split("\n## ")[0]
+    assert "sac_update_vs_brax" not in comparisons
+    assert "| sac_update_vs_brax_inverted_pendulum | – | 1.00 | 1.10 | – |" in text
     assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
     # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
     assert "| returns_ppo_vs_brax_inverted_pendulum | 1,966,080 | 3 | 990.5 ± 13.4 (971.5–1000.0) | – |" in text
@@ -58,6 +61,31 @@ def test_report_tables_speed_and_returns(tmp_path):
         json.dump(other, f)
     text = _script("suite").report("cpu", str(tmp_path))
     assert "| 22.20 | Intel(R) Xeon(R) Processor @ 2.00GHz (family 6 model 85) |" in text
+
+
+def test_report_shows_a_dash_for_what_a_json_lacks(tmp_path):
+    """Older JSON lack fields that later tables read (a config, a compile time, a trainer's runs):
+    the cell shows "–" and the rest of the table is still built."""
+    files = {"ppo_vs_brax_old": {"runs": {}},
+             "returns_ppo_vs_brax_old": {"timesteps_per_run": 1000, "runs": {"rl_jax": [{}]},
+                                         "across_seeds": {"rl_jax": {"mean": 12.0}}},
+             "physics_old": {"rows": [{"env": "cartpole"}]},
+             "native_ceiling_old": {"rows": [{"env": "cartpole", "num_envs": 64}]},
+             "scaling_old": {"rows": [{"algo": "ppo", "sps": 1000.0}]},
+             "multi_device_old": {"devices": {"1": {}}},
+             "something_new": {}}
+    for name, d in files.items():
+        with open(tmp_path / f"{name}.json", "w") as f:
+            json.dump(d, f)
+    text = _script("suite").summary("cpu", str(tmp_path))
+    assert "Machine: not recorded. Dates: not recorded." in text
+    assert "| ppo_vs_brax_old | – | – | – | – | – |" in text
+    assert "| returns_ppo_vs_brax_old | 1,000 | 1 | 12.0 | – |" in text
+    assert "| cartpole | mjx | – | – | – |" in text
+    assert "| cartpole | 64 | – | – | – | – | – |" in text
+    assert "| scaling_old | ppo | – | – | – | 1,000 | – | – | – | – |" in text
+    assert "| multi_device_old | ppo | – | – | 1 | – | – | – | – | – |" in text
+    assert "| something_new | – | – | – |" in text  # an unknown kind of file is listed, not lost
 
 
 def test_suite_steps_are_well_formed():
