@@ -187,8 +187,9 @@ def machine_of(v: dict) -> str:
     """Where a JSON's figures were measured: its ``machine``, or for a multi-device run on an
     accelerator the accelerator (its ``machine`` is the host's), or its ``device``; "–" if none."""
     kind = v.get("device_kind")
-    if kind and kind != "cpu":
-        return kind
+    if kind and kind != "cpu":  # written as brax_compat.machine() writes an accelerator's
+        cores = re.search(r"(\d+) cores", v.get("machine") or "")
+        return f"{kind} ({v.get('backend', 'gpu')})" + (f", host {cores.group(1)} cores" if cores else "")
     return v.get("machine") or v.get("device") or "–"
 
 
@@ -378,7 +379,7 @@ def summary(machine: str, out_dir: str) -> str:
     """The text of ``out_dir/SUMMARY.md``, built from every JSON there (writes nothing)."""
     data = load(out_dir)
     lines = [f"# Benchmark results: {machine}", ""]
-    described = sorted({d["machine"] for d in data.values() if "machine" in d})
+    described = sorted({machine_of(d) for d in data.values() if "machine" in d or "device_kind" in d})
     dates = sorted({d.get("date") for d in data.values() if d.get("date")})
     mixed = " (a table whose rows come from several of them names each row's)" if len(described) > 1 else ""
     lines += [f"Machine{'s' if len(described) > 1 else ''}: {'; '.join(described) or 'not recorded'}{mixed}. "
