@@ -2,11 +2,12 @@
 
     python benchmarks/suite.py --machine cpu            # this 2-core CPU (about 40 min, plus ~45 for the MJX halfcheetah rows)
     python benchmarks/suite.py --machine gpu --part 1   # a GPU, in parts that each fit a 10-minute call
-    python benchmarks/suite.py --machine cpu --report   # only rebuild SUMMARY.md and scaling.png
+    python benchmarks/suite.py --machine cpu --report   # only rebuild SUMMARY.md and scaling.png (and report.py's tables)
 
 Each step runs as its own process with a time limit (so one that fails or runs long costs only
 itself) and writes ``benchmarks/results/<machine>/<step>.json``; the report then reads every JSON
-there and writes ``SUMMARY.md`` (the tables the README shows) and ``scaling.png``. Steps:
+there and writes ``SUMMARY.md`` and ``scaling.png``, and ``report.py`` rebuilds ``benchmarks/README.md``
+and the top-level README's results table from the same tables. Steps:
 
 - ``physics_*``: the physics ceiling, random actions in a compiled scan, raw and with auto-reset;
 - ``ppo_vs_brax_*``, ``sac_vs_brax_*``: rl_jax against brax's own trainer, same task and
@@ -248,13 +249,14 @@ def tables(data: dict, link=None, per_row: bool = False, image: str | None = "sc
     several = mixes(comps.values())
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
-                  "| comparison | num_envs | rl_jax env steps/s | brax env steps/s | ratio | rl_jax compile s |"
-                  + head(several), "|---|---|---|---|---|---|" + rule(several)]
+                  "| comparison | num_envs | env steps per run | rounds | rl_jax env steps/s | brax env steps/s | ratio | "
+                  "rl_jax compile s |" + head(several), "|---|---|---|---|---|---|---|---|" + rule(several)]
         for k, v in comps.items():
             compile_s = [r.get("compile_s") for r in (_get(v, "runs", "rl_jax") or []) if isinstance(r, dict)]
             compile_s = [c for c in compile_s if isinstance(c, (int, float))]
             envs = _get(v, "config", "num_envs") or _get(v, "brax_config", "num_envs")
-            lines.append(f"| {name(k)} | {_n(envs)} | {_fmt(v.get('rl_jax_steady_sps'))} | "
+            lines.append(f"| {name(k)} | {_n(envs)} | {_fmt(v.get('timesteps_per_run'))} | {_n(v.get('rounds'))} | "
+                         f"{_fmt(v.get('rl_jax_steady_sps'))} | "
                          f"{_fmt(v.get('brax_steady_sps'))} | {_ratio(v.get('ratio_rl_jax_over_brax'))} | "
                          f"{_fmt(min(compile_s) if compile_s else None)} |{card(v, several)}")
         lines.append("")
@@ -285,9 +287,11 @@ def tables(data: dict, link=None, per_row: bool = False, image: str | None = "sc
     multi = pick(lambda k, v: k.startswith("multi_device"))
     several = mixes(multi.values())
     if multi:
+        forced = any(v.get("forced_cpu_devices") for v in multi.values())
         lines += ["## Several devices (`multi_device.py`: one run per device count)", "",
-                  "`forced` devices are XLA host devices that split one CPU, sharing its cores: they test "
-                  "the code path, not a speed-up. Efficiency: throughput per device against one device's.", "",
+                  ("`(forced)` devices are XLA host devices that split one CPU and share its cores: they test "
+                   "the code path, not a speed-up. " if forced else "")
+                  + "Efficiency: throughput per device against one device's.", "",
                   "| run | algo | task | scaling | devices | num_envs | env steps/s | efficiency | return mean ± std | "
                   "compile s |" + head(several), "|---|---|---|---|---|---|---|---|---|---|" + rule(several)]
         for k, v in multi.items():
@@ -434,13 +438,18 @@ def main():
     p.add_argument("--machine", choices=("cpu", "gpu"), required=True)
     p.add_argument("--part", type=int, default=None, help="run one part only (GPU: 1-8, CPU: step 1-14)")
     p.add_argument("--quick", action="store_true", help="smaller CPU scaling sweep")
-    p.add_argument("--report", action="store_true", help="only rebuild SUMMARY.md and scaling.png")
+    p.add_argument("--report", action="store_true",
+                   help="only rebuild SUMMARY.md and scaling.png (and, for the default folder, the tables of report.py)")
     p.add_argument("--out-dir", default=None, help="default benchmarks/results/<machine>")
     args = p.parse_args()
     out_dir = args.out_dir or os.path.join(HERE, "results", args.machine)
     if not args.report:
         run_steps(args.machine, out_dir, steps_for(args.machine, args.part, args.quick))
     print(report(args.machine, out_dir))
+    if args.out_dir is None:  # the committed folder: keep benchmarks/README.md and the README's table in step
+        import report as tables_report
+        for rel in tables_report.write():
+            print(f"wrote {rel}")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ def _script(name):
 
 
 def test_report_tables_speed_and_returns(tmp_path):
-    speed = {"machine": "test box", "date": "2026-12-15", "config": {"num_envs": 2048},
+    speed = {"machine": "test box", "date": "2026-12-15", "config": {"num_envs": 2048}, "timesteps_per_run": 983040, "rounds": 2,
              "rl_jax_steady_sps": 15374.0, "brax_steady_sps": 15222.0, "ratio_rl_jax_over_brax": 1.01,
              "runs": {"rl_jax": [{"compile_s": 22.2}], "brax": [{}]}}
     returns = {"machine": "test box", "date": "2026-12-15", "timesteps_per_run": 1966080,
@@ -41,7 +41,7 @@ def test_report_tables_speed_and_returns(tmp_path):
     comparisons = text.split("## rl_jax against brax's own trainers")[1].split("\n## ")[0]
     assert "sac_update_vs_brax" not in comparisons
     assert "| sac_update_vs_brax_inverted_pendulum | – | 1.00 | 1.10 | – |" in text
-    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
+    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
     # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
     assert "| returns_ppo_vs_brax_inverted_pendulum | 1,966,080 | 3 | 990.5 ± 13.4 (971.5–1000.0) | – |" in text
     assert (tmp_path / "SUMMARY.md").read_text() == text
@@ -51,8 +51,8 @@ def test_report_tables_speed_and_returns(tmp_path):
         json.dump(other, f)
     text = _script("suite").report("gpu", str(tmp_path))
     assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (a table whose rows come from several of them names each row's)." in text
-    assert "| ppo_vs_brax_ant | 2048 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
-    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
+    assert "| ppo_vs_brax_ant | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
+    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
     # a table whose rows all come from one machine has no machine column
     assert "| cartpole | mjx | 64 | 303,810 | 262,394 |\n" in text
     # a CPU's description keeps its model and drops only the core count
@@ -79,13 +79,54 @@ def test_report_shows_a_dash_for_what_a_json_lacks(tmp_path):
             json.dump(d, f)
     text = _script("suite").summary("cpu", str(tmp_path))
     assert "Machine: not recorded. Dates: not recorded." in text
-    assert "| ppo_vs_brax_old | – | – | – | – | – |" in text
+    assert "| ppo_vs_brax_old | – | – | – | – | – | – | – |" in text
     assert "| returns_ppo_vs_brax_old | 1,000 | 1 | 12.0 | – |" in text
     assert "| cartpole | mjx | – | – | – |" in text
     assert "| cartpole | 64 | – | – | – | – | – |" in text
     assert "| scaling_old | ppo | – | – | – | 1,000 | – | – | – | – |" in text
     assert "| multi_device_old | ppo | – | – | 1 | – | – | – | – | – |" in text
     assert "| something_new | – | – | – |" in text  # an unknown kind of file is listed, not lost
+
+
+def test_committed_benchmark_tables_match_the_results():
+    """benchmarks/README.md, each results folder's SUMMARY.md and the README's results table are
+    what benchmarks/report.py builds from the committed JSON (it only reads files: fast)."""
+    stale = _script("report").stale()
+    assert not stale, f"stale: {stale}; run python benchmarks/report.py"
+
+
+def test_report_check_names_a_stale_table(tmp_path, capsys):
+    report = _script("report")
+    (tmp_path / "benchmarks" / "results" / "cpu").mkdir(parents=True)
+    speed = {"machine": "test box, 2 cores, Linux", "date": "2026-12-15", "config": {"num_envs": 64},
+             "rl_jax_steady_sps": 200.0, "brax_steady_sps": 100.0, "ratio_rl_jax_over_brax": 2.0, "runs": {}}
+    result = tmp_path / "benchmarks" / "results" / "cpu" / "ppo_vs_brax_x.json"
+    result.write_text(json.dumps(speed))
+    (tmp_path / "benchmarks" / "README.md").write_text("# Benchmarks\n\nBy hand.\n\n" + report.MARK + "\n")
+    (tmp_path / "README.md").write_text(f"# x\n\n{report.BEGIN}\n{report.END}\n\nMore by hand.\n")
+    headlines = [("PPO, x", "cpu/ppo_vs_brax_x.json"), ("PPO, gone", "cpu/ppo_vs_brax_gone.json")]
+    written = report.write(str(tmp_path), headlines)
+    assert sorted(written) == ["README.md", "benchmarks/README.md", "benchmarks/results/cpu/SUMMARY.md"]
+    assert report.stale(str(tmp_path), headlines) == [] and report.write(str(tmp_path), headlines) == []
+    readme = (tmp_path / "README.md").read_text()
+    assert readme.startswith(f"# x\n\n{report.BEGIN}\n") and readme.endswith(f"{report.END}\n\nMore by hand.\n")
+    assert ("| [PPO, x](benchmarks/results/cpu/ppo_vs_brax_x.json): env steps/s | 2-core CPU | 200 | 100 | **2.00** |"
+            in readme)
+    assert "| [PPO, gone](benchmarks/results/cpu/ppo_vs_brax_gone.json): env steps/s | – | – | – | – |" in readme
+    bench = (tmp_path / "benchmarks" / "README.md").read_text()
+    assert bench.startswith("# Benchmarks\n\nBy hand.\n\n" + report.MARK)
+    assert "| [ppo_vs_brax_x](results/cpu/ppo_vs_brax_x.json) | 64 | – | – | 200 | 100 | **2.00** | – | test box | 2026-12-15 |" in bench
+    assert "generated at" not in bench.lower()
+    # a result changes and the tables are not rebuilt: the check fails and names every stale file
+    result.write_text(json.dumps(dict(speed, ratio_rl_jax_over_brax=1.5)))
+    assert report.main(["--check", "--root", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    for rel in ("README.md", "benchmarks/README.md", "benchmarks/results/cpu/SUMMARY.md"):
+        assert f"stale: {rel} differs" in err
+    # a header whose marker line was deleted is refused, not overwritten
+    (tmp_path / "benchmarks" / "README.md").write_text("# Benchmarks\n")
+    with pytest.raises(SystemExit, match="benchmarks/README.md: the marker line is missing"):
+        report.stale(str(tmp_path), headlines)
 
 
 def test_suite_steps_are_well_formed():
