@@ -1,4 +1,4 @@
-"""The README's code examples run as written."""
+"""The code examples of the README and docs/ run as written."""
 
 import os
 import re
@@ -8,14 +8,15 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _python_blocks():
-    text = open(os.path.join(ROOT, "README.md")).read()
-    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+def _python_block(path, marker):
+    """The first ```python block of ``path`` (relative to the repository) that contains ``marker``."""
+    text = open(os.path.join(ROOT, path)).read()
+    return next(b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if marker in b)
 
 
 @pytest.mark.optimized
 def test_embedding_example_runs_and_learns():
-    block = next(b for b in _python_blocks() if "make_learner" in b)
+    block = _python_block("README.md", "make_learner")
     namespace = {}
     exec(compile(block, "README.md:embedding", "exec"), namespace)
     rewards = namespace["mean_reward"]
@@ -32,9 +33,9 @@ def test_readme_commands_match_ci():
 
 @pytest.mark.optimized
 def test_vmapped_sweep_example_runs():
-    block = next(b for b in _python_blocks() if "batch_axes(sweep)" in b)
+    block = _python_block(os.path.join("docs", "embedding.md"), "batch_axes(sweep)")
     namespace = {}
-    exec(compile(block, "README.md:sweep", "exec"), namespace)
+    exec(compile(block, "docs/embedding.md:sweep", "exec"), namespace)
     import numpy as np
 
     returns = np.asarray(namespace["metrics"]["episode_return"])
