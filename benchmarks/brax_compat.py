@@ -32,7 +32,7 @@ def time_weighted(sps):
     over total time, so a slow segment weighs by the time it took (a median would hide it).
 
     The first half is warm-up: brax's trainers compile in their first segment and, on a GPU,
-    compile again in their second (seen on an H100: 57k, 75k, then 512k and 518k env steps/s).
+    compile again in their second, so those two can run at a tenth of the later segments' speed.
     """
     steady = sps[len(sps) // 2:] or sps
     return len(steady) / sum(1.0 / x for x in steady)
@@ -41,8 +41,8 @@ def time_weighted(sps):
 def versions() -> dict:
     """The installed versions of the packages a benchmark's figures depend on (None where absent).
 
-    The environment can change under a machine as its CPU can: this project's CPU machine went from
-    mujoco / mujoco-mjx 4.0.1 / 3.17.0 to 4.1.0 / 4.1.0 on 2026-12-17, between two sets of runs.
+    The environment can change under a machine as its CPU can (a package upgraded between two sets
+    of runs), so every JSON records the versions its figures came from.
     """
     from importlib import metadata
     out = {}
@@ -81,9 +81,8 @@ def machine() -> str:
         pass
     model = fields.get("model name", model)
     if "cpu family" in fields and "model" in fields:
-        # the brand string alone does not tell hosts apart under a VM: on this project's CPU machine
-        # "Intel(R) Xeon(R) Processor" ran bare matmuls at 184-224 GFLOP/s on 2026-12-14 and
-        # "Intel(R) Xeon(R) Processor @ 2.00GHz" (family 6 model 85, Skylake-SP) at 84 on 2026-12-18
+        # under a VM the brand string alone is too vague to tell hosts apart ("Intel(R) Xeon(R)
+        # Processor" covers CPUs twofold apart in bare-matmul speed: benchmarks/NOTES.md)
         model += f" (family {fields['cpu family']} model {fields['model']})"
     return f"{model}, {os.cpu_count()} cores, {platform.system()}"
 

@@ -1,8 +1,7 @@
 """A speed control for this machine: a bare chain of matmuls, the arithmetic the trainers' networks do.
 
-The CPU under a VM can change between days (benchmarks/NOTES.md: the brand string and the speed
-changed between 2026-12-15 and 2026-12-18). Run this beside a benchmark to know which machine a
-figure came from: 16 products of [10240, 256] × [256, 256] with a tanh between them in one
+The CPU under a VM can change between days, its brand string and its speed with it
+(benchmarks/NOTES.md). Run this beside a benchmark to know which machine a figure came from: 16 products of [10240, 256] × [256, 256] with a tanh between them in one
 ``lax.scan``, best of 5 calls after two untimed ones.
 
     python benchmarks/matmul_control.py --out benchmarks/results/cpu/matmul_control.json

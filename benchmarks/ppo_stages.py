@@ -12,8 +12,8 @@ random actions), ``batched_env`` (+ ``BatchedEnv``'s auto-reset and episode book
 an iteration scans), ``update`` (the learner on that batch), ``iteration`` (all of it).
 ``--ablate`` times instead the policy rollout, the rollout and variants keeping less of each
 step (:func:`ablations`), and with ``--trace`` the top GPU ops of the policy rollout and the
-rollout (on one H100 this found that returning the final env state cost 92 ms of 325:
-``benchmarks/NOTES.md``).
+rollout: what a rollout costs beyond its policy and physics, such as returning the whole env
+state (``benchmarks/NOTES.md``).
 
 ``--config NAME`` takes one of ``ppo_vs_brax.CONFIGS`` (brax's published settings) mapped by
 ``ppo_vs_brax.ours_config``, so the stages are those of the configuration the comparison runs;

@@ -69,7 +69,7 @@ def steps_for(machine: str, part: int | None, quick: bool) -> list[tuple[str, li
             # physics-bound: brax's halfcheetah PPO configuration scaled to a 2-core CPU
             ("ppo_vs_brax_halfcheetah_native", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
                                                 "--backend", "native", "--timesteps", "163840", "--rounds", "1"], 900),
-            # the same two trainers on the same MJX halfcheetah (slow here: 23 and 20 min on 2026-12-18)
+            # the same two trainers on the same MJX halfcheetah (slow on a 2-core CPU: about 20 min each)
             ("ppo_vs_brax_halfcheetah", [b("ppo_vs_brax.py"), "--env", "halfcheetah", "--config", "halfcheetah_cpu",
                                          "--timesteps", "163840", "--rounds", "1"], 2400),
             ("sac_vs_brax_halfcheetah", [b("sac_vs_brax.py"), "--env", "halfcheetah", "--timesteps", "74752",
