@@ -22,7 +22,7 @@ NAME = "ppo_vs_sac"
 
 TINY_SAC = dict(num_envs=2, updates_per_iteration=1, batch_size=32, buffer_capacity=2048, warmup_steps=64,
                 actor_hidden=(16, 16), critic_hidden=(16, 16))
-# PPO on pendulum as the README's command runs it (the quick preset's lr 1e-3, γ 0.95, λ 0.9, ...)
+# PPO on pendulum as docs/cli.md's command runs it (the quick preset's lr 1e-3, γ 0.95, λ 0.9, ...)
 PPO_PENDULUM = dict(num_envs=64, num_epochs=10, num_minibatches=8, gamma=0.95, gae_lambda=0.9)
 
 SIZES = {

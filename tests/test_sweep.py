@@ -438,7 +438,7 @@ def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
 
 @pytest.mark.parametrize("name", sorted(os.listdir(os.path.join(os.path.dirname(__file__), "..", "experiments", "specs"))))
 def test_the_example_spec_files_resolve(name):
-    """Every spec file the README points to loads, validates and plans its programs (no compile)."""
+    """Every spec file docs/sweeps.md points to loads, validates and plans its programs (no compile)."""
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "specs", name)
     spec = sw.SweepSpec.from_dict(dict(sw.load_spec(path), fuse="all"))
     confs = sw.fuse(spec, sw.expand(spec))
