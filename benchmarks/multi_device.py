@@ -274,8 +274,11 @@ def main(argv=None):
                 jax.block_until_ready(state)
                 wall = time.perf_counter() - t
                 res = score(distributed.gather(state.learner), jax.random.key(12345))
+                params = jax.device_get(distributed.gather(s["trainer"].policy_params(state)))
                 run = {"seed": seed, "eval_return": float(np.mean(np.asarray(res["return"]))),
-                       "env_steps": int(state.env_steps), "wall_s": wall}
+                       "env_steps": int(state.env_steps), "wall_s": wall,
+                       # 64 of the trained policy's parameters, to tell float rounding from another training
+                       "policy_sample": _sample(params)}
                 if hasattr(state.learner, "num_updates"):  # SAC
                     run["updates"] = int(state.learner.num_updates)
                 runs.append(run)
@@ -287,6 +290,15 @@ def main(argv=None):
     write()
     print("wrote", out)
     return out
+
+
+def _sample(params, n: int = 64) -> list:
+    """``n`` parameters spread over the whole pytree (every k-th of its flattened leaves)."""
+    import jax  # (imported where used: the device count is set before jax starts)
+    import numpy as np
+
+    flat = np.concatenate([np.ravel(np.asarray(x, np.float64)) for x in jax.tree_util.tree_leaves(params)])
+    return flat[:: max(1, flat.size // n)][:n].tolist()
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import glob
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import time
@@ -213,6 +214,28 @@ OTHER = {
 }
 
 
+def _comparison_rows(label: str, v: dict) -> list[str]:
+    """A comparison's rows: ours against brax, then each further side of ours timed in the same
+    rounds (``ratios_over_brax``, e.g. ``rl_jax_native``)."""
+    settings = v.get("settings") if isinstance(v.get("settings"), dict) else {}
+    log = settings.get("brax_log_training_metrics")
+    log = "–" if log is None else ("on" if log else "off")
+    envs = _get(v, "config", "num_envs") or _get(v, "brax_config", "num_envs")
+    start = f"| {_n(envs)} | {_fmt(v.get('timesteps_per_run'))} | {_n(v.get('rounds'))} |"
+    runs = v.get("runs") if isinstance(v.get("runs"), dict) else {}
+    rows = []
+    for side in ["rl_jax", *[s for s in (v.get("ratios_over_brax") or {}) if s != "rl_jax"]]:
+        done = [r for r in runs.get(side) or [] if isinstance(r, dict)]
+        compile_s = [r["compile_s"] for r in done if isinstance(r.get("compile_s"), (int, float))]
+        sps = v.get("rl_jax_steady_sps") if side == "rl_jax" else (
+            statistics.median(r["steady_sps"] for r in done) if done else None)
+        ratio = v.get("ratio_rl_jax_over_brax") if side == "rl_jax" else _get(v, "ratios_over_brax", side)
+        rows.append(f"| {label}{'' if side == 'rl_jax' else f' ({side})'} {start} {_fmt(sps)} | "
+                    f"{_fmt(v.get('brax_steady_sps'))} | {_ratio(ratio)} | {_fmt(min(compile_s) if compile_s else None)} | "
+                    f"{log} |")
+    return rows
+
+
 def tables(data: dict, link=None, per_row: bool = False, image: str | None = "scaling.png") -> list[str]:
     """Markdown lines of the tables built from ``data`` (file name without ``.json`` -> its JSON).
 
@@ -249,16 +272,27 @@ def tables(data: dict, link=None, per_row: bool = False, image: str | None = "sc
     several = mixes(comps.values())
     if comps:
         lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
+                  "`brax logging`: brax PPO's `log_training_metrics` (on: a host callback of every training step's "
+                  "episode metrics inside brax's compiled loop, which slows it; off is brax's default; – where the "
+                  "JSON does not record it). A row `(rl_jax_native)` is our trainer on the native physics in the "
+                  "same run.", "",
                   "| comparison | num_envs | env steps per run | rounds | rl_jax env steps/s | brax env steps/s | ratio | "
-                  "rl_jax compile s |" + head(several), "|---|---|---|---|---|---|---|---|" + rule(several)]
+                  "rl_jax compile s | brax logging |" + head(several), "|---|---|---|---|---|---|---|---|---|" + rule(several)]
         for k, v in comps.items():
-            compile_s = [r.get("compile_s") for r in (_get(v, "runs", "rl_jax") or []) if isinstance(r, dict)]
-            compile_s = [c for c in compile_s if isinstance(c, (int, float))]
-            envs = _get(v, "config", "num_envs") or _get(v, "brax_config", "num_envs")
-            lines.append(f"| {name(k)} | {_n(envs)} | {_fmt(v.get('timesteps_per_run'))} | {_n(v.get('rounds'))} | "
-                         f"{_fmt(v.get('rl_jax_steady_sps'))} | "
-                         f"{_fmt(v.get('brax_steady_sps'))} | {_ratio(v.get('ratio_rl_jax_over_brax'))} | "
-                         f"{_fmt(min(compile_s) if compile_s else None)} |{card(v, several)}")
+            lines += [row + card(v, several) for row in _comparison_rows(name(k), v)]
+        lines.append("")
+    settings = pick(lambda k, v: k.startswith("brax_settings"))
+    several = mixes(settings.values())
+    if settings:
+        lines += ["## brax's PPO under its own settings, and ours, in one run (`brax_settings.py`)", "",
+                  "| file | trainer | env steps per run | epochs | brax log_training_metrics | steady env steps/s |"
+                  + head(several), "|---|---|---|---|---|---|" + rule(several)]
+        for k, v in settings.items():
+            for r in v.get("runs", []):
+                log = r.get("log_training_metrics")
+                lines.append(f"| {name(k)} | {r.get('trainer', '–')} | {_fmt(r.get('timesteps'))} | {_n(v.get('epochs'))} | "
+                             f"{'–' if log is None else ('on' if log else 'off')} | {_fmt(r.get('steady_sps'))} |"
+                             f"{card(v, several)}")
         lines.append("")
     rets = pick(lambda k, v: k.startswith("returns_"))
     several = mixes(rets.values())

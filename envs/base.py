@@ -24,14 +24,32 @@ Actions are always in ``[-1, 1]^action_size`` and are mapped linearly onto each 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+import sys
 from typing import Any, Dict, Tuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 from flax import struct
-from mujoco import mjx
+
+
+def _import_mjx():
+    """``mujoco.mjx``, without the two lines it prints when its optional Warp backend is not
+    installed ("Failed to import warp: ..."), which this project never uses; anything else it
+    prints is passed on."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        from mujoco import mjx
+    for line in buf.getvalue().splitlines(keepends=True):
+        if not line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
+            sys.stdout.write(line)
+    return mjx
+
+
+mjx = _import_mjx()
 
 
 @struct.dataclass

@@ -334,9 +334,9 @@ def sweep_run(trainer, num_iterations: int, hp, keys: jax.Array, mesh: Optional[
     leading axis of the same length), split along ``mesh``'s axis: ``N`` devices run ``N`` times
     as many runs at once. The number of runs must be a multiple of the mesh size.
 
-    The runs are initialised one by one with one compiled ``trainer.init`` and stacked (a
-    vmapped init never finished compiling on jax 0.10.2's CPU runtime); only ``trainer.run`` is
-    vmapped. Returns ``(states, metrics)`` with a leading run axis, as the one-device ``vmap`` does.
+    The runs are initialised one by one with one compiled ``trainer.init`` and stacked, since
+    XLA's CPU runtime can deadlock on a vmapped init (``benchmarks/NOTES.md``); only
+    ``trainer.run`` is vmapped. Returns ``(states, metrics)`` with a leading run axis, as the one-device ``vmap`` does.
     """
     from rl_jax.utils import batch_axes
 

@@ -30,14 +30,11 @@ fields, observation, reward, done and info of each step are those of the full st
 float rounding, as the compiler may fuse the smaller program differently, so over a long run
 trajectories may drift apart as after any recompilation); the others keep the values they had
 in the state the loop started from (``BatchedEnv.reset``, or a restored checkpoint): an
-episode's auto-reset does not refresh them. On one H100, PPO's 80-step rollout of
-4096 ``brax:ant`` envs took 325 ms keeping every field and 233 ms when the final state was not
-returned at all (``benchmarks/NOTES.md``). On this project's 2-core CPU the smaller program was
-faster for ``brax:ant`` (64 envs, 20 steps: 250 → 140 ms) but slower for ``brax:halfcheetah``
-(32 envs: 636 → 776 ms; most likely the compiler recomputing inside fusions values that the
-full program stored once, not checked op by op),
-hence ``"auto"`` (also full for the native backend, whose host callback returns every field at
-once). Where the analysis cannot run (a jax without its dead-code pass), the step is the full
+episode's auto-reset does not refresh them. On a GPU the smaller program is the faster one
+(PPO's rollout of thousands of MJX envs loses about a quarter of its time); on a CPU it can be
+slower, the compiler recomputing inside fusions values that the full program stored once
+(``benchmarks/NOTES.md`` has the measurements), hence ``"auto"`` (also full for the native
+backend, whose host callback returns every field at once). Where the analysis cannot run (a jax without its dead-code pass), the step is the full
 one, with a warning.
 """
 

@@ -41,7 +41,7 @@ def test_report_tables_speed_and_returns(tmp_path):
     comparisons = text.split("## rl_jax against brax's own trainers")[1].split("\n## ")[0]
     assert "sac_update_vs_brax" not in comparisons
     assert "| sac_update_vs_brax_inverted_pendulum | – | 1.00 | 1.10 | – |" in text
-    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.01** | 22.20 |" in text
+    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.01** | 22.20 | – |" in text
     # a returns file is not mistaken for a speed comparison, and a trainer with no result shows a dash
     assert "| returns_ppo_vs_brax_inverted_pendulum | 1,966,080 | 3 | 990.5 ± 13.4 (971.5–1000.0) | – |" in text
     assert (tmp_path / "SUMMARY.md").read_text() == text
@@ -51,8 +51,8 @@ def test_report_tables_speed_and_returns(tmp_path):
         json.dump(other, f)
     text = _script("suite").report("gpu", str(tmp_path))
     assert "Machines: NVIDIA H100 80GB HBM3 (gpu), host 16 cores; test box (a table whose rows come from several of them names each row's)." in text
-    assert "| ppo_vs_brax_ant | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.99** | 22.20 | NVIDIA H100 80GB HBM3 |" in text
-    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.01** | 22.20 | test box |" in text
+    assert "| ppo_vs_brax_ant | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.99** | 22.20 | – | NVIDIA H100 80GB HBM3 |" in text
+    assert "| ppo_vs_brax_inverted_pendulum | 2048 | 983,040 | 2 | 15,374 | 15,222 | **1.01** | 22.20 | – | test box |" in text
     # a table whose rows all come from one machine has no machine column
     assert "| cartpole | mjx | 64 | 303,810 | 262,394 |\n" in text
     # a CPU's description keeps its model and drops only the core count
@@ -60,7 +60,7 @@ def test_report_tables_speed_and_returns(tmp_path):
     with open(tmp_path / "ppo_vs_brax_ant.json", "w") as f:
         json.dump(other, f)
     text = _script("suite").report("cpu", str(tmp_path))
-    assert "| 22.20 | Intel(R) Xeon(R) Processor @ 2.00GHz (family 6 model 85) |" in text
+    assert "| 22.20 | – | Intel(R) Xeon(R) Processor @ 2.00GHz (family 6 model 85) |" in text
 
 
 def test_report_shows_a_dash_for_what_a_json_lacks(tmp_path):
@@ -115,7 +115,7 @@ def test_report_check_names_a_stale_table(tmp_path, capsys):
     assert "| [PPO, gone](benchmarks/results/cpu/ppo_vs_brax_gone.json): env steps/s | – | – | – | – |" in readme
     bench = (tmp_path / "benchmarks" / "README.md").read_text()
     assert bench.startswith("# Benchmarks\n\nBy hand.\n\n" + report.MARK)
-    assert "| [ppo_vs_brax_x](results/cpu/ppo_vs_brax_x.json) | 64 | – | – | 200 | 100 | **2.00** | – | test box | 2026-12-15 |" in bench
+    assert "| [ppo_vs_brax_x](results/cpu/ppo_vs_brax_x.json) | 64 | – | – | 200 | 100 | **2.00** | – | – | test box | 2026-12-15 |" in bench
     assert "generated at" not in bench.lower()
     # a result changes and the tables are not rebuilt: the check fails and names every stale file
     result.write_text(json.dumps(dict(speed, ratio_rl_jax_over_brax=1.5)))
@@ -127,6 +127,26 @@ def test_report_check_names_a_stale_table(tmp_path, capsys):
     (tmp_path / "benchmarks" / "README.md").write_text("# Benchmarks\n")
     with pytest.raises(SystemExit, match="benchmarks/README.md: the marker line is missing"):
         report.stale(str(tmp_path), headlines)
+
+
+def test_report_shows_brax_logging_and_every_side_of_a_comparison(tmp_path):
+    """A comparison that timed more of our backends in its rounds (``sac_vs_brax.py --also native``)
+    gets a row per side, each with its own ratio, and brax's logging setting is shown where recorded."""
+    report, suite = _script("report"), _script("suite")
+    runs = {"brax": [{"steady_sps": 100.0}], "rl_jax": [{"steady_sps": 99.0, "compile_s": 4.0}],
+            "rl_jax_native": [{"steady_sps": 700.0, "compile_s": 2.0}, {"steady_sps": 720.0, "compile_s": 1.5}]}
+    v = {"machine": "test box", "date": "2026-12-19", "config": {"num_envs": 128}, "timesteps_per_run": 1000,
+         "rounds": 2, "brax_steady_sps": 100.0, "rl_jax_steady_sps": 99.0, "ratio_rl_jax_over_brax": 0.99,
+         "ratios_over_brax": {"rl_jax": 0.99, "rl_jax_native": 7.1}, "settings": {"brax_log_training_metrics": False},
+         "runs": runs}
+    lines = suite.tables({"sac_vs_brax_x": v})
+    assert "| sac_vs_brax_x | 128 | 1,000 | 2 | 99.00 | 100 | **0.99** | 4.00 | off |" in lines
+    assert "| sac_vs_brax_x (rl_jax_native) | 128 | 1,000 | 2 | 710 | 100 | **7.10** | 1.50 | off |" in lines
+    (tmp_path / "benchmarks" / "results" / "gpu").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "results" / "gpu" / "sac_vs_brax_x.json").write_text(json.dumps(v))
+    table = report.headline_table(str(tmp_path / "benchmarks" / "results"),
+                                  [("SAC, x", "gpu/sac_vs_brax_x.json"), ("native", "gpu/sac_vs_brax_x.json", "rl_jax_native")])
+    assert "| 99.00 | 100 | **0.99** |" in table and "| 710 | 100 | **7.10** |" in table
 
 
 def test_suite_steps_are_well_formed():
@@ -274,9 +294,20 @@ def test_multi_device_sac_with_returns_on_two_forced_cpu_devices(tmp_path):
     # transitions fill the buffer to max(batch 256, warm-up 512), so 33 iterations of 2 updates
     for row in (one, two):
         assert [(r["env_steps"], r["updates"]) for r in row["returns"]] == [(768, 66), (768, 66)]
+    # Two devices sum the gradients in another order, so the trained policies differ by float32
+    # rounding: about 1e-7 relative per update, grown over 66 updates (1e-4 leaves a margin),
+    # where another seed's training differs by far more. The evaluation return goes through the
+    # dynamics, which can amplify that rounding to any size; what rounding cannot do is take a
+    # seed's return nearer the other seed's than its own.
+    import numpy as np
+    p1, p2 = [np.array(r["policy_sample"]) for r in one["returns"]], [np.array(r["policy_sample"]) for r in two["returns"]]
+    for a, b in zip(p1, p2):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert not np.allclose(p1[0], p1[1], rtol=1e-2, atol=1e-4)  # the seeds' trainings differ
     r1, r2 = [r["eval_return"] for r in one["returns"]], [r["eval_return"] for r in two["returns"]]
     assert r1[0] != r1[1]  # the seeds differ
-    assert all(abs(a - b) < 1e-2 for a, b in zip(r1, r2)), (r1, r2)
+    for k in (0, 1):
+        assert abs(r2[k] - r1[k]) < abs(r2[k] - r1[1 - k]), (r1, r2)
     assert abs(one["return_mean"] - sum(r1) / 2) < 1e-6
 
 

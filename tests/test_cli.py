@@ -110,3 +110,21 @@ def test_bad_input_gives_a_clear_error_before_compiling(args, message, capsys):
     assert code == 2
     assert message in err
     assert "Traceback" not in err
+
+
+def test_a_start_prints_nothing_about_mjx_optional_backends():
+    r = _run("list")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "Failed to import" not in r.stdout + r.stderr  # mjx's optional Warp backend, which rl_jax never uses
+    assert r.stdout.startswith("tasks: ")
+
+
+def test_the_python_api_refuses_unknown_fields_and_bad_values_before_compiling():
+    import rl_jax
+
+    with pytest.raises(rl_jax.UserError, match=r"unknown training field\(s\) \['lr'\]; allowed: \['algo', "):
+        rl_jax.train(lr=0.1)
+    with pytest.raises(rl_jax.UserError, match="--num-timesteps 100 is less than one iteration of ppo"):
+        rl_jax.train(rl_jax.TrainRequest(num_timesteps=100))
+    with pytest.raises(rl_jax.UserError, match="overrides must be a mapping"):
+        rl_jax.train(overrides=["gamma=0.9"])

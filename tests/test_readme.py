@@ -29,6 +29,7 @@ def test_readme_commands_match_ci():
     ci = open(os.path.join(ROOT, ".ci", "run")).read()
     assert "python -m pytest -q" in text and "python -m pytest -q" in ci
     assert 'pip install -e ".[cpu,dev]"' in text and 'pip install -q -e ".[cpu,dev]"' in ci
+    assert "python -m venv" in ci and 'rm -rf "$venv"' in ci  # a fresh environment, as a newcomer's
 
 
 @pytest.mark.optimized
@@ -43,3 +44,17 @@ def test_vmapped_sweep_example_runs():
     assert np.all(np.isfinite(returns))
     # every learning rate learns something on cartpole (a random policy balances ~20 steps)
     assert np.all(returns[:, -5:].max(axis=1) > 60)
+
+
+@pytest.mark.optimized
+def test_training_example_runs(tmp_path):
+    # the README's example as written, at a tenth of its length (its 200k steps are the quick start's)
+    block = _python_block("README.md", "rl_jax.train(")
+    assert "num_timesteps=200_000" in block and 'out="runs/cartpole"' in block
+    block = block.replace("num_timesteps=200_000", "num_timesteps=20_000")
+    namespace = {}
+    exec(compile(block, "README.md:training", "exec"), namespace)
+    summary = namespace["summary"]
+    assert summary["env_steps"] == 18_432 and summary["algo"] == "ppo"  # 9 iterations of 2,048
+    assert summary["eval_return_mean"] > 30  # a random policy balances about 20 steps
+    assert (tmp_path / "runs" / "cartpole" / "summary.json").exists()  # relative to the working folder
