@@ -7,8 +7,8 @@ callback into ``mujoco.rollout``, which steps every env ``frame_skip`` times wit
 held, on a persistent pool of ``num_threads`` threads (default: the cores this process may
 use), each thread reusing its own ``MjData``. On CPU the callback is a
 ``jax.experimental.buffer_callback``: the engine reads XLA's input buffers and writes its output
-buffers in place, about 5 µs per call, where ``jax.pure_callback`` (still used in a program
-lowered for an accelerator) costs about 100 µs and made batches of tens of small envs
+buffers in place, about 5 µs per call, where ``jax.pure_callback`` (used in a program lowered
+for an accelerator) costs about 100 µs, enough to make batches of tens of small envs
 callback-bound. The callback is declared with ``vmap_method="broadcast_all"``, so ``jax.vmap``
 over envs (and over seeds on top) becomes one batched call, not a loop; the training loop stays
 one compiled program, and on CPU it is many times faster than MJX (see

@@ -20,7 +20,7 @@ critic count and whether α learns change the program, so those are programs of 
 Recorded per iteration: the training return, the critics' mean Q(s, a) on the sampled batch
 (``q_mean``), α and the policy's entropy.
 
-    python -m experiments.sac_components --quick     # CPU: 9-13 minutes on the 2-core machine
+    python -m experiments.sac_components --quick     # CPU: 9-13 minutes on 2 cores
     python -m experiments.sac_components --full      # GPU
 """
 
@@ -41,8 +41,9 @@ SIZES = {
     # the quick preset on pendulum, as `rl-jax train --algo sac --env pendulum --preset quick` runs it
     "quick": dict(env="pendulum", preset="quick", num_timesteps=12_000, seeds=3, segments=10, set={}),
     # Playground's parallel configuration on halfcheetah, as ppo_vs_sac --full trains SAC: each of
-    # the four programs (5 or 10 runs vmapped) is sized to end inside one 10-minute GPU call (not
-    # run yet)
+    # the four programs (5 or 10 runs vmapped) is sized to end inside one 10-minute GPU call, since
+    # ppo_vs_sac --full trains 5 such runs in about 2 minutes on an H200
+    # (experiments/reports/ppo_vs_sac-full/report.md)
     "full": dict(env="halfcheetah", preset="parallel", num_timesteps=500_000, seeds=5, segments=40, set={}),
 }
 
