@@ -61,7 +61,6 @@ def smooth(y: np.ndarray, frac: float = 0.05) -> np.ndarray:
 def returns_summary(ms: List[Dict[str, np.ndarray]]) -> Dict[str, float]:
     """Per-seed initial (first 10 %), peak (smoothed) and final (last 10 %) returns, aggregated."""
     r = stacked(ms, "episode_return", fill=True)
-    k = max(1, r.shape[1] // 10)
     # the first 10 % of the episodes that ended (an iteration may end none: NaN until one does)
     initial = np.array([np.mean(row[np.isfinite(row)][: max(1, int(np.isfinite(row).sum()) // 10)])
                         if np.isfinite(row).any() else np.nan for row in r])
