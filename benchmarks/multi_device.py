@@ -163,21 +163,11 @@ def _plain(config) -> dict:
     return {f.name: one(getattr(config, f.name)) for f in dataclasses.fields(config)}
 
 
-def main(argv=None):
-    args = parse(argv)
-    if args.force_cpu_devices:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                                   f" --xla_force_host_platform_device_count={args.force_cpu_devices}")
-        os.environ["JAX_PLATFORMS"] = "cpu"
-    here = os.path.dirname(os.path.abspath(__file__))
-    sys.path[:0] = [os.path.dirname(here), here]
-
-    import functools
-
+def _setups(args) -> dict:
+    """Every device count's trainer, built and checked before anything compiles."""
     import jax
-    import numpy as np
 
-    from rl_jax import distributed, evaluation
+    from rl_jax import distributed
 
     if max(args.counts) > jax.local_device_count():
         sys.exit(f"--devices: at most {jax.local_device_count()} ({jax.default_backend()} devices here), "
@@ -202,6 +192,13 @@ def main(argv=None):
         setups[n] = {"trainer": trainer, "hp": hp, "config": config, "env": env, "warmup_iterations": warmup_iterations,
                      "steps_per_call": per_call, "eval_calls": calls, "sps": []}
 
+    return setups
+
+
+def _header(args, setups: dict, here: str):
+    """``(result, out)``: the JSON's fields that the runs do not change, and its path."""
+    import jax
+
     dev = jax.devices()[0]
     from brax_compat import meta  # (jax only: brax itself is imported by the suite's configs)
 
@@ -219,10 +216,14 @@ def main(argv=None):
         "" if default else f"_{args.algo}_{args.config}_{args.scaling}_{'-'.join(map(str, args.counts))}")
     out = args.out or os.path.join(here, "results", f"{name}_{jax.default_backend()}.json")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    return result, out
 
-    def write():  # after every device count and every seed: a run cut short keeps what it finished
-        with open(out, "w") as f:
-            json.dump(result, f, indent=1)
+
+def _compile(args, setups: dict, rows: dict) -> None:
+    """Each device count's program compiled, and run through the warm-up (and SAC's prefill)."""
+    import jax
+
+    from rl_jax import distributed
 
     for n, s in setups.items():
         t = time.perf_counter()
@@ -234,6 +235,11 @@ def main(argv=None):
         jax.block_until_ready(s["state"])
         print(f"{n} device(s): {s['config'].num_envs} envs, {s['steps_per_call']:,} env steps per call, compiled "
               f"in {rows[str(n)]['compile_s']:.1f} s", flush=True)
+
+
+def _time_rounds(args, setups: dict, rows: dict, write) -> None:
+    """The device counts timed in turn, ``args.rounds`` times."""
+    import jax
 
     base_n = args.counts[0]
     for r in range(args.rounds):
@@ -253,40 +259,71 @@ def main(argv=None):
         print(f"{n} device(s): {rows[str(n)]['steps_per_second']:,.0f} env steps/s, efficiency "
               f"{rows[str(n)]['scaling_efficiency']:.2f}")
 
-    # the return at equal env steps: every device count trains the same seeds for the same env steps
+
+def _returns_at_equal_steps(args, setups: dict, rows: dict, write) -> None:
+    """The return at equal env steps: every device count trains the same seeds for the same env steps."""
+    import functools
+
+    import jax
+    import numpy as np
+
+    from rl_jax import distributed, evaluation
+
+    base_n = args.counts[0]
+    eval_env = setups[base_n]["env"]  # the task with the trainers' time limit (the same for every count)
+    learner = setups[base_n]["trainer"].learner  # every count's learner state has its structure
+
+    @jax.jit  # compiled once: the learner state is an argument
+    def score(learner_state, key):
+        return evaluation.evaluate(eval_env, functools.partial(learner.mode, learner_state), key, args.episodes,
+                                   eval_env.episode_length)
+
+    for n, s in setups.items():
+        del s["state"]  # the timing run's state (donated buffers aside, free its memory)
+        runs = rows[str(n)]["returns"] = []
+        for seed in range(args.seeds):
+            t = time.perf_counter()
+            state = s["sharded"].init(jax.random.key(seed), s["hp"])
+            for _ in range(s["eval_calls"]):
+                state, _ = s["sharded"].run(state, s["hp"])
+            jax.block_until_ready(state)
+            wall = time.perf_counter() - t
+            res = score(distributed.gather(state.learner), jax.random.key(12345))
+            params = jax.device_get(distributed.gather(s["trainer"].policy_params(state)))
+            run = {"seed": seed, "eval_return": float(np.mean(np.asarray(res["return"]))),
+                   "env_steps": int(state.env_steps), "wall_s": wall,
+                   # 64 of the trained policy's parameters, to tell float rounding from another training
+                   "policy_sample": _sample(params)}
+            if hasattr(state.learner, "num_updates"):  # SAC
+                run["updates"] = int(state.learner.num_updates)
+            runs.append(run)
+            r = [x["eval_return"] for x in runs]
+            rows[str(n)].update(return_mean=statistics.mean(r), return_std=statistics.pstdev(r))
+            write()
+            print(f"{n} device(s), seed {seed}: return {run['eval_return']:.1f} after {run['env_steps']:,} env "
+                  f"steps ({wall:.1f} s)", flush=True)
+
+
+def main(argv=None):
+    args = parse(argv)
+    if args.force_cpu_devices:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={args.force_cpu_devices}")
+        os.environ["JAX_PLATFORMS"] = "cpu"
+    here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:0] = [os.path.dirname(here), here]
+    setups = _setups(args)  # (jax starts here, after the device count is set)
+    result, out = _header(args, setups, here)
+    rows = result["devices"]
+
+    def write():  # after every device count and every seed: a run cut short keeps what it finished
+        with open(out, "w") as f:
+            json.dump(result, f, indent=1)
+
+    _compile(args, setups, rows)
+    _time_rounds(args, setups, rows, write)
     if args.seeds:
-        eval_env = setups[base_n]["env"]  # the task with the trainers' time limit (the same for every count)
-        learner = setups[base_n]["trainer"].learner  # every count's learner state has its structure
-
-        @jax.jit  # compiled once: the learner state is an argument
-        def score(learner_state, key):
-            return evaluation.evaluate(eval_env, functools.partial(learner.mode, learner_state), key, args.episodes,
-                                       eval_env.episode_length)
-
-        for n, s in setups.items():
-            del s["state"]  # the timing run's state (donated buffers aside, free its memory)
-            runs = rows[str(n)]["returns"] = []
-            for seed in range(args.seeds):
-                t = time.perf_counter()
-                state = s["sharded"].init(jax.random.key(seed), s["hp"])
-                for _ in range(s["eval_calls"]):
-                    state, _ = s["sharded"].run(state, s["hp"])
-                jax.block_until_ready(state)
-                wall = time.perf_counter() - t
-                res = score(distributed.gather(state.learner), jax.random.key(12345))
-                params = jax.device_get(distributed.gather(s["trainer"].policy_params(state)))
-                run = {"seed": seed, "eval_return": float(np.mean(np.asarray(res["return"]))),
-                       "env_steps": int(state.env_steps), "wall_s": wall,
-                       # 64 of the trained policy's parameters, to tell float rounding from another training
-                       "policy_sample": _sample(params)}
-                if hasattr(state.learner, "num_updates"):  # SAC
-                    run["updates"] = int(state.learner.num_updates)
-                runs.append(run)
-                r = [x["eval_return"] for x in runs]
-                rows[str(n)].update(return_mean=statistics.mean(r), return_std=statistics.pstdev(r))
-                write()
-                print(f"{n} device(s), seed {seed}: return {run['eval_return']:.1f} after {run['env_steps']:,} env "
-                      f"steps ({wall:.1f} s)", flush=True)
+        _returns_at_equal_steps(args, setups, rows, write)
     write()
     print("wrote", out)
     return out

@@ -21,6 +21,7 @@ and the top-level README's results table from the same tables. Steps:
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
 import json
 import os
@@ -29,6 +30,7 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import Callable
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 PY = sys.executable
@@ -236,162 +238,181 @@ def _comparison_rows(label: str, v: dict) -> list[str]:
     return rows
 
 
+class _Style:
+    """How the tables name their files and machines: ``name(key)`` is the text of a file's
+    cell; with ``per_row`` every row names its machine and date, otherwise a table names each
+    row's machine only where its rows come from several. (A plain class: this script is also
+    loaded as a module that is not in ``sys.modules``, where a dataclass cannot be made.)"""
+
+    def __init__(self, name: Callable[[str], str], per_row: bool):
+        self.name, self.per_row = name, per_row
+
+    def several(self, files) -> bool:
+        return self.per_row or len({machine_of(v) for v in files}) > 1
+
+    def head(self, several: bool) -> str:
+        return (" machine | date |" if self.per_row else " machine |") if several else ""
+
+    def rule(self, several: bool) -> str:
+        return ("---|---|" if self.per_row else "---|") if several else ""
+
+    def card(self, v: dict, several: bool) -> str:  # the machine (and date) cells of a row
+        if not several:
+            return ""
+        return f" {short(machine_of(v))} |" + (f" {v.get('date') or '–'} |" if self.per_row else "")
+
+    def table(self, intro: list[str], columns: str, rows: list, several: bool | None = None) -> list[str]:
+        """``intro`` lines, then a table of ``columns`` (its header row) and ``rows``: (a row's
+        text, the JSON it comes from)."""
+        several = self.several(v for _, v in rows) if several is None else several
+        return [*intro, columns + self.head(several), "|" + "---|" * (columns.count("|") - 1) + self.rule(several),
+                *(text + self.card(v, several) for text, v in rows), ""]
+
+
+def _comparisons(files: dict, st: _Style) -> list[str]:
+    rows = [(row, v) for k, v in files.items() for row in _comparison_rows(st.name(k), v)]
+    return st.table(
+        ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
+         "`brax logging`: brax PPO's `log_training_metrics` (on: a host callback of every training step's "
+         "episode metrics inside brax's compiled loop, which slows it; off is brax's default; – where the "
+         "JSON does not record it). A row `(rl_jax_native)` is our trainer on the native physics in the "
+         "same run.", ""],
+        "| comparison | num_envs | env steps per run | rounds | rl_jax env steps/s | brax env steps/s | ratio | "
+        "rl_jax compile s | brax logging |", rows, st.several(files.values()))
+
+
+def _brax_settings(files: dict, st: _Style) -> list[str]:
+    def log(r):
+        return "–" if r.get("log_training_metrics") is None else ("on" if r["log_training_metrics"] else "off")
+
+    rows = [(f"| {st.name(k)} | {r.get('trainer', '–')} | {_fmt(r.get('timesteps'))} | {_n(v.get('epochs'))} | "
+             f"{log(r)} | {_fmt(r.get('steady_sps'))} |", v) for k, v in files.items() for r in v.get("runs", [])]
+    return st.table(["## brax's PPO under its own settings, and ours, in one run (`brax_settings.py`)", ""],
+                    "| file | trainer | env steps per run | epochs | brax log_training_metrics | steady env steps/s |",
+                    rows, st.several(files.values()))
+
+
+def _returns(files: dict, st: _Style) -> list[str]:
+    def seeds(v):
+        runs = _get(v, "runs", "rl_jax")
+        return len(runs) if isinstance(runs, list) else "–"
+
+    rows = [(f"| {st.name(k)} | {_fmt(v.get('timesteps_per_run'))} | {seeds(v)} | "
+             f"{_mean_std(_get(v, 'across_seeds', 'rl_jax'))} | {_mean_std(_get(v, 'across_seeds', 'brax'))} |", v)
+            for k, v in files.items()]
+    return st.table(["## Evaluation return against brax's own trainers at equal env steps (seeds)", ""],
+                    "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |",
+                    rows)
+
+
+def _sac_updates(files: dict, st: _Style) -> list[str]:
+    rows = [(f"| {st.name(k)} | {_n(_get(v, 'args', 'batch_size') or _get(v, 'config', 'batch_size'))} | "
+             f"{_fmt(_get(v, 'median_ms_per_update', 'rl_jax'))} | {_fmt(_get(v, 'median_ms_per_update', 'brax'))} | "
+             f"{_ratio(v.get('ratio_brax_time_over_rl_jax'))} |", v) for k, v in files.items()]
+    return st.table(["## One SAC update alone, ours against brax's own `sgd_step` on the same batches", ""],
+                    "| comparison | batch | rl_jax ms per update | brax ms per update | brax time / rl_jax time |", rows)
+
+
+def _multi_device(files: dict, st: _Style) -> list[str]:
+    rows = []
+    for k, v in files.items():
+        devices = v.get("devices") if isinstance(v.get("devices"), dict) else {}
+        forced = " (forced)" if v.get("forced_cpu_devices") else ""
+        for n, r in sorted(devices.items(), key=lambda kv: int(kv[0]) if str(kv[0]).isdigit() else 0):
+            ret = _mean_std({"mean": r.get("return_mean"), "std": r.get("return_std")})
+            rows.append((f"| {st.name(k)} | {v.get('algo', 'ppo')} | {v.get('env', '–')} | {v.get('scaling', '–')} | "
+                         f"{n}{forced} | {_n(r.get('num_envs'))} | {_fmt(r.get('steps_per_second'))} | "
+                         f"{_fmt(r.get('scaling_efficiency'))} | {ret} | {_fmt(r.get('compile_s'))} |", v))
+    forced = any(v.get("forced_cpu_devices") for v in files.values())
+    intro = ["## Several devices (`multi_device.py`: one run per device count)", "",
+             ("`(forced)` devices are XLA host devices that split one CPU and share its cores: they test "
+              "the code path, not a speed-up. " if forced else "") + "Efficiency: throughput per device against one device's.",
+             ""]
+    return st.table(intro, "| run | algo | task | scaling | devices | num_envs | env steps/s | efficiency | "
+                           "return mean ± std | compile s |", rows, st.several(files.values()))
+
+
+def _physics(files: dict, st: _Style) -> list[str]:
+    rows = [(f"| {r.get('env', '–')} | {r.get('physics', 'mjx')} | {_n(r.get('num_envs'))} | "
+             f"{_fmt(r.get('raw_sps'))} | {_fmt(r.get('batched_sps'))} |", v) for v in files.values() for r in v.get("rows", [])]
+    if not rows:
+        return []
+    return st.table(["## Physics ceiling (random actions in a compiled scan)", "",
+                     "`raw` steps every env on past the end of its episode (a fallen pole keeps falling, a cart stays "
+                     "at its rail), states a trainer never visits; where random actions end episodes early it can run "
+                     "slower than with auto-reset, which is then the ceiling to read (benchmarks/NOTES.md).", ""],
+                    "| task | physics | num_envs | raw env steps/s | with auto-reset |", rows)
+
+
+def _native(files: dict, st: _Style) -> list[str]:
+    rows = [(f"| {r.get('env', '–')} | {_n(r.get('num_envs'))} | {_n(r.get('threads'))} | "
+             f"{_fmt(r.get('rollout_sps'))} | {_fmt(r.get('native_sps'))} | {_pct(r.get('native_over_rollout'))} | "
+             f"{_fmt(r.get('mjx_sps'))} |", v) for v in files.values() for r in v.get("rows", [])]
+    if not rows:
+        return []
+    return st.table(["## Native MuJoCo backend against raw `mujoco.rollout` (same states, controls, threads)", ""],
+                    "| task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |",
+                    rows, st.per_row)
+
+
+def _scaling(files: dict, st: _Style, image: str | None) -> list[str]:
+    rows = []
+    for k, v in files.items():
+        for r in v.get("rows", []):
+            mib = r["program_bytes"] / 2**20 if isinstance(r.get("program_bytes"), (int, float)) else None
+            rows.append((f"| {st.name(k)} | {r.get('algo', '–')} | {r.get('env', '–')} | {_n(r.get('num_envs'))} | "
+                         f"{_n(r.get('seeds'))} | {_fmt(r.get('sps'))} | {_fmt(r.get('physics_sps'))} | "
+                         f"{_pct(r.get('overhead'))} | {_fmt(r.get('compile_s'))} | {_fmt(mib)} |", v))
+    lines = st.table(["## Training throughput against num_envs and vmapped seeds", ""],
+                     "| run | algo | task | num_envs | seeds | training env steps/s | physics env steps/s | kept | "
+                     "compile s | program MiB |", rows, st.several(files.values()))
+    return lines + ([f"![scaling]({image})", ""] if image else [])
+
+
+def _matmul_control(files: dict, st: _Style) -> list[str]:
+    rows = [(f"| {st.name(k)} | {_fmt(v.get('gflops_best'))} |", v) for k, v in files.items()]
+    return st.table(["## Bare-matmul control (`matmul_control.py`: tells machines under one name apart)", ""],
+                    "| file | GFLOP/s (best of 5) |", rows)
+
+
+def _others(files: dict, st: _Style) -> list[str]:
+    lines = ["## Other measurements (read in benchmarks/NOTES.md)", "",
+             "| file | what it measures | machine | date |", "|---|---|---|---|"]
+    for k, v in files.items():
+        what = next((w for p, w in OTHER.items() if k.startswith(p)), "–")
+        lines.append(f"| {st.name(k)} | {what} | {short(machine_of(v))} | {v.get('date') or '–'} |")
+    return lines + [""]
+
+
 def tables(data: dict, link=None, per_row: bool = False, image: str | None = "scaling.png") -> list[str]:
     """Markdown lines of the tables built from ``data`` (file name without ``.json`` -> its JSON).
 
     ``link(name)`` (optional) gives the text that names a file in its row (a Markdown link, say).
     With ``per_row`` every row names its machine and date; otherwise a table names each row's
     machine only where its rows come from several. ``image``: where the scaling runs' plot is,
-    shown under their table (None: not shown). A field that a JSON lacks shows as "–".
+    shown under their table (None: not shown). A field that a JSON lacks shows as "–". Each
+    file goes to the first table whose test it passes.
     """
-    name = link or (lambda k: k)
-    used = set()
-
-    def mixes(files):  # whether a table's rows come from several machines (then each row names its own)
-        return per_row or len({machine_of(v) for v in files}) > 1
-
-    def head(several):
-        return (" machine | date |" if per_row else " machine |") if several else ""
-
-    def rule(several):
-        return ("---|---|" if per_row else "---|") if several else ""
-
-    def card(v, several):  # the machine (and date) cells of a row
-        if not several:
-            return ""
-        return f" {short(machine_of(v))} |" + (f" {v.get('date') or '–'} |" if per_row else "")
-
-    def pick(test):
+    st = _Style(link or (lambda k: k), per_row)
+    sections = [
+        # (whole-trainer comparisons only: sac_update_vs_brax_* times one update alone, a table of its own)
+        (lambda k, v: "_vs_brax_" in k and not k.startswith("returns_") and "runs" in v, _comparisons),
+        (lambda k, v: k.startswith("brax_settings"), _brax_settings),
+        (lambda k, v: k.startswith("returns_"), _returns),
+        (lambda k, v: k.startswith("sac_update_vs_brax"), _sac_updates),
+        (lambda k, v: k.startswith("multi_device"), _multi_device),
+        (lambda k, v: k.startswith("physics"), _physics),
+        (lambda k, v: k.startswith("native_ceiling"), _native),
+        (lambda k, v: k.startswith("scaling"), functools.partial(_scaling, image=image)),
+        (lambda k, v: k.startswith("matmul_control"), _matmul_control),
+        (lambda k, v: True, _others),
+    ]
+    used, lines = set(), []
+    for test, render in sections:
         picked = {k: v for k, v in data.items() if k not in used and test(k, v)}
         used.update(picked)
-        return picked
-
-    lines = []
-    # (whole-trainer comparisons only: sac_update_vs_brax_* times one update alone, a table of its own)
-    comps = pick(lambda k, v: "_vs_brax_" in k and not k.startswith("returns_") and "runs" in v)
-    several = mixes(comps.values())
-    if comps:
-        lines += ["## rl_jax against brax's own trainers (same task and configuration, alternated in one run)", "",
-                  "`brax logging`: brax PPO's `log_training_metrics` (on: a host callback of every training step's "
-                  "episode metrics inside brax's compiled loop, which slows it; off is brax's default; – where the "
-                  "JSON does not record it). A row `(rl_jax_native)` is our trainer on the native physics in the "
-                  "same run.", "",
-                  "| comparison | num_envs | env steps per run | rounds | rl_jax env steps/s | brax env steps/s | ratio | "
-                  "rl_jax compile s | brax logging |" + head(several), "|---|---|---|---|---|---|---|---|---|" + rule(several)]
-        for k, v in comps.items():
-            lines += [row + card(v, several) for row in _comparison_rows(name(k), v)]
-        lines.append("")
-    settings = pick(lambda k, v: k.startswith("brax_settings"))
-    several = mixes(settings.values())
-    if settings:
-        lines += ["## brax's PPO under its own settings, and ours, in one run (`brax_settings.py`)", "",
-                  "| file | trainer | env steps per run | epochs | brax log_training_metrics | steady env steps/s |"
-                  + head(several), "|---|---|---|---|---|---|" + rule(several)]
-        for k, v in settings.items():
-            for r in v.get("runs", []):
-                log = r.get("log_training_metrics")
-                lines.append(f"| {name(k)} | {r.get('trainer', '–')} | {_fmt(r.get('timesteps'))} | {_n(v.get('epochs'))} | "
-                             f"{'–' if log is None else ('on' if log else 'off')} | {_fmt(r.get('steady_sps'))} |"
-                             f"{card(v, several)}")
-        lines.append("")
-    rets = pick(lambda k, v: k.startswith("returns_"))
-    several = mixes(rets.values())
-    if rets:
-        lines += ["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
-                  "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |"
-                  + head(several), "|---|---|---|---|---|" + rule(several)]
-        for k, v in rets.items():
-            seeds = _get(v, "runs", "rl_jax")
-            lines.append(f"| {name(k)} | {_fmt(v.get('timesteps_per_run'))} | "
-                         f"{len(seeds) if isinstance(seeds, list) else '–'} | "
-                         f"{_mean_std(_get(v, 'across_seeds', 'rl_jax'))} | {_mean_std(_get(v, 'across_seeds', 'brax'))} |"
-                         f"{card(v, several)}")
-        lines.append("")
-    upd = pick(lambda k, v: k.startswith("sac_update_vs_brax"))
-    several = mixes(upd.values())
-    if upd:
-        lines += ["## One SAC update alone, ours against brax's own `sgd_step` on the same batches", "",
-                  "| comparison | batch | rl_jax ms per update | brax ms per update | brax time / rl_jax time |"
-                  + head(several), "|---|---|---|---|---|" + rule(several)]
-        for k, v in upd.items():
-            lines.append(f"| {name(k)} | {_n(_get(v, 'args', 'batch_size') or _get(v, 'config', 'batch_size'))} | "
-                         f"{_fmt(_get(v, 'median_ms_per_update', 'rl_jax'))} | {_fmt(_get(v, 'median_ms_per_update', 'brax'))} | "
-                         f"{_ratio(v.get('ratio_brax_time_over_rl_jax'))} |{card(v, several)}")
-        lines.append("")
-    multi = pick(lambda k, v: k.startswith("multi_device"))
-    several = mixes(multi.values())
-    if multi:
-        forced = any(v.get("forced_cpu_devices") for v in multi.values())
-        lines += ["## Several devices (`multi_device.py`: one run per device count)", "",
-                  ("`(forced)` devices are XLA host devices that split one CPU and share its cores: they test "
-                   "the code path, not a speed-up. " if forced else "")
-                  + "Efficiency: throughput per device against one device's.", "",
-                  "| run | algo | task | scaling | devices | num_envs | env steps/s | efficiency | return mean ± std | "
-                  "compile s |" + head(several), "|---|---|---|---|---|---|---|---|---|---|" + rule(several)]
-        for k, v in multi.items():
-            devices = v.get("devices") if isinstance(v.get("devices"), dict) else {}
-            forced = " (forced)" if v.get("forced_cpu_devices") else ""
-            for n, r in sorted(devices.items(), key=lambda kv: int(kv[0]) if str(kv[0]).isdigit() else 0):
-                ret = _mean_std({"mean": r.get("return_mean"), "std": r.get("return_std")})
-                lines.append(f"| {name(k)} | {v.get('algo', 'ppo')} | {v.get('env', '–')} | {v.get('scaling', '–')} | "
-                             f"{n}{forced} | {_n(r.get('num_envs'))} | {_fmt(r.get('steps_per_second'))} | "
-                             f"{_fmt(r.get('scaling_efficiency'))} | {ret} | {_fmt(r.get('compile_s'))} |{card(v, several)}")
-        lines.append("")
-    phys = [(r, v) for k, v in pick(lambda k, v: k.startswith("physics")).items() for r in v.get("rows", [])]
-    several = mixes(v for _, v in phys)
-    if phys:
-        lines += ["## Physics ceiling (random actions in a compiled scan)", "",
-                  "`raw` steps every env on past the end of its episode (a fallen pole keeps falling, a cart stays "
-                  "at its rail), states a trainer never visits; where random actions end episodes early it can run "
-                  "slower than with auto-reset, which is then the ceiling to read (benchmarks/NOTES.md).", "",
-                  "| task | physics | num_envs | raw env steps/s | with auto-reset |" + head(several),
-                  "|---|---|---|---|---|" + rule(several)]
-        for r, v in phys:
-            lines.append(f"| {r.get('env', '–')} | {r.get('physics', 'mjx')} | {_n(r.get('num_envs'))} | "
-                         f"{_fmt(r.get('raw_sps'))} | {_fmt(r.get('batched_sps'))} |{card(v, several)}")
-        lines.append("")
-    native = [(r, v) for k, v in pick(lambda k, v: k.startswith("native_ceiling")).items() for r in v.get("rows", [])]
-    several = per_row
-    if native:
-        lines += ["## Native MuJoCo backend against raw `mujoco.rollout` (same states, controls, threads)", "",
-                  "| task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |"
-                  + head(several), "|---|---|---|---|---|---|---|" + rule(several)]
-        for r, v in native:
-            lines.append(f"| {r.get('env', '–')} | {_n(r.get('num_envs'))} | {_n(r.get('threads'))} | "
-                         f"{_fmt(r.get('rollout_sps'))} | {_fmt(r.get('native_sps'))} | {_pct(r.get('native_over_rollout'))} | "
-                         f"{_fmt(r.get('mjx_sps'))} |{card(v, several)}")
-        lines.append("")
-    scal = pick(lambda k, v: k.startswith("scaling"))
-    several = mixes(scal.values())
-    if scal:
-        lines += ["## Training throughput against num_envs and vmapped seeds", "",
-                  "| run | algo | task | num_envs | seeds | training env steps/s | physics env steps/s | kept | "
-                  "compile s | program MiB |" + head(several),
-                  "|---|---|---|---|---|---|---|---|---|---|" + rule(several)]
-        for k, v in scal.items():
-            for r in v.get("rows", []):
-                mib = r["program_bytes"] / 2**20 if isinstance(r.get("program_bytes"), (int, float)) else None
-                lines.append(f"| {name(k)} | {r.get('algo', '–')} | {r.get('env', '–')} | {_n(r.get('num_envs'))} | "
-                             f"{_n(r.get('seeds'))} | {_fmt(r.get('sps'))} | {_fmt(r.get('physics_sps'))} | "
-                             f"{_pct(r.get('overhead'))} | {_fmt(r.get('compile_s'))} | {_fmt(mib)} |{card(v, several)}")
-        lines.append("")
-        lines += [f"![scaling]({image})", ""] if image else []
-    ctrl = pick(lambda k, v: k.startswith("matmul_control"))
-    several = mixes(ctrl.values())
-    if ctrl:
-        lines += ["## Bare-matmul control (`matmul_control.py`: tells machines under one name apart)", "",
-                  "| file | GFLOP/s (best of 5) |" + head(several), "|---|---|" + rule(several)]
-        for k, v in ctrl.items():
-            lines.append(f"| {name(k)} | {_fmt(v.get('gflops_best'))} |{card(v, several)}")
-        lines.append("")
-    rest = pick(lambda k, v: True)
-    if rest:
-        lines += ["## Other measurements (read in benchmarks/NOTES.md)", "",
-                  "| file | what it measures | machine | date |", "|---|---|---|---|"]
-        for k, v in rest.items():
-            what = next((w for p, w in OTHER.items() if k.startswith(p)), "–")
-            lines.append(f"| {name(k)} | {what} | {short(machine_of(v))} | {v.get('date') or '–'} |")
-        lines.append("")
+        if picked:
+            lines += render(picked, st)
     return lines
 
 

@@ -13,7 +13,8 @@ a resumed run may cut its remaining iterations differently from the uninterrupte
 Signals: SIGINT (Ctrl-C) and SIGTERM are handled from the moment :func:`train` is called.
 Before the first chunk runs there is nothing to save, and the run ends at once; during
 training the run stops after the running chunk and writes a checkpoint; a second Ctrl-C
-quits at once. Either way :class:`TrainingStopped` says what happened and where the last
+quits at once, and so does a signal after the last chunk (the final evaluation and writing),
+whose checkpoint already holds the finished train state. Either way :class:`TrainingStopped` says what happened and where the last
 checkpoint is.
 """
 
@@ -62,7 +63,10 @@ class StopSignals:
 
     def __init__(self):
         self.received: Optional[str] = None
-        self.training = False  # set once the first chunk may run: a signal then waits for the chunk's end
+        # "starting" (checking, compiling: nothing to save), "training" (a signal waits for the
+        # running chunk's end), "finishing" (evaluating and writing after the last checkpoint)
+        self.phase = "starting"
+        self.last_checkpoint: Optional[str] = None  # where the newest checkpoint this run wrote is
         self._old: Dict[int, Any] = {}
 
     def __enter__(self):
@@ -75,8 +79,10 @@ class StopSignals:
 
     def _handle(self, signum, frame):
         name = signal.Signals(signum).name
-        if not self.training:
+        if self.phase == "starting":
             raise Interrupted(f"{name} before training began: nothing was trained and no checkpoint written")
+        if self.phase == "finishing":
+            raise Interrupted(f"{name} after training, while evaluating and writing the final outputs")
         if self.received is not None and signum == signal.SIGINT:
             raise Interrupted(f"{name} again: quit without writing a checkpoint")
         self.received = name
@@ -106,7 +112,10 @@ def train(request: Optional[TrainRequest] = None, **fields) -> Dict[str, Any]:
         try:
             return run_plan(plan_run(request), stop)
         except Interrupted as e:
-            raise TrainingStopped(str(e), EXIT_INTERRUPTED, None) from None
+            saved = stop.last_checkpoint
+            where = f"; the last checkpoint is {saved}" if saved else ""
+            step = int(os.path.basename(saved)) if saved else None
+            raise TrainingStopped(f"{e}{where}", EXIT_INTERRUPTED, step) from None
 
 
 def run_plan(plan: RunPlan, stop: Optional[StopSignals] = None) -> Dict[str, Any]:
@@ -116,6 +125,8 @@ def run_plan(plan: RunPlan, stop: Optional[StopSignals] = None) -> Dict[str, Any
             return run_plan(plan, own)
     from rl_jax import distributed
 
+    if plan.resume:
+        stop.last_checkpoint = plan.resume.step_dir
     session = _Session.start(plan)
     for note in plan.notes:
         session.log(note)
@@ -130,11 +141,11 @@ def run_plan(plan: RunPlan, stop: Optional[StopSignals] = None) -> Dict[str, Any
     finished = False
     t_train = time.perf_counter()
     try:
-        stop.training = True
+        stop.phase = "training"
         state = _train_loop(plan, session, sharded, state, outputs, stop)
         finished = True
     finally:
-        stop.training = False
+        stop.phase = "finishing"
         outputs.close(finished)
     import jax
 
@@ -326,6 +337,7 @@ def _train_loop(plan: RunPlan, session: _Session, sharded, state, outputs: _Outp
         if outputs.checkpointing and (due or iteration == total or stopping):
             outputs.save_checkpoint(iteration, state)
             last_saved = iteration
+            stop.last_checkpoint = os.path.join(plan.checkpoint_dir, str(iteration))
     if iteration < total:
         outputs.close_bar()
         where = (f"checkpoint of iteration {last_saved} in {plan.checkpoint_dir}; continue with: "

@@ -2,10 +2,9 @@
 
 Compile mode. The suite is compile-bound on a small CPU, so by default it compiles with most of
 XLA's optimisations off (``jax_disable_most_optimizations``; also set in the environment, so the
-subprocesses it starts inherit it). On the 2-core CPU that cut the time of 156 contract, CLI
-and multi-device tests by 14 %, measured in a version where only they compiled fast; the whole
-suite's time with it is not yet measured on an undisturbed machine (benchmarks/NOTES.md, "The test
-suite's time"). Such programs run slower (20 humanoid steps: 2.4×) and round differently. The
+subprocesses it starts inherit it): most of a test's time is compiling, and these compile
+faster (benchmarks/NOTES.md, "The test suite's time"). Such programs run slower (20 humanoid
+steps: 2.4×) and round differently. The
 tests that compile fast check shapes, plumbing, exact resume and the agreement of two programs
 compiled the same way. Those against Gymnasium's or MuJoCo's own numbers keep their tolerances,
 and passed in one run where everything compiled fast. Learning tests are marked
@@ -19,6 +18,8 @@ default way.
 
 import contextlib
 import os
+import shutil
+import tempfile
 
 import jax
 import pytest
@@ -40,7 +41,33 @@ def fast_compile_on() -> bool:
     raise pytest.UsageError(f"RL_JAX_TEST_OPTIMIZED must be one of 1, true, yes, 0, false, no or empty, got {value!r}")
 
 
+CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
+_OWN_CACHE = []  # the cache folder this session made (and removes at its end), if any
+
+
+def _share_compiled_programs(config) -> None:
+    """One persistent compilation cache for the whole run: the two test processes and every
+    subprocess a test starts compile many of the same programs (the shared fixtures, the CLI's
+    tiny trainings), and each then compiles a program only once. The controlling process makes
+    the folder before the workers start, so they inherit it; a cache folder given by the caller
+    is used as it is. Programs compiled in under a second are not worth a file."""
+    if CACHE_ENV not in os.environ and not hasattr(config, "workerinput"):
+        os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="rl_jax_test_compile_cache_")
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+        _OWN_CACHE.append(os.environ[CACHE_ENV])
+    if CACHE_ENV in os.environ:
+        jax.config.update("jax_compilation_cache_dir", os.environ[CACHE_ENV])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                          float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")))
+
+
+def pytest_unconfigure(config):
+    for folder in _OWN_CACHE:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def pytest_configure(config):
+    _share_compiled_programs(config)
     config.addinivalue_line("markers", "optimized: compiled with XLA's default optimisations, as a user's "
                                        "training is (learning tests); the rest of the suite compiles fast")
     fast = fast_compile_on()

@@ -109,9 +109,8 @@ def _full_specs():
 
 
 def test_full_sizes_are_valid_and_keep_the_lecture_batch():
-    # the --full sizes are too long for the suite (experiments/reports/*-full ran on an H200 and on
-    # this CPU): their configurations must resolve and validate, and the PPO scripts keep the
-    # lecture's 2048-step batches
+    # the --full sizes are too long for the suite (they are sized for a GPU): their configurations
+    # must resolve and validate, and the PPO scripts keep the lecture's 2048-step batches
     from rl_jax import sweep
 
     for name, s in _full_specs():

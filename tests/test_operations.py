@@ -1,7 +1,7 @@
 """Operating a run: exact resume, SIGINT/SIGKILL, the NaN guard, eval, render, policy export.
 
 The CLI runs here are subprocesses sharing one JAX persistent compilation cache, so only the
-first compiles (about 20 s on the CI machine); the others load its executables.
+first compiles; the others load its executables.
 """
 
 import dataclasses

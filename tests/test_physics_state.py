@@ -33,7 +33,7 @@ def test_live_step_equals_full_step_on_mjx():
     kept = {n for n, m in zip(names, mask) if m}
     # what the next step integrates from is live; most of MJX's Data is recomputed, not read
     assert {".qpos", ".qvel"} <= kept and len(kept) < len(names) / 4, kept
-    # "auto": live off the CPU for MJX (on this CPU the smaller program was slower for halfcheetah)
+    # "auto": live off the CPU for MJX (on a CPU the smaller program can be the slower one)
     assert BatchedEnv(env, B, physics_state="auto").live == (jax.default_backend() != "cpu")
 
     def scan(benv):

@@ -50,7 +50,7 @@ def _stack(states):
 def test_vmapped_seeds_equal_separate_runs(small_trainer, small_init, small_run, small_hp):
     keys = jax.random.split(jax.random.key(7), 3)
     # one compiled init per seed, stacked; only the run is vmapped (jit(vmap(init)) can deadlock
-    # in jax 0.10.2's CPU runtime: benchmarks/NOTES.md)
+    # in XLA's CPU runtime: benchmarks/NOTES.md)
     states = _stack([small_init(k, small_hp) for k in keys])
     batched = jax.jit(jax.vmap(lambda s: small_trainer.run(s, small_hp, 2)))
     vs, vm = batched(states)
@@ -264,10 +264,10 @@ def test_tanh_normal_policy_squashes_actions_and_its_ratio_is_exact():
 def test_tanh_normal_ppo_solves_cartpole():
     """Learning test for the squashed policy: the quick preset with brax's policy distribution.
     It learns slower than the Gaussian at this preset (179 at 300k steps against ≥ 400); seeds
-    0 and 1 scored 484 and 500 at 600k steps and 500 at 1M, so 800k steps and 400 leave margin."""
+    0 and 1 scored 484 and 500 at 600k steps and 500 at 1M, so 600k steps and 400 leave margin."""
     import rl_jax
 
-    summary = rl_jax.train(algo="ppo", env="cartpole", preset="quick", seed=0, num_timesteps=800_000,
+    summary = rl_jax.train(algo="ppo", env="cartpole", preset="quick", seed=0, num_timesteps=600_000,
                            progress=False, backend="native", overrides={"policy_distribution": "tanh_normal"})
     assert summary["eval_return_mean"] >= 400.0, summary
 

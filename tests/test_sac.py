@@ -134,7 +134,7 @@ def test_vmapped_seeds_equal_separate_runs(small_sac):
     trainer, hp, init, run = small_sac
     keys = jax.random.split(jax.random.key(9), 2)
     # one compiled init per seed, stacked; only the run is vmapped (jit(vmap(init)) can deadlock
-    # in jax 0.10.2's CPU runtime: benchmarks/NOTES.md)
+    # in XLA's CPU runtime: benchmarks/NOTES.md)
     states = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[init(k, hp) for k in keys])
     batched = jax.jit(jax.vmap(lambda s: trainer.run(s, hp, 3)))
     vs, vm = batched(states)
