@@ -331,3 +331,26 @@ def test_multi_device_refuses_bad_arguments_before_starting(capsys):
         with pytest.raises(SystemExit) as e:
             mod.main(base + extra)
         assert message in str(e.value), (extra, e.value)
+
+
+def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
+    """benchmarks/returns.py at a tiny size: every seed trained and evaluated, the statistics
+    are those of the per-seed returns, and a second call resumes (trains nothing)."""
+    import numpy as np
+
+    mod = _script("returns")
+    out = tmp_path / "r.json"
+    argv = ["--algo", "ppo", "--preset", "quick", "--env", "hopper", "--timesteps", "64", "--seeds", "3",
+            "--episodes", "2", "--set", "num_envs=2", "--set", "rollout_length=8", "--set", "num_minibatches=2",
+            "--set", "policy_hidden=(8,)", "--set", "value_hidden=(8,)", "--set", "env.episode_length=20",
+            "--data", str(tmp_path / "data"), "--out", str(out)]
+    assert mod.main(argv) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    per_seed = row["per_seed_eval_return"]
+    assert len(per_seed) == 3 and len(set(per_seed)) == 3  # three seeds, three trainings
+    assert row["mean"] == pytest.approx(np.mean(per_seed)) and row["min"] == min(per_seed) and row["zoo"] == 2410
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| hopper | 3 |" in (tmp_path / "r.md").read_text() and "| 2410 | no |" in (tmp_path / "r.md").read_text()
+    capsys.readouterr()
+    assert mod.main(argv) == 0
+    assert "3 runs already finished, 0 to run" in capsys.readouterr().out
