@@ -39,7 +39,8 @@ END = "<!-- End of the generated results table. -->"
 
 # The top-level README's results table: (what was compared, the JSON under benchmarks/results/).
 # A speed row reads a ``*_vs_brax_*`` comparison (a third item names another side of ours in the
-# same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file.
+# same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file: against brax's trainer,
+# or (returns.py's files, a row per task) against the SB3 zoo's figure.
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("the same, rl_jax on native MuJoCo", "cpu/ppo_vs_brax_inverted_pendulum_native.json"),
@@ -78,11 +79,19 @@ def _where(v: dict) -> str:
 def headline_table(results: str, headlines=HEADLINES) -> str:
     """The README's results table: one row per ``(what, path)``, "–" where the JSON lacks a figure
     (or is missing)."""
-    lines = ["| benchmark | machine | rl_jax | brax | rl_jax / brax |", "|---|---|---|---|---|"]
+    lines = ["| benchmark | machine | rl_jax | reference | rl_jax / reference |", "|---|---|---|---|---|"]
     for what, path, *side in headlines:
         v = suite.load_file(os.path.join(results, path)) or {}
         link = f"[{what}](benchmarks/results/{path})"
-        if os.path.basename(path).startswith("returns_"):
+        if "rows" in v:  # returns.py: a row per task, against the SB3 zoo's figure
+            for r in v["rows"]:
+                zoo = r.get("zoo")
+                ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo else ""
+                lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "
+                             f"at {suite._fmt(r['env_steps'])} env steps, {r['seeds']} seeds | {_where(v)} | "
+                             f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
+                             f"{zoo if zoo is not None else '–'} (SB3 zoo, 1 seed) | {ratio} |")
+        elif os.path.basename(path).startswith("returns_"):
             steps, seeds = v.get("timesteps_per_run"), suite._get(v, "runs", "rl_jax")
             seeds = f", {len(seeds)} seeds" if isinstance(seeds, list) else ""
             cell = {t: suite._mean_std({k: suite._get(v, "across_seeds", t, k) for k in ("mean", "std")}, digits=0)

@@ -46,13 +46,16 @@ def train_task(algo: str, env: str, preset: str, timesteps: int, seeds: int, epi
     result = sweep.run_sweep(spec, folder, log=log)
     wall = time.perf_counter() - t0
     (conf,) = result.configurations
-    per_seed, curves = [], []
+    per_seed, curves, env_steps = [], [], set()
     for s in spec.seeds:
         with open(os.path.join(sweep.run_dir(folder, conf.config_id, s), "result.json")) as f:
-            per_seed.append(json.load(f)["eval_return"])
+            done = json.load(f)
+        per_seed.append(done["eval_return"])
+        env_steps.add(done["env_steps"])
         m = sweep.load_run_metrics(sweep.run_dir(folder, conf.config_id, s))
         curves.append((np.asarray(m["env_steps"]), sweep.forward_fill(np.asarray(m["episode_return"], np.float64))))
-    return {"env": env, "algo": algo, "preset": preset, "timesteps": timesteps, "seeds": seeds,
+    (steps,) = env_steps  # every seed trains the same whole iterations
+    return {"env": env, "algo": algo, "preset": preset, "timesteps": timesteps, "env_steps": steps, "seeds": seeds,
             "episodes_per_seed": episodes, "overrides": overrides, "per_seed_eval_return": per_seed,
             **{k: v for k, v in sweep.aggregate(per_seed).items()}, "zoo": ZOO.get(algo, {}).get(env),
             "physics": result.physics, "wall_s_this_call": wall, "folder": folder}, curves

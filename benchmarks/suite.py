@@ -305,6 +305,25 @@ def _returns(files: dict, st: _Style) -> list[str]:
                     rows)
 
 
+def _returns_zoo(files: dict, st: _Style) -> list[str]:
+    rows = []
+    for k, v in files.items():
+        for r in v.get("rows", []):
+            zoo = r.get("zoo")
+            verdict = "–" if zoo is None else ("yes" if r["iqm"] >= zoo else "no")
+            rows.append((f"| {st.name(k)} | {r['algo']} | {r['preset']} | {r['env']} | {_fmt(r.get('env_steps'))} | "
+                         f"{r['seeds']} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | {r['min']:.0f}–{r['max']:.0f} | "
+                         f"{zoo if zoo is not None else '–'} | {verdict} |", v))
+    return st.table(["## Returns over seeds beside the SB3 zoo (`returns.py`)", "",
+                     "Deterministic evaluation of each seed's final policy (10 episodes), across seeds. The zoo's "
+                     "figures are one seed each at 1M env steps on Gym's v3 tasks with Gym's XML models; ours are "
+                     "Gymnasium's v5 definitions (the same reward terms and weights for hopper, halfcheetah and "
+                     "walker2d; ant without the contact forces in its observation and without the contact cost) on brax's MJCF models: Euler "
+                     "integration, 4 solver iterations and fewer colliding geoms (`envs/locomotion.py`).", ""],
+                    "| file | algo | preset | task | env steps | seeds | IQM | mean ± std | min–max | SB3 zoo | IQM ≥ zoo |",
+                    rows)
+
+
 def _sac_updates(files: dict, st: _Style) -> list[str]:
     rows = [(f"| {st.name(k)} | {_n(_get(v, 'args', 'batch_size') or _get(v, 'config', 'batch_size'))} | "
              f"{_fmt(_get(v, 'median_ms_per_update', 'rl_jax'))} | {_fmt(_get(v, 'median_ms_per_update', 'brax'))} | "
@@ -398,6 +417,7 @@ def tables(data: dict, link=None, per_row: bool = False, image: str | None = "sc
         # (whole-trainer comparisons only: sac_update_vs_brax_* times one update alone, a table of its own)
         (lambda k, v: "_vs_brax_" in k and not k.startswith("returns_") and "runs" in v, _comparisons),
         (lambda k, v: k.startswith("brax_settings"), _brax_settings),
+        (lambda k, v: k.startswith("returns_") and "rows" in v, _returns_zoo),
         (lambda k, v: k.startswith("returns_"), _returns),
         (lambda k, v: k.startswith("sac_update_vs_brax"), _sac_updates),
         (lambda k, v: k.startswith("multi_device"), _multi_device),

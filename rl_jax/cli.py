@@ -33,10 +33,11 @@ def _train_parser(sub) -> None:
     t = sub.add_parser("train", help="train an agent, or continue one with --resume")
     t.add_argument("--algo", default=None, help=f"ppo or sac (default {DEFAULTS['algo']})")
     t.add_argument("--env", default=None, help=f"task (default {DEFAULTS['env']}; see rl-jax list)")
-    t.add_argument("--preset", default=None, help=f"named config (default {DEFAULTS['preset']})")
+    t.add_argument("--preset", default=None, help="named config, as tuned for the task where it is (default: the task's for this "
+                   "machine; see rl-jax list)")
     t.add_argument("--seed", type=int, default=None, help=f"default {DEFAULTS['seed']}")
     t.add_argument("--num-timesteps", type=int, default=None,
-                   help=f"env steps in all, resumed iterations included (default {DEFAULTS['num_timesteps']:,})")
+                   help="env steps in all, resumed iterations included (default: the preset's for the task)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, hyperparameter, or env.<task field>")
     t.add_argument("--out", default=None,
@@ -221,9 +222,20 @@ def _list(args) -> None:
     import envs
     from rl_jax import presets
 
+    import jax
+
     print("tasks:", ", ".join(envs.names()), "(also brax:<name>, playground:<name>)")
     for algo, table in presets.PRESETS.items():
         print(f"{algo} presets:", ", ".join(sorted(table)))
+    print(f"without --preset: a task's classic where it has one below, else quick, on a CPU; parallel on an "
+          f"accelerator (this machine: {presets.machine_kind(jax.default_backend())})")
+    print("per task (what the preset reached, and the figure it is held to):")
+    for env, algos in presets.TASKS.items():
+        for algo, table in algos.items():
+            for name in sorted(table):
+                steps = presets.budget(algo, name, env)
+                reached = presets.describe(algo, name, env).split("): ", 1)[1]
+                print(f"  {env:<12} {algo:<4} {name:<9} {steps:>11,} env steps  {reached}")
 
 
 COMMANDS = {"train": _train, "sweep": _sweep, "eval": _eval, "render": _render, "list": _list}

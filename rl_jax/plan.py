@@ -17,8 +17,8 @@ from typing import Any, Dict, List, Mapping, Optional
 
 from rl_jax.config import UserError, apply_overrides, check_int, env_backend, fit_length, make_env
 
-DEFAULTS = {"algo": "ppo", "env": "cartpole", "preset": "quick", "seed": 0, "num_timesteps": 200_000,
-            "eval_episodes": 16}
+# (the preset and the run's length default to the task's, for the machine: rl_jax.presets)
+DEFAULTS = {"algo": "ppo", "env": "cartpole", "seed": 0, "eval_episodes": 16}
 # static fields that change how the program computes, not what: a resumed run may set them anew
 RESUME_MAY_CHANGE = ("physics_state", "update_gate")
 
@@ -30,9 +30,11 @@ class TrainRequest:
     Attributes:
       algo: ``"ppo"`` or ``"sac"``.
       env: a task name (``rl-jax list``), ``brax:<name>`` or ``playground:<name>``.
-      preset: a named configuration of ``algo`` (:mod:`rl_jax.presets`).
+      preset: a named configuration of ``algo``, as tuned for ``env`` where its table has it
+        (:mod:`rl_jax.presets`); default: the task's preset for the machine (``jax.default_backend()``).
       seed: the run's seed, an integer in [0, 2**32).
-      num_timesteps: env steps in all, resumed iterations included; rounded down to whole iterations.
+      num_timesteps: env steps in all, resumed iterations included; rounded down to whole iterations;
+        default: the preset's budget for the task.
       overrides: ``--set`` values: config fields, hyperparameters, ``env.<task field>``.
       out: the run folder (metrics, checkpoints, policy); ``None`` writes nothing.
       eval_episodes: episodes of the final deterministic evaluation.
@@ -143,8 +145,9 @@ def plan_run(request: TrainRequest) -> RunPlan:
     resume = read_resume_point(request.resume) if request.resume is not None else None
     if resume is not None:
         request = _fill_from_checkpoint(request, resume)
-    request = _fill_defaults(request)
+    request, chosen = _fill_defaults(request)
     config, hp, env_updates, notes = _resolve_config(request, resume)
+    notes = chosen + notes
     config, num_iterations = fit_length(request.algo, config, hp, request.num_timesteps)
     if resume is not None and num_iterations <= resume.iteration:
         per = config.env_steps_per_iteration
@@ -221,12 +224,29 @@ def _fill_from_checkpoint(r: TrainRequest, resume: ResumePoint) -> TrainRequest:
         out=keep(r.out, os.path.dirname(resume.checkpoint_dir)))
 
 
-def _fill_defaults(r: TrainRequest) -> TrainRequest:
+def _fill_defaults(r: TrainRequest):
+    """``(request, notes)``: the defaults filled in, and a line on the preset a new run takes."""
+    import jax
+
+    from rl_jax import presets
+
     filled = {k: v for k, v in DEFAULTS.items() if getattr(r, k) is None}
     r = dataclasses.replace(r, **filled)
     if r.algo not in ("ppo", "sac"):
         raise UserError(f"unknown --algo {r.algo!r}; allowed: ['ppo', 'sac']")
-    return r
+    if r.resume is not None:  # the checkpoint's preset and length
+        return r, []
+    chose = r.preset is None
+    if chose:
+        platform = jax.default_backend()
+        r = dataclasses.replace(r, preset=presets.default_name(r.algo, r.env, platform))
+    if r.num_timesteps is None:
+        r = dataclasses.replace(r, num_timesteps=presets.budget(r.algo, r.preset, r.env))
+    if r.preset not in presets.PRESETS[r.algo]:
+        return r, []  # refused, with the allowed names, where the config is resolved
+    how = (f"{r.env}'s default on {'a CPU' if presets.machine_kind(platform) == 'cpu' else 'an accelerator'}"
+           if chose else "as asked")
+    return r, [f"preset {r.preset} ({how}): {presets.describe(r.algo, r.preset, r.env)}"]
 
 
 def _resolve_config(r: TrainRequest, resume: Optional[ResumePoint]):
@@ -236,7 +256,7 @@ def _resolve_config(r: TrainRequest, resume: Optional[ResumePoint]):
     overrides = dict(r.overrides)
     if resume is None:
         try:
-            config, hp = presets.get(r.algo, r.preset)
+            config, hp = presets.get(r.algo, r.preset, r.env)
         except ValueError as e:
             raise UserError(str(e)) from None
         return (*apply_overrides(config, hp, overrides), [])

@@ -19,11 +19,18 @@ PPO
                4×32 policy and 5×256 value networks (silu), as brax's published Ant config.
   ``quick``    a small batch for fast CPU runs of the small tasks (the README's main job):
                32 envs × 64 steps, 4 epochs of 4 minibatches, lr 1e-3.
+
+Per task (:data:`TASKS`), a regime may be tuned: the same name on that task starts from the
+regime above and changes the fields its entry lists, and it carries its budget of env steps and
+what its runs reached. Without a preset, a run takes its task's preset for the machine it runs on
+(:func:`default_name`): ``classic`` for the locomotion tasks on a CPU, ``parallel`` on an
+accelerator, ``quick`` for the small tasks on a CPU.
 """
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+import dataclasses
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 from rl_jax import ppo, sac
 
@@ -73,10 +80,136 @@ SAC_PRESETS: Dict[str, Tuple[sac.SACConfig, sac.SACHyperparams]] = {
 PRESETS = {"ppo": PPO_PRESETS, "sac": SAC_PRESETS}
 
 
-def get(algo: str, name: str):
+# a regime's env steps when neither the task's entry nor the run gives any
+BUDGETS = {"ppo": {"quick": 200_000, "classic": 1_000_000, "parallel": 10_000_000},
+           "sac": {"quick": 200_000, "classic": 1_000_000, "parallel": 1_000_000}}
+
+
+@dataclasses.dataclass(frozen=True)
+class Reached:
+    """What a task preset's runs reached, and where the figure is recorded.
+
+    ``statistic`` says which return it is: the deterministic evaluation of each seed's final
+    policy, or (for older runs) the training episodes' return at the end.
+    """
+
+    iqm: float
+    mean: float
+    std: float
+    seeds: int
+    env_steps: int
+    machine: str
+    source: str  # the results file in the repository that holds the per-seed figures
+    statistic: str = "deterministic evaluation"
+
+    def line(self) -> str:
+        return (f"IQM {self.iqm:.0f}, {self.mean:.0f} ± {self.std:.0f} over {self.seeds} seeds at "
+                f"{self.env_steps:,} env steps ({self.statistic}; {self.machine}; {self.source})")
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskPreset:
+    """A regime tuned for one task: the regime's fields it changes and the budget it is tuned for."""
+
+    changes: Mapping[str, Any] = dataclasses.field(default_factory=dict)  # config or hyperparameter fields
+    num_timesteps: Optional[int] = None  # None: the regime's (BUDGETS)
+    reached: Optional[Reached] = None
+    held_to: Optional[str] = None  # the reference figure, e.g. the SB3 zoo's at 1M env steps
+    evidence: Optional[str] = None  # the sweep (spec and report) the changes were chosen by
+
+
+_PPO_SWEEP = "experiments/reports/ppo_vs_sac-full/numbers.json"
+_H200 = "NVIDIA H200, MJX"
+
+# The task tables. A task not listed takes the regimes as they are.
+TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
+    "hopper": {
+        "ppo": {
+            "classic": TaskPreset(held_to="SB3 zoo 2410 at 1M env steps"),
+            "parallel": TaskPreset(
+                reached=Reached(515, 480, 155, 5, 9_961_472, _H200, _PPO_SWEEP, "final training return"),
+                held_to="SB3 zoo 2410 at 1M env steps"),
+        },
+        "sac": {"parallel": TaskPreset(
+            num_timesteps=500_000,
+            reached=Reached(652, 665, 110, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
+            held_to="SB3 zoo 2326 at 1M env steps")},
+    },
+    "halfcheetah": {
+        "ppo": {
+            "classic": TaskPreset(held_to="SB3 zoo 5819 at 1M env steps"),
+            "parallel": TaskPreset(
+                reached=Reached(1883, 2071, 512, 5, 9_961_472, _H200, _PPO_SWEEP, "final training return"),
+                held_to="SB3 zoo 5819 at 1M env steps"),
+        },
+        "sac": {"parallel": TaskPreset(
+            num_timesteps=500_000,
+            reached=Reached(4769, 4602, 1147, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
+            held_to="SB3 zoo 9535 at 1M env steps")},
+    },
+    "walker2d": {"ppo": {"classic": TaskPreset(held_to="SB3 zoo 3479 at 1M env steps"),
+                         "parallel": TaskPreset(held_to="SB3 zoo 3479 at 1M env steps")}},
+    "ant": {"ppo": {"classic": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps"),
+                    "parallel": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps")}},
+    "humanoid": {"ppo": {"parallel": TaskPreset()}},
+}
+# the regime a run takes without a preset: tasks with a tuned CPU preset, others
+_DEFAULT = {"tuned": {"cpu": "classic", "accelerator": "parallel"}, "other": {"cpu": "quick", "accelerator": "parallel"}}
+
+
+def _check_algo(algo: str) -> None:
     if algo not in PRESETS:
         raise ValueError(f"unknown algo {algo!r}; allowed: {sorted(PRESETS)}")
+
+
+def task_preset(algo: str, name: str, env: Optional[str]) -> Optional[TaskPreset]:
+    """The entry of ``env``'s table for ``algo``'s regime ``name`` (None: the regime as it is)."""
+    return TASKS.get(env or "", {}).get(algo, {}).get(name)
+
+
+def get(algo: str, name: str, env: Optional[str] = None):
+    """``(config, hyperparams)`` of ``algo``'s preset ``name``, as tuned for ``env`` if its table has it."""
+    _check_algo(algo)
     table = PRESETS[algo]
     if name not in table:
         raise ValueError(f"unknown preset {name!r} for {algo}; allowed: {sorted(table)}")
-    return table[name]
+    config, hp = table[name]
+    tuned = task_preset(algo, name, env)
+    if tuned is None or not tuned.changes:
+        return config, hp
+    fields = {f.name for f in dataclasses.fields(config)}
+    return (dataclasses.replace(config, **{k: v for k, v in tuned.changes.items() if k in fields}),
+            hp.replace(**{k: v for k, v in tuned.changes.items() if k not in fields}))
+
+
+def machine_kind(platform: str) -> str:
+    """``"cpu"`` or ``"accelerator"``, from a JAX platform name (``jax.default_backend()``)."""
+    return "cpu" if platform == "cpu" else "accelerator"
+
+
+def default_name(algo: str, env: str, platform: str) -> str:
+    """The preset a run of ``algo`` on ``env`` takes without one, on a JAX ``platform``."""
+    _check_algo(algo)
+    kind = machine_kind(platform)
+    tuned = "tuned" if task_preset(algo, "classic", env) is not None else "other"
+    return _DEFAULT[tuned][kind]
+
+
+def budget(algo: str, name: str, env: Optional[str]) -> int:
+    """The env steps a run of preset ``name`` on ``env`` takes when it gives none."""
+    _check_algo(algo)
+    tuned = task_preset(algo, name, env)
+    if tuned is not None and tuned.num_timesteps is not None:
+        return tuned.num_timesteps
+    return BUDGETS[algo].get(name, BUDGETS[algo]["quick"])
+
+
+def describe(algo: str, name: str, env: str) -> str:
+    """One line on what preset ``name`` is on ``env``: tuned or not, what it reached."""
+    tuned = task_preset(algo, name, env)
+    if tuned is None:
+        return f"{algo} {name}: the regime as it is (no {env} entry)"
+    changes = ", ".join(f"{k}={v}" for k, v in tuned.changes.items()) or "no changes"
+    reached = tuned.reached.line() if tuned.reached else "not measured yet"
+    held = f"; held to {tuned.held_to}" if tuned.held_to else ""
+    return f"{algo} {name} for {env} ({changes}): {reached}{held}"

@@ -348,9 +348,28 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     (row,) = json.loads(out.read_text())["rows"]
     per_seed = row["per_seed_eval_return"]
     assert len(per_seed) == 3 and len(set(per_seed)) == 3  # three seeds, three trainings
+    assert row["env_steps"] == 64  # 4 whole iterations of 2 envs × 8 steps
     assert row["mean"] == pytest.approx(np.mean(per_seed)) and row["min"] == min(per_seed) and row["zoo"] == 2410
     assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| hopper | 3 |" in (tmp_path / "r.md").read_text() and "| 2410 | no |" in (tmp_path / "r.md").read_text()
     capsys.readouterr()
     assert mod.main(argv) == 0
     assert "3 runs already finished, 0 to run" in capsys.readouterr().out
+
+
+def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
+    """returns.py's files (a row per task) get a row per task in benchmarks/README.md's table and
+    in the README's, each with the IQM over the zoo's figure."""
+    report, suite = _script("report"), _script("suite")
+    row = {"env": "hopper", "algo": "ppo", "preset": "classic", "env_steps": 999_424, "seeds": 5, "iqm": 2600.4,
+           "mean": 2500.2, "std": 300.0, "min": 2000.0, "max": 3000.0, "zoo": 2410}
+    v = {"machine": "test box, 2 cores, x86_64", "date": "2026-12-20", "backend": "cpu", "rows": [row, dict(row, env="humanoid", zoo=None)]}
+    lines = suite.tables({"returns_ppo_classic": v})
+    assert "| returns_ppo_classic | ppo | classic | hopper | 999,424 | 5 | 2600 | 2500 ± 300 | 2000–3000 | 2410 | yes |" in lines
+    assert any(line.startswith("| returns_ppo_classic | ppo | classic | humanoid |") and line.endswith("| – | – |")
+               for line in lines)
+    (tmp_path / "cpu").mkdir()
+    (tmp_path / "cpu" / "returns_ppo_classic.json").write_text(json.dumps(v))
+    table = report.headline_table(str(tmp_path), [("PPO classic", "cpu/returns_ppo_classic.json")])
+    assert "| 2600 (2500 ± 300) | 2410 (SB3 zoo, 1 seed) | **1.08** |" in table
+    assert "[PPO classic, `humanoid`]" in table

@@ -1,0 +1,108 @@
+"""Per-task presets: what a run takes without --preset, what a tuned entry changes, and that
+every figure the tables show is the one in the results file they cite."""
+
+import dataclasses
+import json
+import os
+
+import pytest
+
+from rl_jax import cli, presets
+from rl_jax.plan import TrainRequest, plan_run
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+LOCOMOTION = ("hopper", "halfcheetah", "walker2d", "ant")
+
+
+@pytest.mark.parametrize("env", LOCOMOTION)
+def test_a_locomotion_task_defaults_to_its_classic_on_a_cpu_and_parallel_elsewhere(env):
+    assert presets.default_name("ppo", env, "cpu") == "classic"
+    assert presets.default_name("ppo", env, "gpu") == "parallel"
+    assert presets.default_name("ppo", env, "tpu") == "parallel"
+
+
+def test_a_small_task_keeps_the_quick_preset_on_a_cpu():
+    assert presets.default_name("ppo", "cartpole", "cpu") == "quick"
+    assert presets.default_name("sac", "pendulum", "cpu") == "quick"
+    assert presets.default_name("sac", "pendulum", "gpu") == "parallel"
+    assert presets.default_name("ppo", "brax:hopper", "cpu") == "quick"  # brax's task has no table
+
+
+def test_a_tuned_entry_changes_only_its_fields_and_only_on_its_task(monkeypatch):
+    tuned = presets.TaskPreset(changes={"num_envs": 4096, "gamma": 0.995}, num_timesteps=123_456)
+    monkeypatch.setitem(presets.TASKS, "hopper", {"ppo": {"parallel": tuned}})
+    base_config, base_hp = presets.get("ppo", "parallel")
+    config, hp = presets.get("ppo", "parallel", "hopper")
+    assert config == dataclasses.replace(base_config, num_envs=4096)
+    assert hp == base_hp.replace(gamma=0.995)
+    assert presets.get("ppo", "parallel", "walker2d") == (base_config, base_hp)
+    assert presets.budget("ppo", "parallel", "hopper") == 123_456
+    assert presets.budget("ppo", "parallel", "walker2d") == presets.BUDGETS["ppo"]["parallel"]
+
+
+def test_a_run_without_preset_takes_the_tasks_and_says_which(tmp_path):
+    plan = plan_run(TrainRequest(env="hopper", out=None))
+    assert plan.request.preset == "classic"
+    assert plan.request.num_timesteps == presets.budget("ppo", "classic", "hopper") == 1_000_000
+    assert plan.config == presets.get("ppo", "classic", "hopper")[0]
+    assert any(n.startswith("preset classic (hopper's default on a CPU)") for n in plan.notes), plan.notes
+    asked = plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096))
+    assert asked.request.num_timesteps == 4096
+    assert any(n.startswith("preset quick (as asked)") for n in asked.notes), asked.notes
+
+
+def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
+    import envs
+
+    for env, algos in presets.TASKS.items():
+        assert env in envs.names(), env
+        for algo, table in algos.items():
+            for name, entry in table.items():
+                config, hp = presets.get(algo, name, env)  # its changes name real fields
+                config.validate()
+                hp.validate()
+                assert set(entry.changes) <= {f.name for f in dataclasses.fields(config)} | \
+                    {f.name for f in dataclasses.fields(hp)}, (env, algo, name)
+
+
+def _recorded(source: str, env: str, algo: str, preset: str) -> dict:
+    """The across-seed figures a results file holds for one task: benchmarks/returns.py's rows,
+    or a lecture report's numbers.json summary (final training return)."""
+    with open(os.path.join(ROOT, source)) as f:
+        data = json.load(f)
+    if "rows" in data:
+        (row,) = [r for r in data["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
+        return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
+                "env_steps": row["env_steps"]}
+    s = data["summary"][f"{env}/{algo}"]
+    return {"iqm": s["final_iqm"], "mean": s["final_mean"], "std": s["final_std"], "seeds": s["seeds"],
+            "env_steps": s["env_steps"]}
+
+
+def test_every_figure_the_tables_show_is_the_one_in_its_results_file():
+    checked = 0
+    for env, algos in presets.TASKS.items():
+        for algo, table in algos.items():
+            for name, entry in table.items():
+                if entry.reached is None:
+                    continue
+                got = _recorded(entry.reached.source, env, algo, name)
+                r = entry.reached
+                assert (r.seeds, r.env_steps) == (got["seeds"], got["env_steps"]), (env, algo, name)
+                for key in ("iqm", "mean", "std"):
+                    assert abs(getattr(r, key) - got[key]) <= 0.5, (env, algo, name, key, got[key])
+                checked += 1
+    assert checked >= 4
+
+
+def test_list_shows_each_tuned_preset_with_what_it_reached(capsys):
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    for env, algos in presets.TASKS.items():
+        for algo, table in algos.items():
+            for name, entry in table.items():
+                (line,) = [ln for ln in out.splitlines() if ln.split()[:3] == [env, algo, name]]
+                if entry.reached is not None:
+                    assert f"IQM {entry.reached.iqm:.0f}" in line and entry.reached.source in line, line
+                else:
+                    assert "not measured" in line, line
