@@ -56,6 +56,7 @@ HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration", "cpu/returns_ppo_vs_brax_inverted_pendulum_491k.json"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
+    ("PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo", "cpu/returns_ppo_classic.json"),
 ]
 
 

@@ -5,12 +5,17 @@ Each (algorithm, task, preset) trains ``--seeds`` seeds side by side in one vmap
 per seed) and records IQM, mean ± std and min–max of the per-seed returns, with the SB3 rl-zoo's
 published figure for the task (one seed each, Gym v3 tasks; ours are Gymnasium's v5 definitions
 on brax's MJCF: see ``envs/locomotion.py``), and a PNG of the learning curves (training episode
-return against env steps, mean ± std across seeds). Runs are resumable: the same command again
-skips every finished seed.
+return against env steps, mean ± std across seeds). ``train_seconds``: the training time of each
+chunk of seeds that trained together (compilation excluded). Runs are resumable: the same
+command again skips every finished seed.
 
-    python benchmarks/returns.py --algo ppo --preset classic --env hopper --env halfcheetah \\
-        --timesteps 1000000 --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json
-    python benchmarks/returns.py --algo ppo --preset quick --env cartpole --timesteps 100000 --seeds 3   # minutes
+    python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env halfcheetah \\
+        --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 2 hours on 2 cores
+    python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\
+        --seeds 5 --out benchmarks/results/cpu/returns_ppo_quick.json                 # minutes
+
+Each task trains for its preset's budget (``rl_jax.presets.budget``: what ``rl-jax train --env
+<task> --preset <preset>`` runs) unless ``--timesteps`` gives another.
 """
 
 from __future__ import annotations
@@ -46,19 +51,21 @@ def train_task(algo: str, env: str, preset: str, timesteps: int, seeds: int, epi
     result = sweep.run_sweep(spec, folder, log=log)
     wall = time.perf_counter() - t0
     (conf,) = result.configurations
-    per_seed, curves, env_steps = [], [], set()
+    per_seed, curves, env_steps, seconds = [], [], set(), set()
     for s in spec.seeds:
         with open(os.path.join(sweep.run_dir(folder, conf.config_id, s), "result.json")) as f:
             done = json.load(f)
         per_seed.append(done["eval_return"])
         env_steps.add(done["env_steps"])
+        seconds.add(round(done["train_seconds_chunk"], 1))
         m = sweep.load_run_metrics(sweep.run_dir(folder, conf.config_id, s))
         curves.append((np.asarray(m["env_steps"]), sweep.forward_fill(np.asarray(m["episode_return"], np.float64))))
     (steps,) = env_steps  # every seed trains the same whole iterations
     return {"env": env, "algo": algo, "preset": preset, "timesteps": timesteps, "env_steps": steps, "seeds": seeds,
             "episodes_per_seed": episodes, "overrides": overrides, "per_seed_eval_return": per_seed,
             **{k: v for k, v in sweep.aggregate(per_seed).items()}, "zoo": ZOO.get(algo, {}).get(env),
-            "physics": result.physics, "wall_s_this_call": wall, "folder": folder}, curves
+            "physics": result.physics, "train_seconds": sorted(seconds), "wall_s_this_call": wall,
+            "folder": folder}, curves
 
 
 def plot(curves_by_task: dict, path: str, title: str) -> None:
@@ -103,7 +110,8 @@ def main(argv=None) -> int:
     p.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
     p.add_argument("--env", action="append", default=None, help="a task (repeatable; default hopper)")
     p.add_argument("--preset", default="classic")
-    p.add_argument("--timesteps", type=int, default=1_000_000)
+    p.add_argument("--timesteps", type=int, default=None,
+                   help="env steps per run (default: each task's budget for the preset, rl_jax.presets.budget)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--episodes", type=int, default=10, help="deterministic evaluation episodes per seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="an override for every run")
@@ -123,8 +131,11 @@ def main(argv=None) -> int:
     out = args.out or os.path.join(HERE, "results", f"returns_{args.algo}_{args.preset}.json")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     rows, curves = [], {}
+    from rl_jax import presets
+
     for env in tasks:
-        row, c = train_task(args.algo, env, args.preset, args.timesteps, args.seeds, args.episodes,
+        timesteps = args.timesteps or presets.budget(args.algo, args.preset, env)
+        row, c = train_task(args.algo, env, args.preset, timesteps, args.seeds, args.episodes,
                             {k: str(v) for k, v in overrides.items()}, args.data, print)
         rows.append(row)
         curves[env] = (c, row["zoo"])
@@ -137,7 +148,9 @@ def main(argv=None) -> int:
     base = os.path.splitext(out)[0]
     with open(base + ".md", "w") as f:
         f.write(table(rows))
-    plot(curves, base + ".png", f"{args.algo} {args.preset}, {args.timesteps:,} env steps, {args.seeds} seeds")
+    steps = sorted({r["env_steps"] for r in rows})
+    plot(curves, base + ".png", f"{args.algo} {args.preset}, {' / '.join(f'{n:,}' for n in steps)} env steps, "
+                                f"{args.seeds} seeds")
     print(table(rows) + f"wrote {out}, {base}.md, {base}.png")
     return 0
 

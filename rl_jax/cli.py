@@ -235,7 +235,7 @@ def _list(args) -> None:
             for name in sorted(table):
                 steps = presets.budget(algo, name, env)
                 reached = presets.describe(algo, name, env).split("): ", 1)[1]
-                print(f"  {env:<12} {algo:<4} {name:<9} {steps:>11,} env steps  {reached}")
+                print(f"  {env:<16} {algo:<4} {name:<9} {steps:>11,} env steps  {reached}")
 
 
 COMMANDS = {"train": _train, "sweep": _sweep, "eval": _eval, "render": _render, "list": _list}

@@ -120,12 +120,16 @@ class TaskPreset:
 
 _PPO_SWEEP = "experiments/reports/ppo_vs_sac-full/numbers.json"
 _H200 = "NVIDIA H200, MJX"
+_CPU = "2-core CPU, native MuJoCo"
+_PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
+_PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 
 # The task tables. A task not listed takes the regimes as they are.
 TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "hopper": {
         "ppo": {
-            "classic": TaskPreset(held_to="SB3 zoo 2410 at 1M env steps"),
+            "classic": TaskPreset(reached=Reached(2746, 2674, 739, 5, 999_424, _CPU, _PPO_CLASSIC),
+                                  held_to="SB3 zoo 2410 at 1M env steps"),
             "parallel": TaskPreset(
                 reached=Reached(515, 480, 155, 5, 9_961_472, _H200, _PPO_SWEEP, "final training return"),
                 held_to="SB3 zoo 2410 at 1M env steps"),
@@ -147,11 +151,26 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             reached=Reached(4769, 4602, 1147, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
             held_to="SB3 zoo 9535 at 1M env steps")},
     },
-    "walker2d": {"ppo": {"classic": TaskPreset(held_to="SB3 zoo 3479 at 1M env steps"),
+    "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
+                                               held_to="SB3 zoo 3479 at 1M env steps"),
                          "parallel": TaskPreset(held_to="SB3 zoo 3479 at 1M env steps")}},
     "ant": {"ppo": {"classic": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps"),
                     "parallel": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps")}},
     "humanoid": {"ppo": {"parallel": TaskPreset()}},
+    "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
+                                             held_to="500, the episode's length")}},
+    "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
+    "pendulum": {
+        # quick's cartpole settings left pendulum near a random policy (-1042 at 200k env steps);
+        # a dense reward over a short horizon wants γ 0.9, and more epochs per batch
+        "ppo": {"quick": TaskPreset(changes={"num_envs": 64, "num_minibatches": 8, "num_epochs": 10,
+                                             "gamma": 0.9, "gae_lambda": 0.9}, num_timesteps=600_000,
+                                    reached=Reached(-165, -195, 75, 5, 598_016, _CPU, _PPO_QUICK),
+                                    evidence="experiments/reports/tune/tune_ppo_quick_pendulum_long")},
+        "sac": {"quick": TaskPreset(num_timesteps=12_000,
+                                    reached=Reached(-132, -130, 34, 5, 12_000, _CPU,
+                                                    "benchmarks/results/cpu/returns_sac_quick.json"))},
+    },
 }
 # the regime a run takes without a preset: tasks with a tuned CPU preset, others
 _DEFAULT = {"tuned": {"cpu": "classic", "accelerator": "parallel"}, "other": {"cpu": "quick", "accelerator": "parallel"}}
@@ -209,7 +228,8 @@ def describe(algo: str, name: str, env: str) -> str:
     tuned = task_preset(algo, name, env)
     if tuned is None:
         return f"{algo} {name}: the regime as it is (no {env} entry)"
-    changes = ", ".join(f"{k}={v}" for k, v in tuned.changes.items()) or "no changes"
+    changes = ", ".join(f"{k}={v}" for k, v in tuned.changes.items()) or "the regime unchanged"
     reached = tuned.reached.line() if tuned.reached else "not measured yet"
     held = f"; held to {tuned.held_to}" if tuned.held_to else ""
-    return f"{algo} {name} for {env} ({changes}): {reached}{held}"
+    chosen = f"; changes chosen by {tuned.evidence}" if tuned.evidence else ""
+    return f"{algo} {name} for {env} ({changes}): {reached}{held}{chosen}"

@@ -63,6 +63,10 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                 hp.validate()
                 assert set(entry.changes) <= {f.name for f in dataclasses.fields(config)} | \
                     {f.name for f in dataclasses.fields(hp)}, (env, algo, name)
+                # tuned values name the sweep that chose them, and it is in the repository
+                assert not entry.changes or entry.evidence, (env, algo, name)
+                if entry.evidence:
+                    assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
 
 
 def _recorded(source: str, env: str, algo: str, preset: str) -> dict:
