@@ -141,7 +141,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            "classic": TaskPreset(held_to="SB3 zoo 5819 at 1M env steps"),
+            "classic": TaskPreset(reached=Reached(1923, 2500, 1273, 5, 999_424, _CPU, _PPO_CLASSIC),
+                                  held_to="SB3 zoo 5819 at 1M env steps"),
             "parallel": TaskPreset(
                 reached=Reached(1883, 2071, 512, 5, 9_961_472, _H200, _PPO_SWEEP, "final training return"),
                 held_to="SB3 zoo 5819 at 1M env steps"),
