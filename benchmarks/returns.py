@@ -63,7 +63,7 @@ def train_task(algo: str, env: str, preset: str, timesteps: int, seeds: int, epi
     (steps,) = env_steps  # every seed trains the same whole iterations
     return {"env": env, "algo": algo, "preset": preset, "timesteps": timesteps, "env_steps": steps, "seeds": seeds,
             "episodes_per_seed": episodes, "overrides": overrides, "per_seed_eval_return": per_seed,
-            **{k: v for k, v in sweep.aggregate(per_seed).items()}, "zoo": ZOO.get(algo, {}).get(env),
+            **sweep.aggregate(per_seed), "zoo": ZOO.get(algo, {}).get(env),
             "physics": result.physics, "train_seconds": sorted(seconds), "wall_s_this_call": wall,
             "folder": folder}, curves
 

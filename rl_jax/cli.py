@@ -219,10 +219,10 @@ def _render(args) -> None:
 
 
 def _list(args) -> None:
+    import jax
+
     import envs
     from rl_jax import presets
-
-    import jax
 
     print("tasks:", ", ".join(envs.names()), "(also brax:<name>, playground:<name>)")
     for algo, table in presets.PRESETS.items():
@@ -232,10 +232,9 @@ def _list(args) -> None:
     print("per task (what the preset reached, and the figure it is held to):")
     for env, algos in presets.TASKS.items():
         for algo, table in algos.items():
-            for name in sorted(table):
+            for name, entry in sorted(table.items()):
                 steps = presets.budget(algo, name, env)
-                reached = presets.describe(algo, name, env).split("): ", 1)[1]
-                print(f"  {env:<16} {algo:<4} {name:<9} {steps:>11,} env steps  {reached}")
+                print(f"  {env:<16} {algo:<4} {name:<9} {steps:>11,} env steps  {presets.standing(entry)}")
 
 
 COMMANDS = {"train": _train, "sweep": _sweep, "eval": _eval, "render": _render, "list": _list}

@@ -174,8 +174,6 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                                     "benchmarks/results/cpu/returns_sac_quick.json"))},
     },
 }
-# the regime a run takes without a preset: tasks with a tuned CPU preset, others
-_DEFAULT = {"tuned": {"cpu": "classic", "accelerator": "parallel"}, "other": {"cpu": "quick", "accelerator": "parallel"}}
 
 
 def _check_algo(algo: str) -> None:
@@ -211,9 +209,9 @@ def machine_kind(platform: str) -> str:
 def default_name(algo: str, env: str, platform: str) -> str:
     """The preset a run of ``algo`` on ``env`` takes without one, on a JAX ``platform``."""
     _check_algo(algo)
-    kind = machine_kind(platform)
-    tuned = "tuned" if task_preset(algo, "classic", env) is not None else "other"
-    return _DEFAULT[tuned][kind]
+    if machine_kind(platform) != "cpu":
+        return "parallel"
+    return "classic" if task_preset(algo, "classic", env) is not None else "quick"
 
 
 def budget(algo: str, name: str, env: Optional[str]) -> int:
@@ -225,13 +223,18 @@ def budget(algo: str, name: str, env: Optional[str]) -> int:
     return BUDGETS[algo].get(name, BUDGETS[algo]["quick"])
 
 
+def standing(tuned: TaskPreset) -> str:
+    """What a task's entry reached, the figure it is held to and the sweep that chose it."""
+    reached = tuned.reached.line() if tuned.reached else "not measured yet"
+    held = f"; held to {tuned.held_to}" if tuned.held_to else ""
+    chosen = f"; changes chosen by {tuned.evidence}" if tuned.evidence else ""
+    return reached + held + chosen
+
+
 def describe(algo: str, name: str, env: str) -> str:
     """One line on what preset ``name`` is on ``env``: tuned or not, what it reached."""
     tuned = task_preset(algo, name, env)
     if tuned is None:
         return f"{algo} {name}: the regime as it is (no {env} entry)"
     changes = ", ".join(f"{k}={v}" for k, v in tuned.changes.items()) or "the regime unchanged"
-    reached = tuned.reached.line() if tuned.reached else "not measured yet"
-    held = f"; held to {tuned.held_to}" if tuned.held_to else ""
-    chosen = f"; changes chosen by {tuned.evidence}" if tuned.evidence else ""
-    return f"{algo} {name} for {env} ({changes}): {reached}{held}{chosen}"
+    return f"{algo} {name} for {env} ({changes}): {standing(tuned)}"
