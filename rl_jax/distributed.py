@@ -9,6 +9,8 @@ named ``"env"``; the trainers themselves are unchanged:
 * the SAC replay buffer is stored as ``[capacity / num_envs, num_envs, ...]`` (see
   :mod:`rl_jax.replay`) and its env (lane) axis is split the same way: one buffer shard per
   device, written by that device's envs without communication;
+* so is PPO's per-env discounted return (``learner.return_stats.trace``) with
+  ``normalize_rewards``;
 * everything else (parameters, optimiser state, normaliser statistics, RNG key, counters) is
   replicated.
 
@@ -188,13 +190,17 @@ def replicated(mesh: Mesh) -> NamedSharding:
 def state_shardings(trainer, state, mesh: Mesh):
     """Shardings for a PPO or SAC ``TrainState`` (arrays or ``jax.ShapeDtypeStruct``) on ``mesh``.
 
-    ``env_state`` is split along its env axis, the replay buffer along its lane axis (when it has
-    one lane per env), everything else is replicated.
+    ``env_state`` and PPO's per-env discounted returns are split along their env axis, the
+    replay buffer along its lane axis (when it has one lane per env), everything else is
+    replicated.
     """
     rep = replicated(mesh)
     by_env = NamedSharding(mesh, P(AXIS))
     out = jax.tree_util.tree_map(lambda _: rep, state)
     out = out.replace(env_state=jax.tree_util.tree_map(lambda _: by_env, state.env_state))
+    returns = getattr(getattr(state, "learner", None), "return_stats", None)
+    if returns is not None:  # PPO's per-env discounted returns (normalize_rewards) lie with their envs
+        out = out.replace(learner=out.learner.replace(return_stats=out.learner.return_stats.replace(trace=by_env)))
     buffer = getattr(trainer, "buffer", None)
     if buffer is not None and buffer.lanes > 1 and buffer.lanes % mesh.size == 0:
         by_lane = NamedSharding(mesh, P(None, AXIS))

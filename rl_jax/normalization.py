@@ -1,4 +1,5 @@
-"""Running observation statistics (count, mean, sum of squared deviations), merged exactly.
+"""Running statistics (count, mean, sum of squared deviations), merged exactly, for
+observations and for the discounted return that scales rewards.
 
 Batches are merged with Chan et al.'s parallel formula, so statistics gathered on several
 devices or over several rollouts combine to the same numbers as one pass over all the data.
@@ -61,3 +62,40 @@ def normalize(stats: RunningStats, x: jax.Array, clip: float = 10.0, eps: float 
     """``(x - mean) / std`` clipped to ``[-clip, clip]``; identity while no data was seen."""
     std = jnp.where(stats.count > 1, jnp.sqrt(stats.variance + eps), 1.0)
     return jnp.clip((x - stats.mean) / std, -clip, clip)
+
+
+@struct.dataclass
+class ReturnStats:
+    """Reward scaling by the spread of the discounted return, as SB3's ``VecNormalize`` does.
+
+    ``trace`` is ``[num_envs]``: each env's discounted return of its current episode so far,
+    carried from one batch to the next; ``stats`` (``D = 1``) are those returns' running
+    statistics over every step seen. Rewards are divided by their standard deviation, not
+    centred: a shift of every reward would change what ending an episode early is worth.
+    """
+
+    stats: RunningStats
+    trace: jax.Array
+
+
+def init_returns(num_envs: int) -> ReturnStats:
+    return ReturnStats(stats=init(1), trace=jnp.zeros((num_envs,), jnp.float32))
+
+
+def update_returns(rs: ReturnStats, reward: jax.Array, done: jax.Array, gamma) -> ReturnStats:
+    """Extends each env's discounted return through a time-major batch ``[T, B]`` (restarting it
+    after every ``done``, truncations included) and merges all ``T × B`` returns into the stats."""
+
+    def step(trace, inputs):
+        r, d = inputs
+        ret = trace * gamma + r
+        return ret * (1.0 - d), ret
+
+    trace, returns = jax.lax.scan(step, rs.trace, (reward.astype(jnp.float32), done.astype(jnp.float32)))
+    return ReturnStats(stats=update(rs.stats, returns[..., None]), trace=trace)
+
+
+def scale_rewards(rs: ReturnStats, reward: jax.Array, clip: float = 10.0, eps: float = 1e-8) -> jax.Array:
+    """``reward / std(return)`` clipped to ``[-clip, clip]``; identity while no data was seen."""
+    std = jnp.where(rs.stats.count > 1, jnp.sqrt(rs.stats.variance[0] + eps), 1.0)
+    return jnp.clip(reward / std, -clip, clip)

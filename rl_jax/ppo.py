@@ -29,7 +29,7 @@ other difference between the behaviour and the current policy.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Dict, NamedTuple, Tuple
+from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -63,6 +63,9 @@ class PPOConfig:
     policy_distribution: str = "normal"
     normalize_observations: bool = True
     normalize_advantages: bool = True
+    # divide rewards by a running estimate of the discounted return's standard deviation
+    # (SB3's VecNormalize), which needs the batch's env axis to be num_envs across updates
+    normalize_rewards: bool = False
     clip_value: bool = False
     lr_schedule: str = "constant"
     schedule_iterations: int = 0
@@ -110,6 +113,9 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
         if self.physics_state not in PHYSICS_STATES:
             raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
+        for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ppo config: {name} must be True or False, got {getattr(self, name)!r}")
         if not isinstance(self.recompute_advantages, bool):
             raise ValueError(f"ppo config: recompute_advantages must be True or False, got {self.recompute_advantages!r}")
         segments = self.batch_size // (seg or self.rollout_length)
@@ -222,6 +228,7 @@ class LearnerState:
     opt_state: Any
     obs_stats: normalization.RunningStats
     kl_beta: jax.Array  # current β of the KL-penalty objectives
+    return_stats: Optional[normalization.ReturnStats] = None  # with config.normalize_rewards
 
 
 class Learner(NamedTuple):
@@ -359,6 +366,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             opt_state=opt_state,
             obs_stats=normalization.init(observation_size),
             kl_beta=jnp.asarray(hp.kl_beta, jnp.float32),
+            return_stats=normalization.init_returns(config.num_envs) if config.normalize_rewards else None,
         )
         return strip_weak_types(state)
 
@@ -455,6 +463,13 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             lambda o: value_net.apply(state.params["value"], o), obs, next_obs, batch.truncation
         )
         reward = batch.reward * hp.reward_scale
+        if config.normalize_rewards:
+            if b != config.num_envs:
+                raise ValueError(f"normalize_rewards: the batch has {b} envs, config.num_envs is {config.num_envs} "
+                                 f"(each env's discounted return is carried from one batch to the next)")
+            state = state.replace(return_stats=normalization.update_returns(state.return_stats, reward, batch.done,
+                                                                            hp.gamma))
+            reward = normalization.scale_rewards(state.return_stats, reward)
         L = config.gae_segment_length or t  # a batch may be longer than one rollout
         if t % L:
             raise ValueError(f"batch has {t} time steps, not a multiple of gae_segment_length ({L})")
@@ -536,7 +551,9 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             explained_variance=1.0 - residual_var / (jnp.var(returns) + 1e-8),
             value_mean=jnp.mean(values),
         )
-        new_state = LearnerState(final.sgd.params, final.sgd.opt_state, state.obs_stats, kl_beta)
+        if config.normalize_rewards:
+            metrics["return_std"] = state.return_stats.stats.std[0]
+        new_state = state.replace(params=final.sgd.params, opt_state=final.sgd.opt_state, kl_beta=kl_beta)
         return new_state, metrics
 
     return Learner(init=init, act=act, env_action=env_action, mode=mode, update=update, config=config)
@@ -623,7 +640,7 @@ def make_trainer(env, config: PPOConfig) -> Trainer:
         metrics.update(episode_metrics(episodes))
         metrics["reward_mean"] = jnp.mean(batch.reward)
         metrics.update(nonfinite_flags(metrics["loss"], metrics["grad_norm"],
-                                       (learner_state.params, learner_state.obs_stats)))
+                                       (learner_state.params, learner_state.obs_stats, learner_state.return_stats)))
         env_steps = state.env_steps + config.batch_size
         metrics["env_steps"] = env_steps
         new_state = TrainState(learner_state, carry.env_state, carry.key, state.iteration + 1, env_steps)

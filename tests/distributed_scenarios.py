@@ -88,6 +88,17 @@ def devices(out: str) -> None:
     res["ppo_episodes"] = float(np.sum(m1["episodes"]) + np.sum(m1b["episodes"]))
     arrays.update({f"ppo_{i}": x for i, x in enumerate(jax.tree_util.tree_leaves(jax.device_get(s2.learner.params)))})
 
+    # --- PPO normalising rewards: each device carries its own envs' discounted returns.
+    from rl_jax import ppo as ppo_module
+    rn = ppo_module.make_trainer(probe_env.make(), ppo_module.PPOConfig(**PPO_CONFIG, normalize_rewards=True))
+    r1, _ = jax.jit(lambda s, h: rn.run(s, h, PPO_ITERATIONS))(jax.jit(rn.init)(key, hp), hp)
+    rn_two = distributed.Sharded(rn, mesh, hp, PPO_ITERATIONS)
+    r2, _ = rn_two.run(rn_two.init(key, hp), hp)
+    res["ppo_return_trace_sharding"] = str(r2.learner.return_stats.trace.sharding.spec)
+    res["ppo_return_stats"] = [float(r1.learner.return_stats.stats.count), float(r1.learner.return_stats.stats.std[0])]
+    res["ppo_return_stats_diff"] = _max_diff(r1.learner.return_stats, r2.learner.return_stats)
+    res["ppo_reward_norm_param_diff"] = _max_diff(r1.learner.params, r2.learner.params)
+
     # --- The CLI: 3 iterations on 2 devices with checkpoints, resumed with --devices 1 to 6.
     cli_dir = os.path.join(os.path.dirname(out), "cli_run")
     steps = PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]

@@ -22,9 +22,11 @@ import numpy as np
 import pytest
 
 from rl_jax import cli
+from tests.distributed_scenarios import PPO_CONFIG, PPO_ITERATIONS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ATOL = 1e-5
+PPO_STEPS = PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]  # one compiled call's
 
 
 def _env(**extra):
@@ -70,6 +72,11 @@ def test_ppo_on_two_devices_equals_one_device(two_devices):
     # normaliser statistics combined exactly: every observation of both devices counted once
     assert res["ppo_obs_count"] == [6 * 64, 6 * 64] and res["ppo_stats_diff"] < ATOL
     assert res["ppo_env_obs_diff"] < ATOL and res["ppo_return_diff"] < 1e-4
+    # with normalize_rewards the per-env discounted returns are split as their envs are, and
+    # their statistics merge to the one-device numbers (every step of every env counted once)
+    assert res["ppo_return_trace_sharding"] == "P('env',)"
+    assert res["ppo_return_stats"][0] == PPO_STEPS and res["ppo_return_stats"][1] > 0
+    assert res["ppo_return_stats_diff"] < ATOL and res["ppo_reward_norm_param_diff"] < ATOL
 
 
 def test_sac_on_two_devices_keeps_a_buffer_shard_per_device_and_equals_one_device(two_devices):

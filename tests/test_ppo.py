@@ -481,3 +481,29 @@ def test_active_epochs_is_checked_against_num_epochs():
     with pytest.raises(ValueError, match=r"adapt_kl_beta must be 0 or 1"):
         ppo.PPOHyperparams(adapt_kl_beta=0.5).validate()
     ppo.PPOHyperparams(adapt_kl_beta=1.0).validate()
+
+
+def test_normalized_rewards_make_the_update_blind_to_the_reward_scale(cartpole_env, small_hp):
+    """With normalize_rewards, multiplying every reward by 100 leaves training unchanged (up to
+    float rounding): the learner sees rewards in units of the discounted return's spread."""
+    trainer = ppo.make_trainer(cartpole_env, dataclasses.replace(SMALL_CONFIG, normalize_rewards=True))
+    run = jax.jit(lambda s, hp: trainer.run(s, hp, 3))
+    init = jax.jit(trainer.init)
+    a, ma = run(init(jax.random.key(0), small_hp), small_hp)
+    big = small_hp.replace(reward_scale=jnp.float32(100.0))
+    b, mb = run(init(jax.random.key(0), big), big)
+    _params_close(a.learner.params, b.learner.params, rtol=1e-3, atol=1e-5)
+    np.testing.assert_allclose(mb["return_std"], 100 * ma["return_std"], rtol=1e-4)
+    # the trace holds one return per env, the stats count every step
+    assert a.learner.return_stats.trace.shape == (SMALL_CONFIG.num_envs,)
+    assert int(a.learner.return_stats.stats.count) == 3 * SMALL_CONFIG.batch_size
+
+
+def test_normalize_rewards_needs_the_batch_to_keep_its_envs(small_hp):
+    cfg = ppo.PPOConfig(num_envs=6, rollout_length=8, num_epochs=1, num_minibatches=2, policy_hidden=(8,),
+                        value_hidden=(8,), normalize_rewards=True)
+    learner = ppo.make_learner(cfg, 3, 2)
+    state = learner.init(jax.random.key(0), small_hp)
+    learner.update(state, _walk_batch(8, 6, 3, 2), small_hp, jax.random.key(1))  # [T, num_envs]: fine
+    with pytest.raises(ValueError, match="normalize_rewards: the batch has 3 envs, config.num_envs is 6"):
+        learner.update(state, _walk_batch(16, 3, 3, 2, truncations=()), small_hp, jax.random.key(1))
