@@ -171,10 +171,13 @@ class RunCheckpoints:
         self.directory = os.path.abspath(directory)
         # (orbax's own read_only mode logs warnings on every open: a reader here just never saves)
         self.read_only = read_only
+        if not read_only:
+            # made here, not by orbax: older releases refuse create=True beside active_processes
+            os.makedirs(self.directory, exist_ok=True)
         options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep,
             enable_async_checkpointing=False,  # a returned save is on disk: safe to exit or be killed
-            create=not read_only,
+            create=False,
             cleanup_tmp_directories=not read_only,  # leftovers of a write cut short by a kill
             multiprocessing_options=_this_process(),  # several processes: 0 writes, each reads alone
         )
