@@ -16,8 +16,10 @@ import sys
 import numpy as np
 
 # Tiny configs on the probe env: the subject here is the layout across devices, not learning.
+# PPO normalises rewards: each env's discounted return is carried in the learner state, split
+# over the devices as its env is.
 PPO_CONFIG = dict(num_envs=8, rollout_length=8, num_epochs=2, num_minibatches=2, policy_hidden=(16, 16),
-                  value_hidden=(16, 16))
+                  value_hidden=(16, 16), normalize_rewards=True)
 PPO_ITERATIONS = 3  # per compiled call
 SAC_CONFIG = dict(num_envs=4, steps_per_iteration=2, updates_per_iteration=2, batch_size=16, buffer_capacity=64,
                   warmup_steps=8, actor_hidden=(16, 16), critic_hidden=(16, 16), normalize_observations=True)
@@ -76,28 +78,21 @@ def devices(out: str) -> None:
     s2 = two.init(key, hp)
     res["ppo_env_sharding"] = str(s2.env_state.obs.sharding.spec)
     res["ppo_env_shard_shapes"] = [list(sh.data.shape) for sh in s2.env_state.obs.addressable_shards]
-    res["ppo_params_replicated"] = bool(all(x.sharding.is_fully_replicated for x in jax.tree_util.tree_leaves(s2.learner)))
+    res["ppo_params_replicated"] = bool(all(x.sharding.is_fully_replicated for x in jax.tree_util.tree_leaves(
+        s2.learner.replace(return_stats=s2.learner.return_stats.stats))))
+    res["ppo_return_trace_sharding"] = str(s2.learner.return_stats.trace.sharding.spec)
     s2, m2 = two.run(s2, hp)
     s2, m2b = two.run(s2, hp)
     res["ppo_param_diff"] = _max_diff(s1.learner.params, s2.learner.params)
     res["ppo_stats_diff"] = _max_diff(s1.learner.obs_stats, s2.learner.obs_stats)
     res["ppo_obs_count"] = [float(s1.learner.obs_stats.count), float(s2.learner.obs_stats.count)]
+    res["ppo_return_count"] = [float(s1.learner.return_stats.stats.count), float(s2.learner.return_stats.stats.count)]
+    res["ppo_return_stats_diff"] = _max_diff(s1.learner.return_stats, s2.learner.return_stats)
     res["ppo_param_change"] = _max_diff(init_params, s1.learner.params)
     res["ppo_env_obs_diff"] = _max_diff(s1.env_state.obs, s2.env_state.obs)
     res["ppo_return_diff"] = _max_diff(m1b["episode_return"], m2b["episode_return"])
     res["ppo_episodes"] = float(np.sum(m1["episodes"]) + np.sum(m1b["episodes"]))
     arrays.update({f"ppo_{i}": x for i, x in enumerate(jax.tree_util.tree_leaves(jax.device_get(s2.learner.params)))})
-
-    # --- PPO normalising rewards: each device carries its own envs' discounted returns.
-    from rl_jax import ppo as ppo_module
-    rn = ppo_module.make_trainer(probe_env.make(), ppo_module.PPOConfig(**PPO_CONFIG, normalize_rewards=True))
-    r1, _ = jax.jit(lambda s, h: rn.run(s, h, PPO_ITERATIONS))(jax.jit(rn.init)(key, hp), hp)
-    rn_two = distributed.Sharded(rn, mesh, hp, PPO_ITERATIONS)
-    r2, _ = rn_two.run(rn_two.init(key, hp), hp)
-    res["ppo_return_trace_sharding"] = str(r2.learner.return_stats.trace.sharding.spec)
-    res["ppo_return_stats"] = [float(r1.learner.return_stats.stats.count), float(r1.learner.return_stats.stats.std[0])]
-    res["ppo_return_stats_diff"] = _max_diff(r1.learner.return_stats, r2.learner.return_stats)
-    res["ppo_reward_norm_param_diff"] = _max_diff(r1.learner.params, r2.learner.params)
 
     # --- The CLI: 3 iterations on 2 devices with checkpoints, resumed with --devices 1 to 6.
     cli_dir = os.path.join(os.path.dirname(out), "cli_run")

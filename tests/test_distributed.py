@@ -22,11 +22,9 @@ import numpy as np
 import pytest
 
 from rl_jax import cli
-from tests.distributed_scenarios import PPO_CONFIG, PPO_ITERATIONS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ATOL = 1e-5
-PPO_STEPS = PPO_ITERATIONS * PPO_CONFIG["num_envs"] * PPO_CONFIG["rollout_length"]  # one compiled call's
 
 
 def _env(**extra):
@@ -64,7 +62,7 @@ def sweep_two_devices(tmp_path_factory):
 
 def test_ppo_on_two_devices_equals_one_device(two_devices):
     res, _ = two_devices
-    # the env batch is split (4 of the 8 envs per device), the learner is replicated
+    # the env batch is split (4 of the 8 envs per device), the learner is replicated (but for its per-env returns, below)
     assert res["ppo_env_sharding"] == "P('env',)" and res["ppo_env_shard_shapes"] == [[4, 2], [4, 2]]
     assert res["ppo_params_replicated"]
     assert res["ppo_param_change"] > 1e-2 and res["ppo_episodes"] > 0  # it trained, episodes ended
@@ -72,11 +70,10 @@ def test_ppo_on_two_devices_equals_one_device(two_devices):
     # normaliser statistics combined exactly: every observation of both devices counted once
     assert res["ppo_obs_count"] == [6 * 64, 6 * 64] and res["ppo_stats_diff"] < ATOL
     assert res["ppo_env_obs_diff"] < ATOL and res["ppo_return_diff"] < 1e-4
-    # with normalize_rewards the per-env discounted returns are split as their envs are, and
-    # their statistics merge to the one-device numbers (every step of every env counted once)
+    # with normalize_rewards (on in this config) each env's discounted return lies on its env's
+    # device, and their statistics merge to the one-device numbers: every step counted once
     assert res["ppo_return_trace_sharding"] == "P('env',)"
-    assert res["ppo_return_stats"][0] == PPO_STEPS and res["ppo_return_stats"][1] > 0
-    assert res["ppo_return_stats_diff"] < ATOL and res["ppo_reward_norm_param_diff"] < ATOL
+    assert res["ppo_return_count"] == [6 * 64, 6 * 64] and res["ppo_return_stats_diff"] < ATOL
 
 
 def test_sac_on_two_devices_keeps_a_buffer_shard_per_device_and_equals_one_device(two_devices):

@@ -354,30 +354,37 @@ def test_brax_env_through_make(brax_inverted_pendulum):
     brax_env = env.unwrapped.brax_env
     assert env.observation_size == 4 and env.action_size == brax_env.action_size == 1  # obs = q, qd
     assert env.episode_length == 1000
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
-    s = reset(jax.random.key(0))
-    assert s.obs.shape == (4,) and s.info["steps"] == 0
-    assert s.physics.qpos.shape == (brax_env.sys.q_size(),)  # physics = brax's pipeline_state
-    s = step(s, jnp.full((env.action_size,), 0.3, jnp.float32))
+    # shapes and types of one unbatched step, traced without compiling
+    s = jax.eval_shape(env.reset, jax.random.key(0))
+    assert s.obs.shape == (4,) and s.physics.qpos.shape == (brax_env.sys.q_size(),)  # physics = brax's pipeline_state
+    s = jax.eval_shape(env.step, s, jnp.zeros((1,), jnp.float32))
     assert s.obs.shape == (4,) and s.reward.dtype == jnp.float32 and s.done.dtype == jnp.float32
-    assert np.isfinite(float(s.reward)) and int(s.info["steps"]) == 1
     # brax's state carries a weak type (info["time_out"]); the batched step a trainer runs
     # strips it, so a jitted step fed its own output compiles once
     assert any(x.weak_type for x in jax.tree_util.tree_leaves(s))
     benv = BatchedEnv(env, 2)
     bstep = jax.jit(benv.step)
-    bs = jax.jit(benv.reset)(jax.random.key(1))
-    for _ in range(3):
+    key = jax.random.key(1)
+    bs0 = jax.jit(benv.reset)(key)
+    assert np.all(np.asarray(bs0.info["steps"]) == 0)
+    bs1 = bstep(bs0, jnp.full((2, 1), 0.3, jnp.float32))
+    assert np.all(np.isfinite(np.asarray(bs1.reward))) and np.all(np.asarray(bs1.info["steps"]) == 1)
+    # the action reaches brax unchanged and brax maps it itself: [-1, 1] -> ctrlrange [-3, 3]
+    np.testing.assert_allclose(np.asarray(bs1.physics.ctrl[:, 0]), 0.9, rtol=1e-5)
+    bs = bs1
+    for _ in range(2):
         bs = bstep(bs, jnp.zeros((2, 1), jnp.float32))
     assert bstep._cache_size() == 1
-    # the action reaches brax unchanged and brax maps it itself: [-1, 1] -> ctrlrange [-3, 3]
-    assert float(s.physics.ctrl[0]) == pytest.approx(0.9, rel=1e-5)
-    # the same as brax's own env stepped directly
+    # env 0 equals brax's own env stepped directly from the same reset key
     _, brax_reset, brax_step = brax_inverted_pendulum  # brax's own env, jitted once per session
-    b = brax_step(brax_reset(jax.random.key(0)), jnp.full((1,), 0.3))
-    np.testing.assert_allclose(np.asarray(s.obs), np.asarray(b.obs), rtol=1e-6, atol=1e-7)
-    assert float(s.reward) == float(b.reward) and float(s.done) == float(b.done)
-    assert not np.allclose(np.asarray(s.obs), np.asarray(reset(jax.random.key(0)).obs))
+    k_env0 = jax.random.split(jax.random.split(key)[0], 2)[0]  # BatchedEnv.reset's key of env 0
+    b0 = brax_reset(k_env0)
+    np.testing.assert_allclose(np.asarray(bs0.obs[0]), np.asarray(b0.obs), rtol=1e-6, atol=1e-7)
+    b = brax_step(b0, jnp.full((1,), 0.3))
+    first = jax.tree_util.tree_map(lambda x: x[0], bs1)
+    np.testing.assert_allclose(np.asarray(first.obs), np.asarray(b.obs), rtol=1e-6, atol=1e-7)
+    assert float(first.reward) == float(b.reward) and float(first.done) == float(b.done)
+    assert not np.allclose(np.asarray(first.obs), np.asarray(b0.obs))
 
 
 def test_adapter_errors():
