@@ -15,7 +15,7 @@
 #   bash benchmarks/gpu_run.sh loops  # the MJX step under XLA options that change how loops are launched (xla_loops.py)
 #   bash benchmarks/gpu_run.sh pick_loops full:is_collapse  # the same, halfcheetah only; what follows runs under the faster flags
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
-#   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default 20M), beside the zoo
+#   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget), beside the zoo
 #   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
 #   bash benchmarks/gpu_run.sh scale_ppo  # several GPUs (issue 8): PPO ant on 1, 2, 4, 8 of them, returns at equal steps
@@ -148,7 +148,7 @@ case "$mode" in
     flags=(); for t in ${tasks//,/ }; do flags+=(--env "$t"); done
     name="returns_${algo}_${preset}_${tasks//,/_}_gpu"
     timeout $(( ${CALL_SECONDS:-560} - SECONDS )) python3 benchmarks/returns.py --algo "$algo" --preset "$preset" "${flags[@]}" \
-      --timesteps "${STEPS:-20000000}" --seeds "${SEEDS:-5}" --data runs/returns --out "$OUT/$name.json" 2>&1 | grep -v -i warn | tee "$OUT/$name.log" ;;
+      ${STEPS:+--timesteps "$STEPS"} --seeds "${SEEDS:-5}" --data runs/returns --out "$OUT/$name.json" 2>&1 | grep -v -i warn | tee "$OUT/$name.log" ;;
   brax_returns:*)
     # brax's trainer with its published configuration for the task beside ours, on brax's task
     IFS=: read -r _ algo env <<< "$mode"

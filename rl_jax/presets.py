@@ -123,6 +123,13 @@ _H200 = "NVIDIA H200, MJX"
 _CPU = "2-core CPU, native MuJoCo"
 _PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
+_TUNE = "experiments/reports/tune/tune_ppo_parallel_{}"
+_SWEPT = "deterministic evaluation, the tuning sweep's best configuration"
+
+
+def _tuned(task: str) -> str:
+    return _TUNE.format(task) + "/results.json"
+
 
 # The task tables. A task not listed takes the regimes as they are.
 TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
@@ -130,9 +137,11 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         "ppo": {
             "classic": TaskPreset(reached=Reached(2746, 2674, 739, 5, 999_424, _CPU, _PPO_CLASSIC),
                                   held_to="SB3 zoo 2410 at 1M env steps"),
-            "parallel": TaskPreset(
-                reached=Reached(515, 480, 155, 5, 9_961_472, _H200, _PPO_SWEEP, "final training return"),
-                held_to="SB3 zoo 2410 at 1M env steps"),
+            "parallel": TaskPreset(changes={"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0},
+                                   num_timesteps=6_000_000,
+                                   reached=Reached(3450, 3450, 173, 2, 5_963_776, _H200, _tuned("hopper"), _SWEPT),
+                                   held_to="SB3 zoo 2410 at 1M env steps",
+                                   evidence=_TUNE.format("hopper")),
         },
         "sac": {"parallel": TaskPreset(
             num_timesteps=500_000,
@@ -143,9 +152,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         "ppo": {
             "classic": TaskPreset(reached=Reached(1923, 2500, 1273, 5, 999_424, _CPU, _PPO_CLASSIC),
                                   held_to="SB3 zoo 5819 at 1M env steps"),
-            "parallel": TaskPreset(
-                reached=Reached(1883, 2071, 512, 5, 9_961_472, _H200, _PPO_SWEEP, "final training return"),
-                held_to="SB3 zoo 5819 at 1M env steps"),
+            "parallel": TaskPreset(changes={"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
+                                   num_timesteps=6_000_000,
+                                   reached=Reached(3568, 3568, 331, 2, 5_963_776, _H200, _tuned("halfcheetah"),
+                                                   _SWEPT),
+                                   held_to="SB3 zoo 5819 at 1M env steps",
+                                   evidence=_TUNE.format("halfcheetah")),
         },
         "sac": {"parallel": TaskPreset(
             num_timesteps=500_000,
@@ -154,7 +166,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
                                                held_to="SB3 zoo 3479 at 1M env steps"),
-                         "parallel": TaskPreset(held_to="SB3 zoo 3479 at 1M env steps")}},
+                         "parallel": TaskPreset(changes={"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
+                                                num_timesteps=6_000_000,
+                                                reached=Reached(2302, 2302, 1372, 2, 5_963_776, _H200,
+                                                                _tuned("walker2d"), _SWEPT),
+                                                held_to="SB3 zoo 3479 at 1M env steps",
+                                                evidence=_TUNE.format("walker2d"))}},
     "ant": {"ppo": {"classic": TaskPreset(reached=Reached(1351, 1418, 594, 5, 999_424, _CPU, _PPO_CLASSIC),
                                           held_to="SB3 zoo 1327 at 1M env steps"),
                     "parallel": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps")}},

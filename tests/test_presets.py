@@ -35,9 +35,9 @@ def test_a_tuned_entry_changes_only_its_fields_and_only_on_its_task(monkeypatch)
     config, hp = presets.get("ppo", "parallel", "hopper")
     assert config == dataclasses.replace(base_config, num_envs=4096)
     assert hp == base_hp.replace(gamma=0.995)
-    assert presets.get("ppo", "parallel", "walker2d") == (base_config, base_hp)
+    assert presets.get("ppo", "parallel", "ant") == (base_config, base_hp)
     assert presets.budget("ppo", "parallel", "hopper") == 123_456
-    assert presets.budget("ppo", "parallel", "walker2d") == presets.BUDGETS["ppo"]["parallel"]
+    assert presets.budget("ppo", "parallel", "ant") == presets.BUDGETS["ppo"]["parallel"]
 
 
 def test_a_run_without_preset_takes_the_tasks_and_says_which(tmp_path):
@@ -69,11 +69,19 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
 
 
-def _recorded(source: str, env: str, algo: str, preset: str) -> dict:
+def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> dict:
     """The across-seed figures a results file holds for one task: benchmarks/returns.py's rows,
-    or a lecture report's numbers.json summary (final training return)."""
+    a tuning sweep's row of the entry's values (evaluation return), or a lecture report's
+    numbers.json summary (final training return)."""
     with open(os.path.join(ROOT, source)) as f:
         data = json.load(f)
+    if "best_by" in data:  # rl-jax sweep's results.json
+        with open(os.path.join(os.path.dirname(os.path.join(ROOT, source)), "sweep.json")) as f:
+            spec = json.load(f)
+        assert (spec["env"], spec["algo"], spec["preset"]) == (env, algo, preset), source
+        (row,) = [r for r in data["rows"] if all(r[k] == changes[k] for k in spec["grid"])]
+        return {"iqm": row["eval_return_iqm"], "mean": row["eval_return_mean"], "std": row["eval_return_std"],
+                "seeds": row["seeds"], "env_steps": row["env_steps"]}
     if "rows" in data:
         (row,) = [r for r in data["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
         return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
@@ -90,7 +98,7 @@ def test_every_figure_the_tables_show_is_the_one_in_its_results_file():
             for name, entry in table.items():
                 if entry.reached is None:
                     continue
-                got = _recorded(entry.reached.source, env, algo, name)
+                got = _recorded(entry.reached.source, env, algo, name, entry.changes)
                 r = entry.reached
                 assert (r.seeds, r.env_steps) == (got["seeds"], got["env_steps"]), (env, algo, name)
                 for key in ("iqm", "mean", "std"):
