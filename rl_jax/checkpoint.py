@@ -172,7 +172,8 @@ class RunCheckpoints:
         # (orbax's own read_only mode logs warnings on every open: a reader here just never saves)
         self.read_only = read_only
         if not read_only:
-            # made here, not by orbax: older releases refuse create=True beside active_processes
+            # made here, not by orbax: some releases (0.11.5 among them) refuse create=True beside
+            # active_processes
             os.makedirs(self.directory, exist_ok=True)
         options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep,
