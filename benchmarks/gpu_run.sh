@@ -16,6 +16,7 @@
 #   bash benchmarks/gpu_run.sh pick_loops full:is_collapse  # the same, halfcheetah only; what follows runs under the faster flags
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
 #   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget), beside the zoo
+#   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its summary.json back
 #   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
 #   bash benchmarks/gpu_run.sh scale_ppo  # several GPUs (issue 8): PPO ant on 1, 2, 4, 8 of them, returns at equal steps
@@ -149,6 +150,18 @@ case "$mode" in
     name="returns_${algo}_${preset}_${tasks//,/_}_gpu"
     timeout $(( ${CALL_SECONDS:-560} - SECONDS )) python3 benchmarks/returns.py --algo "$algo" --preset "$preset" "${flags[@]}" \
       ${STEPS:+--timesteps "$STEPS"} --seeds "${SEEDS:-5}" --data runs/returns --out "$OUT/$name.json" 2>&1 | grep -v -i warn | tee "$OUT/$name.log" ;;
+  first:*)
+    # issue 33: a newcomer's first command on each task (rl-jax train --env <task>: the task's
+    # preset for this machine and its budget), timed end to end; each run's summary.json comes back
+    IFS=: read -r _ tasks <<< "$mode"
+    for t in ${tasks//,/ }; do
+      left=$(( ${CALL_SECONDS:-560} - SECONDS ))
+      if [ "$left" -lt "${NEED:-120}" ]; then echo "skipping first:$t: ${left} s left in this call" | tee -a "$OUT/skipped.log"; continue; fi
+      start=$SECONDS
+      timeout "$left" python3 -m rl_jax train --env "$t" --out "runs/first/$t" --overwrite --no-progress 2>&1 | grep -v -i warn | tee "$OUT/first_$t.log"
+      echo "wall clock of the whole command: $(( SECONDS - start )) s" | tee -a "$OUT/first_$t.log"
+      cp "runs/first/$t/summary.json" "$OUT/first_$t.json" 2>/dev/null
+    done ;;
   brax_returns:*)
     # brax's trainer with its published configuration for the task beside ours, on brax's task
     IFS=: read -r _ algo env <<< "$mode"
