@@ -77,11 +77,9 @@ def expand(spec: SweepSpec) -> List[Configuration]:
             raise SweepError(f"configuration {params}: {e}") from None
         payload = {
             "algo": spec.algo, "env": spec.env, "preset": spec.preset, "num_timesteps": spec.num_timesteps,
-            # (SAC's next_action and PPO's active_epochs at their defaults are left out, so
-            # configuration ids stay those of sweeps written before the fields existed)
             "eval_episodes": spec.eval_episodes,
-            "config": {k: v for k, v in dataclasses.asdict(config).items() if not (k == "next_action" and v == "policy")},
-            "hp": {k: v for k, v in dataclasses.asdict(hp).items() if not (k == "active_epochs" and v is None)},
+            "config": _without_later_defaults(dataclasses.asdict(config)),
+            "hp": _without_later_defaults(dataclasses.asdict(hp)),
             "env_updates": env_updates,
         }
         digest = hashlib.sha1(json.dumps(payload, sort_keys=True, default=_jsonable).encode()).hexdigest()[:10]
@@ -90,6 +88,15 @@ def expand(spec: SweepSpec) -> List[Configuration]:
         seen.add(digest)
         out.append(Configuration(digest, params, config, hp, env_updates, num_iterations))
     return out
+
+
+# Fields added after sweeps had been written, at their defaults: left out of a configuration's
+# id, so that those sweeps keep their ids and resume instead of starting again.
+_LATER_DEFAULTS = {"next_action": "policy", "normalize_rewards": False, "active_epochs": None}
+
+
+def _without_later_defaults(fields: dict) -> dict:
+    return {k: v for k, v in fields.items() if not (k in _LATER_DEFAULTS and v == _LATER_DEFAULTS[k])}
 
 
 def fuse_enabled(spec: "SweepSpec") -> bool:
