@@ -10,7 +10,7 @@ chunk of seeds that trained together (compilation excluded). Runs are resumable:
 command again skips every finished seed.
 
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env halfcheetah \\
-        --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 2 hours on 2 cores
+        --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 4 hours on 2 cores
     python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_quick.json                 # minutes
 

@@ -115,7 +115,7 @@ class TaskPreset:
     num_timesteps: Optional[int] = None  # None: the regime's (BUDGETS)
     reached: Optional[Reached] = None
     held_to: Optional[str] = None  # the reference figure, e.g. the SB3 zoo's at 1M env steps
-    evidence: Optional[str] = None  # the sweep (spec and report) the changes were chosen by
+    evidence: Optional[str] = None  # the sweep (its report folder) the changes were chosen by, or "published: <source>"
 
 
 _PPO_SWEEP = "experiments/reports/ppo_vs_sac-full/numbers.json"
@@ -130,6 +130,14 @@ _SWEPT = "deterministic evaluation, the tuning sweep's best configuration"
 def _tuned(task: str) -> str:
     return _TUNE.format(task) + "/results.json"
 
+
+# rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
+# ortho_init off, log_std_init -2, 256×256 ReLU, normalize: true for observations and rewards)
+ZOO_PPO_HALFCHEETAH = {"rollout_length": 512, "num_minibatches": 8, "num_epochs": 20,
+                       "policy_hidden": (256, 256), "value_hidden": (256, 256), "activation": "relu",
+                       "kernel_init": "lecun_uniform", "init_log_std": -2.0, "normalize_rewards": True,
+                       "learning_rate": 2.0633e-05, "gamma": 0.98, "gae_lambda": 0.92, "clip_eps": 0.1,
+                       "ent_coef": 0.000401762, "vf_coef": 0.58096, "max_grad_norm": 0.8}
 
 # The task tables. A task not listed takes the regimes as they are.
 TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
@@ -150,8 +158,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            "classic": TaskPreset(reached=Reached(1923, 2500, 1273, 5, 999_424, _CPU, _PPO_CLASSIC),
-                                  held_to="SB3 zoo 5819 at 1M env steps"),
+            # the lecture's loop left four seeds of five near 1,900 (NOTES); these are the SB3
+            # zoo's published HalfCheetah values, whose VecNormalize also scales rewards
+            "classic": TaskPreset(changes=ZOO_PPO_HALFCHEETAH,
+                                  reached=Reached(3467, 3328, 1551, 5, 999_936, _CPU, _PPO_CLASSIC),
+                                  held_to="SB3 zoo 5819 at 1M env steps",
+                                  evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
             "parallel": TaskPreset(changes={"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
                                    num_timesteps=6_000_000,
                                    reached=Reached(3568, 3568, 331, 2, 5_963_776, _H200, _tuned("halfcheetah"),
@@ -244,7 +256,10 @@ def standing(tuned: TaskPreset) -> str:
     """What a task's entry reached, the figure it is held to and the sweep that chose it."""
     reached = tuned.reached.line() if tuned.reached else "not measured yet"
     held = f"; held to {tuned.held_to}" if tuned.held_to else ""
-    chosen = f"; changes chosen by {tuned.evidence}" if tuned.evidence else ""
+    if tuned.evidence and tuned.evidence.startswith("published: "):
+        chosen = f"; values {tuned.evidence}"
+    else:
+        chosen = f"; changes chosen by {tuned.evidence}" if tuned.evidence else ""
     return reached + held + chosen
 
 

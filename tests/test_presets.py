@@ -63,9 +63,12 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                 hp.validate()
                 assert set(entry.changes) <= {f.name for f in dataclasses.fields(config)} | \
                     {f.name for f in dataclasses.fields(hp)}, (env, algo, name)
-                # tuned values name the sweep that chose them, and it is in the repository
+                # changed values name where they come from: a sweep in the repository, or values
+                # published for the task (then measured here: the entry carries what they reached)
                 assert not entry.changes or entry.evidence, (env, algo, name)
-                if entry.evidence:
+                if entry.evidence and entry.evidence.startswith("published: "):
+                    assert entry.reached is not None, (env, algo, name)
+                elif entry.evidence:
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
 
 
