@@ -58,10 +58,14 @@ def update(stats: RunningStats, x: jax.Array) -> RunningStats:
     return merge(stats, from_batch(x))
 
 
+def _std_or_one(stats: RunningStats, eps: float) -> jax.Array:
+    """The standard deviation, or 1 while no data was seen."""
+    return jnp.where(stats.count > 1, jnp.sqrt(stats.variance + eps), 1.0)
+
+
 def normalize(stats: RunningStats, x: jax.Array, clip: float = 10.0, eps: float = 1e-8) -> jax.Array:
     """``(x - mean) / std`` clipped to ``[-clip, clip]``; identity while no data was seen."""
-    std = jnp.where(stats.count > 1, jnp.sqrt(stats.variance + eps), 1.0)
-    return jnp.clip((x - stats.mean) / std, -clip, clip)
+    return jnp.clip((x - stats.mean) / _std_or_one(stats, eps), -clip, clip)
 
 
 @struct.dataclass
@@ -97,5 +101,4 @@ def update_returns(rs: ReturnStats, reward: jax.Array, done: jax.Array, gamma) -
 
 def scale_rewards(rs: ReturnStats, reward: jax.Array, clip: float = 10.0, eps: float = 1e-8) -> jax.Array:
     """``reward / std(return)`` clipped to ``[-clip, clip]``; identity while no data was seen."""
-    std = jnp.where(rs.stats.count > 1, jnp.sqrt(rs.stats.variance[0] + eps), 1.0)
-    return jnp.clip(reward / std, -clip, clip)
+    return jnp.clip(reward / _std_or_one(rs.stats, eps)[0], -clip, clip)

@@ -113,11 +113,10 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
         if self.physics_state not in PHYSICS_STATES:
             raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
-        for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value"):
+        for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value",
+                     "recompute_advantages"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ppo config: {name} must be True or False, got {getattr(self, name)!r}")
-        if not isinstance(self.recompute_advantages, bool):
-            raise ValueError(f"ppo config: recompute_advantages must be True or False, got {self.recompute_advantages!r}")
         segments = self.batch_size // (seg or self.rollout_length)
         if self.recompute_advantages and segments % self.num_minibatches:
             raise ValueError(

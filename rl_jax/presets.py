@@ -123,12 +123,16 @@ _H200 = "NVIDIA H200, MJX"
 _CPU = "2-core CPU, native MuJoCo"
 _PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
-_TUNE = "experiments/reports/tune/tune_ppo_parallel_{}"
-_SWEPT = "deterministic evaluation, the tuning sweep's best configuration"
 
 
-def _tuned(task: str) -> str:
-    return _TUNE.format(task) + "/results.json"
+def _swept(task: str, changes: Mapping[str, Any], iqm: float, mean: float, std: float, held_to: str) -> TaskPreset:
+    """A ``parallel`` PPO entry chosen by ``experiments/specs/tune_ppo_parallel_<task>.yaml``
+    (2 seeds, 6M env steps on one H200), showing its best configuration's figures."""
+    folder = f"experiments/reports/tune/tune_ppo_parallel_{task}"
+    return TaskPreset(changes=changes, num_timesteps=6_000_000,
+                      reached=Reached(iqm, mean, std, 2, 5_963_776, _H200, folder + "/results.json",
+                                      "deterministic evaluation, the tuning sweep's best configuration"),
+                      held_to=held_to, evidence=folder)
 
 
 # rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
@@ -145,11 +149,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         "ppo": {
             "classic": TaskPreset(reached=Reached(2746, 2674, 739, 5, 999_424, _CPU, _PPO_CLASSIC),
                                   held_to="SB3 zoo 2410 at 1M env steps"),
-            "parallel": TaskPreset(changes={"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0},
-                                   num_timesteps=6_000_000,
-                                   reached=Reached(3450, 3450, 173, 2, 5_963_776, _H200, _tuned("hopper"), _SWEPT),
-                                   held_to="SB3 zoo 2410 at 1M env steps",
-                                   evidence=_TUNE.format("hopper")),
+            "parallel": _swept("hopper", {"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0}, 3450, 3450, 173,
+                               "SB3 zoo 2410 at 1M env steps"),
         },
         "sac": {"parallel": TaskPreset(
             num_timesteps=500_000,
@@ -164,12 +165,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                   reached=Reached(3467, 3328, 1551, 5, 999_936, _CPU, _PPO_CLASSIC),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
-            "parallel": TaskPreset(changes={"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
-                                   num_timesteps=6_000_000,
-                                   reached=Reached(3568, 3568, 331, 2, 5_963_776, _H200, _tuned("halfcheetah"),
-                                                   _SWEPT),
-                                   held_to="SB3 zoo 5819 at 1M env steps",
-                                   evidence=_TUNE.format("halfcheetah")),
+            "parallel": _swept("halfcheetah", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0}, 3568, 3568,
+                               331, "SB3 zoo 5819 at 1M env steps"),
         },
         "sac": {"parallel": TaskPreset(
             num_timesteps=500_000,
@@ -178,12 +175,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
                                                held_to="SB3 zoo 3479 at 1M env steps"),
-                         "parallel": TaskPreset(changes={"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
-                                                num_timesteps=6_000_000,
-                                                reached=Reached(2302, 2302, 1372, 2, 5_963_776, _H200,
-                                                                _tuned("walker2d"), _SWEPT),
-                                                held_to="SB3 zoo 3479 at 1M env steps",
-                                                evidence=_TUNE.format("walker2d"))}},
+                         "parallel": _swept("walker2d", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
+                                            2302, 2302, 1372, "SB3 zoo 3479 at 1M env steps")}},
     "ant": {"ppo": {"classic": TaskPreset(reached=Reached(1351, 1418, 594, 5, 999_424, _CPU, _PPO_CLASSIC),
                                           held_to="SB3 zoo 1327 at 1M env steps"),
                     "parallel": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps")}},
