@@ -25,6 +25,7 @@ continues exactly (bit for bit on CPU) where the saved run stood.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from typing import Any, Dict, List, Optional
@@ -132,21 +133,48 @@ def state_from_flat(flat: Dict[str, Any], meta: Dict[str, Any], like: Any, where
 
 
 def quiet_aborted_reads() -> None:
-    """After a read of a damaged checkpoint failed: tensorstore may still complete the read's
-    other requests and hand their results to orbax's event loop, closed by then, which Python
-    reports as an ignored ``RuntimeError('Event loop is closed')`` traceback, sometimes at
-    exit. Those late results are of no use; every other unraisable error is reported as usual."""
-    previous = sys.unraisablehook
-    if getattr(previous, "_rl_jax_quiet", False):
-        return
+    """For reads that may meet a damaged checkpoint, called before them. When one read fails,
+    tensorstore may still complete its other requests, at once or at exit, and Python reports
+    what became of them as tracebacks no user can act on: ``RuntimeError('Event loop is
+    closed')`` through the unraisable hook or (tensorstore's callback thread calls
+    ``PyErr_Print``) ``sys.excepthook``, and asyncio's log of a task whose error nobody read.
+    Those are dropped; every other error is reported as usual."""
+    if not getattr(sys.unraisablehook, "_rl_jax_quiet", False):
+        previous_unraisable = sys.unraisablehook
 
-    def hook(unraisable):
-        e = unraisable.exc_value
-        if not (isinstance(e, RuntimeError) and str(e) == "Event loop is closed"):
-            previous(unraisable)
+        def unraisable(u):
+            if not _is_closed_loop(u.exc_value):
+                previous_unraisable(u)
 
-    hook._rl_jax_quiet = True
-    sys.unraisablehook = hook
+        unraisable._rl_jax_quiet = True
+        sys.unraisablehook = unraisable
+    if not getattr(sys.excepthook, "_rl_jax_quiet", False):
+        previous_except = sys.excepthook
+
+        def excepthook(kind, value, tb):
+            if not _is_closed_loop(value):
+                previous_except(kind, value, tb)
+
+        excepthook._rl_jax_quiet = True
+        sys.excepthook = excepthook
+    asyncio_log = logging.getLogger("asyncio")
+    if _LOST_TASK_ERRORS not in asyncio_log.filters:
+        asyncio_log.addFilter(_LOST_TASK_ERRORS)
+
+
+def _is_closed_loop(e: BaseException) -> bool:
+    return isinstance(e, RuntimeError) and str(e) == "Event loop is closed"
+
+
+class _LostTaskErrors(logging.Filter):
+    """asyncio's "Task exception was never retrieved" (and its Future form): the error of a
+    read that another read's failure had already ended."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).split("\n", 1)[0].endswith("exception was never retrieved")
+
+
+_LOST_TASK_ERRORS = _LostTaskErrors()
 
 
 def short_error(e: BaseException, limit: int = 160) -> str:

@@ -103,10 +103,10 @@ def read_run_config(run_dir: str) -> Dict[str, Any]:
 
 def _read(where: str, fn, *args):
     """``fn(*args)``, with a damaged file reported as one ``ValueError`` naming ``where``."""
+    checkpoint.quiet_aborted_reads()  # before the read: a failed one's late results can come at once
     try:
         return fn(*args)
     except Exception as e:  # orbax and tensorstore raise many types for a damaged file
-        checkpoint.quiet_aborted_reads()
         raise ValueError(f"{where} cannot be read, the policy there is damaged ({checkpoint.short_error(e)})") from None
 
 

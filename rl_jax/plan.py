@@ -188,13 +188,13 @@ def read_resume_point(path: str) -> ResumePoint:
         raise UserError(f"--resume {path}: no checkpoint there (expected {os.path.join(path, checkpoint.CHECKPOINT_DIR)}"
                         "/<iteration>/, as rl-jax train --out writes)")
     skipped, damaged = [], []
+    checkpoint.quiet_aborted_reads()  # before reading: a failed read's late results can come at once
     with checkpoint.RunCheckpoints(ckpt_dir, read_only=True) as ckpts:
         for step in reversed(ckpts.steps()):
             try:
                 meta = ckpts.meta(step)
                 flat = ckpts.read_state(step)
             except Exception as e:  # orbax and tensorstore raise many types for a damaged file
-                checkpoint.quiet_aborted_reads()
                 skipped.append(f"checkpoint {os.path.join(ckpt_dir, str(step))} is damaged and was skipped "
                                f"({checkpoint.short_error(e)})")
                 damaged.append(step)

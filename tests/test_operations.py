@@ -6,6 +6,7 @@ first compiles; the others load its executables.
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 import signal
@@ -366,6 +367,32 @@ def test_resume_with_no_intact_checkpoint_says_so_in_one_line(ref_run, tmp_path,
     err = capsys.readouterr().err
     assert f"--resume {run}: no intact checkpoint in {run / 'checkpoints'}: checkpoint" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_late_reads_of_a_damaged_checkpoint_print_nothing_and_other_errors_still_do(monkeypatch, capsys, caplog):
+    """A damaged checkpoint's other reads may finish after orbax closed its event loop;
+    tensorstore's callback thread reports that through sys.excepthook (PyErr_Print) or the
+    unraisable hook, and asyncio logs the reads whose errors nobody collected. Those are
+    quietened, and only those."""
+    monkeypatch.setattr(sys, "excepthook", sys.__excepthook__)
+    monkeypatch.setattr(sys, "unraisablehook", sys.__unraisablehook__)
+    checkpoint.quiet_aborted_reads()
+    checkpoint.quiet_aborted_reads()  # a second damaged checkpoint does not wrap the hooks twice
+    assert sys.excepthook.__closure__[0].cell_contents is sys.__excepthook__
+    closed = RuntimeError("Event loop is closed")
+    sys.excepthook(RuntimeError, closed, None)
+    sys.unraisablehook(type("U", (), dict(exc_type=RuntimeError, exc_value=closed, exc_traceback=None,
+                                          err_msg=None, object=None))())
+    assert capsys.readouterr().err == ""
+    sys.excepthook(ValueError, ValueError("another error"), None)
+    assert "ValueError: another error" in capsys.readouterr().err
+    # asyncio's log of a read task whose error nobody collected is dropped; its other errors are kept
+    log = logging.getLogger("asyncio")
+    with caplog.at_level(logging.ERROR, logger="asyncio"):
+        log.error("Task exception was never retrieved\nfuture: <Task finished name='Task-50'>")
+        log.error("Future exception was never retrieved\nfuture: <Future finished>")
+        log.error("Exception in callback something()")
+    assert [r.getMessage() for r in caplog.records] == ["Exception in callback something()"]
 
 
 def test_damaged_run_files_are_named_in_one_line(ref_run, tmp_path, capsys):
