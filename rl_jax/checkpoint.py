@@ -134,29 +134,19 @@ def state_from_flat(flat: Dict[str, Any], meta: Dict[str, Any], like: Any, where
 
 def quiet_aborted_reads() -> None:
     """For reads that may meet a damaged checkpoint, called before them. When one read fails,
-    tensorstore may still complete its other requests, at once or at exit, and Python reports
-    what became of them as tracebacks no user can act on: ``RuntimeError('Event loop is
-    closed')`` through the unraisable hook or (tensorstore's callback thread calls
-    ``PyErr_Print``) ``sys.excepthook``, and asyncio's log of a task whose error nobody read.
-    Those are dropped; every other error is reported as usual."""
+    tensorstore may still complete its other requests, at once or at exit, and hand their
+    results to orbax's event loop, closed by then: Python reports each as an unraisable
+    ``RuntimeError('Event loop is closed')`` traceback, and asyncio logs the tasks whose error
+    nobody read. Those are dropped; every other error is reported as usual."""
     if not getattr(sys.unraisablehook, "_rl_jax_quiet", False):
-        previous_unraisable = sys.unraisablehook
+        previous = sys.unraisablehook
 
-        def unraisable(u):
-            if not _is_closed_loop(u.exc_value):
-                previous_unraisable(u)
+        def hook(unraisable):
+            if not _is_closed_loop(unraisable.exc_value):
+                previous(unraisable)
 
-        unraisable._rl_jax_quiet = True
-        sys.unraisablehook = unraisable
-    if not getattr(sys.excepthook, "_rl_jax_quiet", False):
-        previous_except = sys.excepthook
-
-        def excepthook(kind, value, tb):
-            if not _is_closed_loop(value):
-                previous_except(kind, value, tb)
-
-        excepthook._rl_jax_quiet = True
-        sys.excepthook = excepthook
+        hook._rl_jax_quiet = True
+        sys.unraisablehook = hook
     asyncio_log = logging.getLogger("asyncio")
     if _LOST_TASK_ERRORS not in asyncio_log.filters:
         asyncio_log.addFilter(_LOST_TASK_ERRORS)

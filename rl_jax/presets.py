@@ -249,10 +249,10 @@ def standing(tuned: TaskPreset) -> str:
     """What a task's entry reached, the figure it is held to and the sweep that chose it."""
     reached = tuned.reached.line() if tuned.reached else "not measured yet"
     held = f"; held to {tuned.held_to}" if tuned.held_to else ""
-    if tuned.evidence and tuned.evidence.startswith("published: "):
-        chosen = f"; values {tuned.evidence}"
-    else:
-        chosen = f"; changes chosen by {tuned.evidence}" if tuned.evidence else ""
+    chosen = ""
+    if tuned.evidence:
+        published = tuned.evidence.startswith("published: ")
+        chosen = f"; values {tuned.evidence}" if published else f"; changes chosen by {tuned.evidence}"
     return reached + held + chosen
 
 

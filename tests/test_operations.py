@@ -370,21 +370,26 @@ def test_resume_with_no_intact_checkpoint_says_so_in_one_line(ref_run, tmp_path,
 
 
 def test_late_reads_of_a_damaged_checkpoint_print_nothing_and_other_errors_still_do(monkeypatch, capsys, caplog):
-    """A damaged checkpoint's other reads may finish after orbax closed its event loop;
-    tensorstore's callback thread reports that through sys.excepthook (PyErr_Print) or the
-    unraisable hook, and asyncio logs the reads whose errors nobody collected. Those are
-    quietened, and only those."""
-    monkeypatch.setattr(sys, "excepthook", sys.__excepthook__)
+    """A damaged checkpoint's other reads may finish after orbax closed its event loop; Python
+    reports each through the unraisable hook, and asyncio logs the reads whose errors nobody
+    collected. Those are quietened, and only those."""
     monkeypatch.setattr(sys, "unraisablehook", sys.__unraisablehook__)
     checkpoint.quiet_aborted_reads()
-    checkpoint.quiet_aborted_reads()  # a second damaged checkpoint does not wrap the hooks twice
-    assert sys.excepthook.__closure__[0].cell_contents is sys.__excepthook__
-    closed = RuntimeError("Event loop is closed")
-    sys.excepthook(RuntimeError, closed, None)
-    sys.unraisablehook(type("U", (), dict(exc_type=RuntimeError, exc_value=closed, exc_traceback=None,
-                                          err_msg=None, object=None))())
+    hook = sys.unraisablehook
+    assert hook is not sys.__unraisablehook__
+    checkpoint.quiet_aborted_reads()  # a second damaged checkpoint does not wrap the hook again
+    assert sys.unraisablehook is hook
+
+    class RaisesWhenCollected:  # Python hands an error raised in __del__ to the unraisable hook
+        def __init__(self, error):
+            self.error = error
+
+        def __del__(self):
+            raise self.error
+
+    RaisesWhenCollected(RuntimeError("Event loop is closed"))
     assert capsys.readouterr().err == ""
-    sys.excepthook(ValueError, ValueError("another error"), None)
+    RaisesWhenCollected(ValueError("another error"))
     assert "ValueError: another error" in capsys.readouterr().err
     # asyncio's log of a read task whose error nobody collected is dropped; its other errors are kept
     log = logging.getLogger("asyncio")
