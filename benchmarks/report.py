@@ -85,11 +85,11 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
         v = suite.load_file(os.path.join(results, path)) or {}
         link = f"[{what}](benchmarks/results/{path})"
         if "rows" in v:  # returns.py: a row per task, against the SB3 zoo's figure
-            for r in v["rows"]:
+            for r in (r for r in v["rows"] if r["seeds"]):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo else ""
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "
-                             f"at {suite._fmt(r['env_steps'])} env steps, {r['seeds']} seeds | {_where(v)} | "
+                             f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
                              f"{zoo if zoo is not None else '–'} (SB3 zoo, 1 seed) | {ratio} |")
         elif os.path.basename(path).startswith("returns_"):

@@ -6,8 +6,15 @@ per seed) and records IQM, mean ± std and min–max of the per-seed returns, wi
 published figure for the task (one seed each, Gym v3 tasks; ours are Gymnasium's v5 definitions
 on brax's MJCF: see ``envs/locomotion.py``), and a PNG of the learning curves (training episode
 return against env steps, mean ± std across seeds). ``train_seconds``: the training time of each
-chunk of seeds that trained together (compilation excluded). Runs are resumable: the same
-command again skips every finished seed.
+chunk of seeds that trained together (compilation excluded).
+
+Runs are resumable at two levels. The sweep's ``--data`` folders keep the state of a chunk cut
+short (``--max-seconds``), on the machine that ran it. And the ``--out`` JSON keeps every
+finished seed (its return, env steps, training time, the commit it trained at and its learning
+curve, thinned): the same command with the same ``--out`` trains only the seeds the JSON lacks,
+so a run longer than one session (SAC on a CPU: about an hour per seed and 1M env steps) is
+spread over several, one seed per chunk (``--chunk-size 1``), with the JSON committed between
+them. A row whose configuration differs (preset, budget, overrides, episodes) starts over.
 
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env halfcheetah \\
         --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 4 hours on 2 cores
@@ -25,6 +32,7 @@ import json
 import os
 import sys
 import time
+from typing import Dict, NamedTuple
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:0] = [os.path.dirname(HERE), HERE]
@@ -37,55 +45,155 @@ ZOO = {
 }
 
 
-def train_task(algo: str, env: str, preset: str, timesteps: int, seeds: int, episodes: int, overrides: dict,
-               data: str, log) -> dict:
-    """One task's seeds through the sweep: per-seed evaluation returns and the learning curves."""
+CURVE_POINTS = 200  # a seed's learning curve as kept in the JSON
+
+
+class Task(NamedTuple):
+    """What one row of the results trains: its seeds are ``range(seeds)``."""
+
+    algo: str
+    env: str
+    preset: str
+    timesteps: int
+    seeds: int
+    episodes: int
+    overrides: Dict[str, str]
+
+    def matches(self, row: dict) -> bool:
+        """Whether an earlier row trained this configuration (its seeds may count differently)."""
+        return (row.get("algo"), row.get("env"), row.get("preset"), row.get("timesteps"),
+                row.get("episodes_per_seed"), row.get("overrides")) == (
+                   self.algo, self.env, self.preset, self.timesteps, self.episodes, self.overrides)
+
+
+def thin(steps, returns, points: int = CURVE_POINTS):
+    """A learning curve in at most ``points`` bins of iterations: each bin's last env step and the
+    mean return of the episodes that ended in it (the previous bin's where none did; None before
+    the first episode)."""
     import numpy as np
 
+    steps, returns = np.asarray(steps), np.asarray(returns, np.float64)
+    xs, ys, last = [], [], None
+    for idx in np.array_split(np.arange(len(steps)), min(points, len(steps))):
+        ended = returns[idx][np.isfinite(returns[idx])]
+        last = round(float(ended.mean()), 2) if len(ended) else last
+        xs.append(int(steps[idx[-1]]))
+        ys.append(last)
+    return xs, ys
+
+
+def commit() -> str:
+    """The checkout's commit, "+dirty" when its tracked files differ from it ("" outside git)."""
+    import subprocess
+
+    def git(*a):
+        return subprocess.run(["git", "-C", os.path.dirname(HERE), *a], capture_output=True, text=True, timeout=30)
+
+    try:
+        head = git("rev-parse", "--short", "HEAD")
+        if head.returncode:
+            return ""
+        dirty = git("status", "--porcelain", "--untracked-files=no").stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return head.stdout.strip() + ("+dirty" if dirty else "")
+
+
+def train_task(task: Task, done: dict, data: str, log, chunk_size=None, max_seconds=None) -> dict:
+    """Trains the seeds that ``done`` (seed: its record) lacks through the sweep; the row of
+    every finished seed, ``done``'s and this call's."""
     from rl_jax import sweep
 
-    spec = sweep.SweepSpec.from_dict(dict(algo=algo, env=env, preset=preset, num_timesteps=timesteps,
-                                          seeds=list(range(seeds)), eval_episodes=episodes, set=overrides))
-    folder = os.path.join(data, f"{algo}-{preset}-{env.replace(':', '_')}")
-    t0 = time.perf_counter()
-    result = sweep.run_sweep(spec, folder, log=log)
-    wall = time.perf_counter() - t0
-    (conf,) = result.configurations
-    per_seed, curves, env_steps, seconds = [], [], set(), set()
-    for s in spec.seeds:
-        with open(os.path.join(sweep.run_dir(folder, conf.config_id, s), "result.json")) as f:
-            done = json.load(f)
-        per_seed.append(done["eval_return"])
-        env_steps.add(done["env_steps"])
-        seconds.add(round(done["train_seconds_chunk"], 1))
-        m = sweep.load_run_metrics(sweep.run_dir(folder, conf.config_id, s))
-        curves.append((np.asarray(m["env_steps"]), sweep.forward_fill(np.asarray(m["episode_return"], np.float64))))
-    (steps,) = env_steps  # every seed trains the same whole iterations
-    return {"env": env, "algo": algo, "preset": preset, "timesteps": timesteps, "env_steps": steps, "seeds": seeds,
-            "episodes_per_seed": episodes, "overrides": overrides, "per_seed_eval_return": per_seed,
-            **sweep.aggregate(per_seed), "zoo": ZOO.get(algo, {}).get(env),
-            "physics": result.physics, "train_seconds": sorted(seconds), "wall_s_this_call": wall,
-            "folder": folder}, curves
+    done = {s: r for s, r in done.items() if s < task.seeds}
+    pending = [s for s in range(task.seeds) if s not in done]
+    folder = os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}")
+    wall = 0.0
+    if pending:
+        spec = sweep.SweepSpec.from_dict(dict(algo=task.algo, env=task.env, preset=task.preset,
+                                              num_timesteps=task.timesteps, seeds=pending,
+                                              eval_episodes=task.episodes, set=task.overrides, chunk_size=chunk_size))
+        t0 = time.perf_counter()
+        result = sweep.run_sweep(spec, folder, log=log, max_seconds=max_seconds)
+        wall = time.perf_counter() - t0
+        (conf,) = result.configurations
+        trained_at = commit()
+        for s in pending:
+            record = seed_record(sweep.run_dir(folder, conf.config_id, s), s)
+            if record is not None:  # None: cut short by max_seconds, a later call goes on
+                done[s] = dict(record, commit=trained_at, physics=result.physics)
+    records = [done[s] for s in sorted(done)]
+    row = {"env": task.env, "algo": task.algo, "preset": task.preset, "timesteps": task.timesteps,
+           "seeds": len(records), "seeds_requested": task.seeds, "episodes_per_seed": task.episodes,
+           "overrides": task.overrides, "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall,
+           "folder": folder, "per_seed": records}
+    if records:
+        per_seed = [r["eval_return"] for r in records]
+        (steps,) = {r["env_steps"] for r in records}  # every seed trains the same whole iterations
+        row.update(env_steps=steps, per_seed_eval_return=per_seed, **sweep.aggregate(per_seed),
+                   physics=records[-1]["physics"], train_seconds=sorted({r["train_seconds_chunk"] for r in records}))
+    return row
 
 
-def plot(curves_by_task: dict, path: str, title: str) -> None:
+def seed_record(run: str, seed: int):
+    """A finished run's figures and thinned learning curve (None if it has not finished)."""
+    from rl_jax import sweep
+
+    if not os.path.exists(os.path.join(run, "result.json")):
+        return None
+    with open(os.path.join(run, "result.json")) as f:
+        finished = json.load(f)
+    m = sweep.load_run_metrics(run)
+    steps, returns = thin(m["env_steps"], m["episode_return"])
+    return {"seed": seed, "eval_return": finished["eval_return"], "env_steps": finished["env_steps"],
+            "train_seconds_chunk": round(finished["train_seconds_chunk"], 1),
+            "curve": {"env_steps": steps, "episode_return": returns}}
+
+
+def earlier_records(path: str, task: Task, log) -> dict:
+    """The finished seeds that ``path`` (an earlier call's JSON) holds for ``task``'s configuration."""
+    for row in load_rows(path):
+        if row.get("env") != task.env:
+            continue
+        if not task.matches(row):
+            log(f"{task.env}: {path} holds another configuration's row; it is replaced")
+            return {}
+        return {r["seed"]: r for r in row.get("per_seed", [])}
+    return {}
+
+
+def load_rows(path: str) -> list:
+    if not os.path.exists(path):
+        return []
+    try:
+        with open(path) as f:
+            return json.load(f)["rows"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"returns.py: --out {path} is not a results file this script wrote ({e}); "
+                         f"name another file, or remove it to start over") from None
+
+
+def plot(rows: list, path: str, title: str) -> None:
+    """Each task's training episode return against env steps, mean ± std across its seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    n = len(curves_by_task)
-    fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.6), squeeze=False)
-    for ax, (task, (curves, zoo)) in zip(axes[0], curves_by_task.items()):
+    rows = [r for r in rows if r.get("per_seed")]
+    fig, axes = plt.subplots(1, max(len(rows), 1), figsize=(4.5 * max(len(rows), 1), 3.6), squeeze=False)
+    for ax, row in zip(axes[0], rows):
+        curves = [(np.asarray(r["curve"]["env_steps"]),
+                   np.asarray([np.nan if y is None else y for y in r["curve"]["episode_return"]], np.float64))
+                  for r in row["per_seed"]]
         steps = curves[0][0]
         ys = np.stack([np.interp(steps, x, y) for x, y in curves])
         mean, std = ys.mean(0), ys.std(0)
-        ax.plot(steps, mean, label="rl_jax (mean of seeds)")
+        ax.plot(steps, mean, label=f"rl_jax (mean of {len(curves)} seeds)")
         ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
-        if zoo is not None:
-            ax.axhline(zoo, color="k", ls="--", lw=1, label="SB3 zoo, 1M steps")
-        ax.set_title(task)
+        if row["zoo"] is not None:
+            ax.axhline(row["zoo"], color="k", ls="--", lw=1, label="SB3 zoo, 1M steps")
+        ax.set_title(row["env"])
         ax.set_xlabel("env steps")
         ax.set_ylabel("training episode return")
         ax.legend(fontsize=8)
@@ -99,7 +207,11 @@ def table(rows: list) -> str:
     lines = ["| task | seeds | IQM | mean ± std | min–max | SB3 zoo | IQM ≥ zoo |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         zoo = r["zoo"]
-        lines.append(f"| {r['env']} | {r['seeds']} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | "
+        seeds = f"{r['seeds']}" if r["seeds"] >= r.get("seeds_requested", 0) else f"{r['seeds']} of {r['seeds_requested']}"
+        if not r["seeds"]:
+            lines.append(f"| {r['env']} | {seeds} | – | – | – | {zoo if zoo is not None else '–'} | – |")
+            continue
+        lines.append(f"| {r['env']} | {seeds} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | "
                      f"{r['min']:.0f}–{r['max']:.0f} | {zoo if zoo is not None else '–'} | "
                      f"{'–' if zoo is None else ('yes' if r['iqm'] >= zoo else 'no')} |")
     return "\n".join(lines) + "\n"
@@ -112,45 +224,62 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="classic")
     p.add_argument("--timesteps", type=int, default=None,
                    help="env steps per run (default: each task's budget for the preset, rl_jax.presets.budget)")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0 to SEEDS-1 (those --out holds are not trained again)")
     p.add_argument("--episodes", type=int, default=10, help="deterministic evaluation episodes per seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="an override for every run")
+    p.add_argument("--chunk-size", type=int, default=None,
+                   help="seeds trained together in one program (default: as many as memory allows); 1 keeps "
+                        "each seed as it finishes")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="stop after the first compiled call past this many seconds (its chunk saved in --data)")
     p.add_argument("--data", default=os.path.join("runs", "returns"), help="the sweeps' folders (resumable)")
-    p.add_argument("--out", default=None, help="JSON path (the table and the PNG are written beside it)")
+    p.add_argument("--out", default=None, help="JSON path (the table and the PNG are written beside it); "
+                                               "its finished seeds are kept")
     args = p.parse_args(argv)
+    for name in ("seeds", "episodes", "chunk_size"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            p.error(f"--{name.replace('_', '-')} must be a positive integer, got {value}")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        p.error(f"--max-seconds must be positive, got {args.max_seconds}")
     if args.seeds < 5:
         print(f"note: {args.seeds} seeds; a claim about returns rests on 5 or more", flush=True)
     from brax_compat import meta
+    from rl_jax import presets
     from rl_jax.config import UserError, parse_set
+    from rl_jax.sweep import atomic_write_json
 
     try:
-        overrides = parse_set(args.set)
+        overrides = {k: str(v) for k, v in parse_set(args.set).items()}
     except UserError as e:
         p.error(str(e))
     tasks = args.env or ["hopper"]
     out = args.out or os.path.join(HERE, "results", f"returns_{args.algo}_{args.preset}.json")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    rows, curves = [], {}
-    from rl_jax import presets
-
+    rows = load_rows(out)  # the other tasks' rows stay as they are
+    info = meta()
     for env in tasks:
-        timesteps = args.timesteps or presets.budget(args.algo, args.preset, env)
-        row, c = train_task(args.algo, env, args.preset, timesteps, args.seeds, args.episodes,
-                            {k: str(v) for k, v in overrides.items()}, args.data, print)
-        rows.append(row)
-        curves[env] = (c, row["zoo"])
-        with open(out, "w") as f:  # after every task: a run cut short keeps what it finished
-            json.dump({**meta(), "evaluation": "deterministic policy (mean action), rl_jax.evaluation",
-                       "statistic": "per seed: mean return over its evaluation episodes; across seeds: IQM, "
-                                    "mean ± std, min-max", "rows": rows}, f, indent=2)
-        print(f"{args.algo} {args.preset} {env}: IQM {row['iqm']:.1f}, mean {row['mean']:.1f} ± {row['std']:.1f} "
-              f"over {args.seeds} seeds (zoo {row['zoo']})", flush=True)
+        task = Task(args.algo, env, args.preset, args.timesteps or presets.budget(args.algo, args.preset, env),
+                    args.seeds, args.episodes, overrides)
+        done = earlier_records(out, task, print)
+        if done:
+            print(f"{env}: {len(done)} seeds finished earlier, kept from {out}", flush=True)
+        row = train_task(task, done, args.data, print, args.chunk_size, args.max_seconds)
+        for r in row["per_seed"]:
+            r.setdefault("machine", info["machine"])
+        rows = [r for r in rows if r.get("env") != env] + [row]
+        # after every task, atomically: the file is the record of hours of training
+        atomic_write_json(out, {**info, "evaluation": "deterministic policy (mean action), rl_jax.evaluation",
+                                "statistic": "per seed: mean return over its evaluation episodes; across seeds: IQM, "
+                                             "mean ± std, min-max", "rows": rows})
+        if row["seeds"]:
+            print(f"{args.algo} {args.preset} {env}: IQM {row['iqm']:.1f}, mean {row['mean']:.1f} ± {row['std']:.1f} "
+                  f"over {row['seeds']} of {args.seeds} seeds (zoo {row['zoo']})", flush=True)
     base = os.path.splitext(out)[0]
     with open(base + ".md", "w") as f:
         f.write(table(rows))
-    steps = sorted({r["env_steps"] for r in rows})
-    plot(curves, base + ".png", f"{args.algo} {args.preset}, {' / '.join(f'{n:,}' for n in steps)} env steps, "
-                                f"{args.seeds} seeds")
+    steps = sorted({r["env_steps"] for r in rows if r["seeds"]})
+    plot(rows, base + ".png", f"{args.algo} {args.preset}, {' / '.join(f'{n:,}' for n in steps)} env steps")
     print(table(rows) + f"wrote {out}, {base}.md, {base}.png")
     return 0
 

@@ -305,14 +305,22 @@ def _returns(files: dict, st: _Style) -> list[str]:
                     rows)
 
 
+def seeds_done(row: dict) -> str:
+    """A returns.py row's seeds: "3 of 5" while a run spread over sessions is short of its seeds."""
+    asked = row.get("seeds_requested", row["seeds"])
+    return f"{row['seeds']}" if row["seeds"] >= asked else f"{row['seeds']} of {asked}"
+
+
 def _returns_zoo(files: dict, st: _Style) -> list[str]:
     rows = []
     for k, v in files.items():
         for r in v.get("rows", []):
+            if not r["seeds"]:
+                continue  # a run spread over sessions that has finished no seed yet
             zoo = r.get("zoo")
             verdict = "–" if zoo is None else ("yes" if r["iqm"] >= zoo else "no")
             rows.append((f"| {st.name(k)} | {r['algo']} | {r['preset']} | {r['env']} | {_fmt(r.get('env_steps'))} | "
-                         f"{r['seeds']} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | {r['min']:.0f}–{r['max']:.0f} | "
+                         f"{seeds_done(r)} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | {r['min']:.0f}–{r['max']:.0f} | "
                          f"{zoo if zoo is not None else '–'} | {verdict} |", v))
     return st.table(["## Returns over seeds beside the SB3 zoo (`returns.py`)", "",
                      "Deterministic evaluation of each seed's final policy (10 episodes), across seeds. The zoo's "

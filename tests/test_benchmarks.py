@@ -354,7 +354,38 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     assert "| hopper | 3 |" in (tmp_path / "r.md").read_text() and "| 2410 | no |" in (tmp_path / "r.md").read_text()
     capsys.readouterr()
     assert mod.main(argv) == 0
-    assert "3 runs already finished, 0 to run" in capsys.readouterr().out
+    assert "3 seeds finished earlier" in capsys.readouterr().out
+    assert json.loads(out.read_text())["rows"][0]["per_seed_eval_return"] == per_seed  # nothing retrained
+
+
+def test_returns_keeps_finished_seeds_in_its_json_across_machines(tmp_path, capsys):
+    """A returns.py run spread over sessions: the --out JSON alone (a fresh --data folder, as on
+    another machine) carries the finished seeds, one more seed trains on its own, the statistics
+    cover all of them, and a changed configuration starts over instead of mixing rows."""
+    import numpy as np
+
+    mod = _script("returns")
+    out = tmp_path / "r.json"
+    base = ["--algo", "ppo", "--preset", "quick", "--env", "cartpole", "--timesteps", "64", "--episodes", "2",
+            "--set", "num_envs=2", "--set", "rollout_length=8", "--set", "num_minibatches=2",
+            "--set", "policy_hidden=(8,)", "--set", "value_hidden=(8,)", "--out", str(out)]
+    assert mod.main(base + ["--seeds", "2", "--data", str(tmp_path / "a")]) == 0
+    (first,) = json.loads(out.read_text())["rows"]
+    assert [r["seed"] for r in first["per_seed"]] == [0, 1] and first["per_seed"][0]["curve"]["env_steps"][-1] == 64
+    capsys.readouterr()
+    assert mod.main(base + ["--seeds", "3", "--chunk-size", "1", "--data", str(tmp_path / "b")]) == 0
+    log = capsys.readouterr().out
+    assert "2 seeds finished earlier" in log and "over 3 of 3 seeds" in log
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["per_seed"][:2] == first["per_seed"]  # kept as they were, not trained again
+    assert len(list((tmp_path / "b").rglob("result.json"))) == 2  # seed 2's and its configuration's
+    assert row["seeds"] == 3 and row["mean"] == pytest.approx(np.mean(row["per_seed_eval_return"]))
+    assert "| cartpole | 3 |" in (tmp_path / "r.md").read_text()
+    capsys.readouterr()
+    assert mod.main(base + ["--seeds", "1", "--episodes", "3", "--data", str(tmp_path / "c")]) == 0
+    assert "another configuration's row; it is replaced" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["seeds"] == 1 and row["episodes_per_seed"] == 3
 
 
 def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
@@ -368,6 +399,12 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     assert "| returns_ppo_classic | ppo | classic | hopper | 999,424 | 5 | 2600 | 2500 ± 300 | 2000–3000 | 2410 | yes |" in lines
     assert any(line.startswith("| returns_ppo_classic | ppo | classic | humanoid |") and line.endswith("| – | – |")
                for line in lines)
+    # a run spread over sessions: its finished seeds of those asked, nothing for a task with none yet
+    partial = {"rows": [dict(row, seeds=2, seeds_requested=5), {"env": "ant", "algo": "ppo", "preset": "classic",
+                                                               "seeds": 0, "seeds_requested": 5, "zoo": 1327}]}
+    lines = suite.tables({"returns_ppo_classic": dict(v, **partial)})
+    assert any("| hopper | 999,424 | 2 of 5 | 2600 |" in line for line in lines)
+    assert not any("| ant |" in line for line in lines)
     (tmp_path / "cpu").mkdir()
     (tmp_path / "cpu" / "returns_ppo_classic.json").write_text(json.dumps(v))
     table = report.headline_table(str(tmp_path), [("PPO classic", "cpu/returns_ppo_classic.json")])
