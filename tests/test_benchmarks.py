@@ -335,7 +335,9 @@ def test_multi_device_refuses_bad_arguments_before_starting(capsys):
 
 def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     """benchmarks/returns.py at a tiny size: every seed trained and evaluated, the statistics
-    are those of the per-seed returns, and a second call resumes (trains nothing)."""
+    are those of the per-seed returns; a second call trains nothing, and a run spread over
+    sessions gets its finished seeds from the JSON alone (a fresh --data folder, as on another
+    machine) and trains only the seed it lacks, on its own."""
     import numpy as np
 
     mod = _script("returns")
@@ -350,42 +352,26 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     assert len(per_seed) == 3 and len(set(per_seed)) == 3  # three seeds, three trainings
     assert row["env_steps"] == 64  # 4 whole iterations of 2 envs × 8 steps
     assert row["mean"] == pytest.approx(np.mean(per_seed)) and row["min"] == min(per_seed) and row["zoo"] == 2410
+    assert [r["seed"] for r in row["per_seed"]] == [0, 1, 2] and row["per_seed"][0]["curve"]["env_steps"][-1] == 64
     assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| hopper | 3 |" in (tmp_path / "r.md").read_text() and "| 2410 | no |" in (tmp_path / "r.md").read_text()
     capsys.readouterr()
     assert mod.main(argv) == 0
     assert "3 seeds finished earlier" in capsys.readouterr().out
-    assert json.loads(out.read_text())["rows"][0]["per_seed_eval_return"] == per_seed  # nothing retrained
+    assert json.loads(out.read_text())["rows"][0]["per_seed"] == row["per_seed"]  # nothing retrained
 
-
-def test_returns_keeps_finished_seeds_in_its_json_across_machines(tmp_path, capsys):
-    """A returns.py run spread over sessions: the --out JSON alone (a fresh --data folder, as on
-    another machine) carries the finished seeds, one more seed trains on its own, the statistics
-    cover all of them, and a changed configuration starts over instead of mixing rows."""
-    import numpy as np
-
-    mod = _script("returns")
-    out = tmp_path / "r.json"
-    base = ["--algo", "ppo", "--preset", "quick", "--env", "cartpole", "--timesteps", "64", "--episodes", "2",
-            "--set", "num_envs=2", "--set", "rollout_length=8", "--set", "num_minibatches=2",
-            "--set", "policy_hidden=(8,)", "--set", "value_hidden=(8,)", "--out", str(out)]
-    assert mod.main(base + ["--seeds", "2", "--data", str(tmp_path / "a")]) == 0
-    (first,) = json.loads(out.read_text())["rows"]
-    assert [r["seed"] for r in first["per_seed"]] == [0, 1] and first["per_seed"][0]["curve"]["env_steps"][-1] == 64
-    capsys.readouterr()
-    assert mod.main(base + ["--seeds", "3", "--chunk-size", "1", "--data", str(tmp_path / "b")]) == 0
-    log = capsys.readouterr().out
-    assert "2 seeds finished earlier" in log and "over 3 of 3 seeds" in log
-    (row,) = json.loads(out.read_text())["rows"]
-    assert row["per_seed"][:2] == first["per_seed"]  # kept as they were, not trained again
-    assert len(list((tmp_path / "b").rglob("result.json"))) == 2  # seed 2's and its configuration's
-    assert row["seeds"] == 3 and row["mean"] == pytest.approx(np.mean(row["per_seed_eval_return"]))
-    assert "| cartpole | 3 |" in (tmp_path / "r.md").read_text()
-    capsys.readouterr()
-    assert mod.main(base + ["--seeds", "1", "--episodes", "3", "--data", str(tmp_path / "c")]) == 0
+    fresh = argv[:argv.index("--data")] + ["--data", str(tmp_path / "elsewhere"), "--out", str(out)]
+    assert mod.main(fresh + ["--seeds", "4", "--chunk-size", "1"]) == 0
+    assert "over 4 of 4 seeds" in capsys.readouterr().out
+    (longer,) = json.loads(out.read_text())["rows"]
+    assert longer["per_seed"][:3] == row["per_seed"] and longer["seeds"] == 4
+    assert longer["mean"] == pytest.approx(np.mean(longer["per_seed_eval_return"]))
+    assert len(list((tmp_path / "elsewhere").rglob("result.json"))) == 2  # seed 3's and its configuration's
+    # another configuration's row is not mixed into: it starts over
+    other = mod.Task("ppo", "hopper", "quick", 64, 4, 3, longer["overrides"])
+    assert mod.earlier_records(str(out), other, print) == {}
     assert "another configuration's row; it is replaced" in capsys.readouterr().out
-    (row,) = json.loads(out.read_text())["rows"]
-    assert row["seeds"] == 1 and row["episodes_per_seed"] == 3
+    assert len(mod.earlier_records(str(out), other._replace(episodes=2), print)) == 4
 
 
 def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
