@@ -14,7 +14,8 @@ finished seed (its return, env steps, training time, the commit it trained at an
 curve, thinned): the same command with the same ``--out`` trains only the seeds the JSON lacks,
 so a run longer than one session (SAC on a CPU: about an hour per seed and 1M env steps) is
 spread over several, one seed per chunk (``--chunk-size 1``), with the JSON committed between
-them. A row whose configuration differs (preset, budget, overrides, episodes) starts over.
+them. A row whose configuration differs (preset, budget, overrides, episodes, or the values the
+preset stands for on the task) starts over.
 
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env halfcheetah \\
         --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 4 hours on 2 cores
@@ -58,12 +59,25 @@ class Task(NamedTuple):
     seeds: int
     episodes: int
     overrides: Dict[str, str]
+    preset_fields: Dict[str, str] = {}  # what the preset resolves to on this task, before the overrides
 
     def matches(self, row: dict) -> bool:
-        """Whether an earlier row trained this configuration (its seeds may count differently)."""
+        """Whether an earlier row trained this configuration (its seeds may count differently):
+        the same names, and the same values behind the preset's name (a task's entry can change)."""
         return (row.get("algo"), row.get("env"), row.get("preset"), row.get("timesteps"),
-                row.get("episodes_per_seed"), row.get("overrides")) == (
-                   self.algo, self.env, self.preset, self.timesteps, self.episodes, self.overrides)
+                row.get("episodes_per_seed"), row.get("overrides"), row.get("preset_fields", {})) == (
+                   self.algo, self.env, self.preset, self.timesteps, self.episodes, self.overrides,
+                   self.preset_fields)
+
+
+def preset_fields(algo: str, preset: str, env: str) -> Dict[str, str]:
+    """Every field of the preset as tuned for ``env``, its config's and its hyperparameters'."""
+    import dataclasses
+
+    from rl_jax import presets
+
+    return {f.name: str(getattr(obj, f.name)) for obj in presets.get(algo, preset, env)
+            for f in dataclasses.fields(obj)}
 
 
 def thin(steps, returns, points: int = CURVE_POINTS):
@@ -124,7 +138,7 @@ def train_task(task: Task, done: dict, data: str, log, chunk_size=None, max_seco
     records = [done[s] for s in sorted(done)]
     row = {"env": task.env, "algo": task.algo, "preset": task.preset, "timesteps": task.timesteps,
            "seeds": len(records), "seeds_requested": task.seeds, "episodes_per_seed": task.episodes,
-           "overrides": task.overrides, "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall,
+           "overrides": task.overrides, "preset_fields": task.preset_fields, "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall,
            "folder": folder, "per_seed": records}
     if records:
         per_seed = [r["eval_return"] for r in records]
@@ -260,7 +274,7 @@ def main(argv=None) -> int:
     info = meta()
     for env in tasks:
         task = Task(args.algo, env, args.preset, args.timesteps or presets.budget(args.algo, args.preset, env),
-                    args.seeds, args.episodes, overrides)
+                    args.seeds, args.episodes, overrides, preset_fields(args.algo, args.preset, env))
         done = earlier_records(out, task, print)
         if done:
             print(f"{env}: {len(done)} seeds finished earlier, kept from {out}", flush=True)

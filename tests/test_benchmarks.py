@@ -368,10 +368,11 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     assert longer["mean"] == pytest.approx(np.mean(longer["per_seed_eval_return"]))
     assert len(list((tmp_path / "elsewhere").rglob("result.json"))) == 2  # seed 3's and its configuration's
     # another configuration's row is not mixed into: it starts over
-    other = mod.Task("ppo", "hopper", "quick", 64, 4, 3, longer["overrides"])
-    assert mod.earlier_records(str(out), other, print) == {}
-    assert "another configuration's row; it is replaced" in capsys.readouterr().out
-    assert len(mod.earlier_records(str(out), other._replace(episodes=2), print)) == 4
+    same = mod.Task("ppo", "hopper", "quick", 64, 4, 2, longer["overrides"], mod.preset_fields("ppo", "quick", "hopper"))
+    assert len(mod.earlier_records(str(out), same, print)) == 4
+    for other in (same._replace(episodes=3), same._replace(preset_fields=dict(same.preset_fields, gamma="0.9"))):
+        assert mod.earlier_records(str(out), other, print) == {}
+        assert "another configuration's row; it is replaced" in capsys.readouterr().out
 
 
 def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
