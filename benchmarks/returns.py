@@ -14,8 +14,8 @@ finished seed (its return, env steps, training time, the commit it trained at an
 curve, thinned): the same command with the same ``--out`` trains only the seeds the JSON lacks,
 so a run longer than one session (SAC on a CPU: about an hour per seed and 1M env steps) is
 spread over several, one seed per chunk (``--chunk-size 1``), with the JSON committed between
-them. A row whose configuration differs (preset, budget, overrides, episodes, or the values the
-preset stands for on the task) starts over.
+them. A row that trained other values (of the preset on the task with the overrides applied, the
+budget or the episodes) starts over.
 
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env halfcheetah \\
         --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 4 hours on 2 cores
@@ -63,11 +63,17 @@ class Task(NamedTuple):
 
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):
-        the same names, and the same values behind the preset's name (a task's entry can change)."""
-        return (row.get("algo"), row.get("env"), row.get("preset"), row.get("timesteps"),
-                row.get("episodes_per_seed"), row.get("overrides"), row.get("preset_fields", {})) == (
-                   self.algo, self.env, self.preset, self.timesteps, self.episodes, self.overrides,
-                   self.preset_fields)
+        the same values in every field, however they were named (a task's entry can change, or
+        come to hold what an earlier run gave as overrides)."""
+        return (row.get("algo"), row.get("env"), row.get("timesteps"), row.get("episodes_per_seed"),
+                resolved(row.get("preset_fields"), row.get("overrides"))) == (
+                   self.algo, self.env, self.timesteps, self.episodes, resolved(self.preset_fields, self.overrides))
+
+
+def resolved(fields, overrides) -> Dict[str, str]:
+    """The values a run trained with: the preset's fields on the task, then the overrides (an
+    override spelled otherwise than the field prints, 3e-4 for 0.0003, reads as a change)."""
+    return {**(fields or {}), **(overrides or {})} if fields else {}
 
 
 def preset_fields(algo: str, preset: str, env: str) -> Dict[str, str]:

@@ -370,6 +370,10 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     # another configuration's row is not mixed into: it starts over
     same = mod.Task("ppo", "hopper", "quick", 64, 4, 2, longer["overrides"], mod.preset_fields("ppo", "quick", "hopper"))
     assert len(mod.earlier_records(str(out), same, print)) == 4
+    # the same values reached through a task's entry instead of an override are the same configuration
+    entry = same._replace(preset_fields=dict(same.preset_fields, num_envs="2"),
+                          overrides={k: v for k, v in same.overrides.items() if k != "num_envs"})
+    assert len(mod.earlier_records(str(out), entry, print)) == 4
     for other in (same._replace(episodes=3), same._replace(preset_fields=dict(same.preset_fields, gamma="0.9"))):
         assert mod.earlier_records(str(out), other, print) == {}
         assert "another configuration's row; it is replaced" in capsys.readouterr().out
