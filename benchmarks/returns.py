@@ -119,33 +119,46 @@ def commit() -> str:
     return head.stdout.strip() + ("+dirty" if dirty else "")
 
 
-def train_task(task: Task, done: dict, data: str, log, chunk_size=None, max_seconds=None) -> dict:
-    """Trains the seeds that ``done`` (seed: its record) lacks through the sweep; the row of
-    every finished seed, ``done``'s and this call's."""
+def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, max_seconds=None) -> dict:
+    """Trains the seeds that ``done`` (seed: its record) lacks through the sweep, a chunk per
+    call, and hands ``save`` the row of every finished seed after each chunk (so a session that
+    ends mid-run keeps every seed it finished); returns the last row."""
     from rl_jax import sweep
 
     done = {s: r for s, r in done.items() if s < task.seeds}
-    pending = [s for s in range(task.seeds) if s not in done]
     folder = os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}")
-    wall = 0.0
-    if pending:
+    t0 = time.perf_counter()
+    row = task_row(task, done, folder, 0.0)
+    while pending := [s for s in range(task.seeds) if s not in done]:
+        left = None if max_seconds is None else max_seconds - (time.perf_counter() - t0)
+        if left is not None and left <= 0:
+            break
         spec = sweep.SweepSpec.from_dict(dict(algo=task.algo, env=task.env, preset=task.preset,
                                               num_timesteps=task.timesteps, seeds=pending,
                                               eval_episodes=task.episodes, set=task.overrides, chunk_size=chunk_size))
-        t0 = time.perf_counter()
-        result = sweep.run_sweep(spec, folder, log=log, max_seconds=max_seconds)
-        wall = time.perf_counter() - t0
+        result = sweep.run_sweep(spec, folder, log=log, max_chunks=1, max_seconds=left)
         (conf,) = result.configurations
         trained_at = commit()
-        for s in pending:
-            record = seed_record(sweep.run_dir(folder, conf.config_id, s), s)
-            if record is not None:  # None: cut short by max_seconds, a later call goes on
-                done[s] = dict(record, commit=trained_at, physics=result.physics)
+        finished = {s: seed_record(sweep.run_dir(folder, conf.config_id, s), s) for s in pending}
+        finished = {s: dict(r, commit=trained_at, physics=result.physics) for s, r in finished.items() if r}
+        if not finished:
+            break  # cut short inside its chunk by max_seconds: the chunk's state is saved in --data
+        done.update(finished)
+        row = task_row(task, done, folder, time.perf_counter() - t0)
+        save(row)
+    return row
+
+
+def task_row(task: Task, done: dict, folder: str, wall: float) -> dict:
+    """A task's row: its configuration, and the figures over the finished seeds in ``done``."""
+    from rl_jax import sweep
+
     records = [done[s] for s in sorted(done)]
     row = {"env": task.env, "algo": task.algo, "preset": task.preset, "timesteps": task.timesteps,
            "seeds": len(records), "seeds_requested": task.seeds, "episodes_per_seed": task.episodes,
-           "overrides": task.overrides, "preset_fields": task.preset_fields, "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall,
-           "folder": folder, "per_seed": records}
+           "overrides": task.overrides, "preset_fields": task.preset_fields,
+           "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall, "folder": folder,
+           "per_seed": records}
     if records:
         per_seed = [r["eval_return"] for r in records]
         (steps,) = {r["env_steps"] for r in records}  # every seed trains the same whole iterations
@@ -169,9 +182,28 @@ def seed_record(run: str, seed: int):
             "curve": {"env_steps": steps, "episode_return": returns}}
 
 
-def earlier_records(path: str, task: Task, log) -> dict:
-    """The finished seeds that ``path`` (an earlier call's JSON) holds for ``task``'s configuration."""
-    for row in load_rows(path):
+class ResultsFile:
+    """The --out JSON: a row per task, rewritten whole (atomically: it is the record of hours of
+    training) each time a row changes; the other tasks' rows stay as they were."""
+
+    def __init__(self, path: str, info: dict):
+        self.path, self.info, self.rows = path, info, load_rows(path)
+
+    def put(self, row: dict) -> None:
+        from rl_jax.sweep import atomic_write_json
+
+        for r in row["per_seed"]:
+            r.setdefault("machine", self.info["machine"])
+        self.rows = [r for r in self.rows if r.get("env") != row["env"]] + [row]
+        atomic_write_json(self.path, {**self.info, "evaluation": "deterministic policy (mean action), rl_jax.evaluation",
+                                      "statistic": "per seed: mean return over its evaluation episodes; across "
+                                                   "seeds: IQM, mean ± std, min-max", "rows": self.rows})
+
+
+def earlier_records(rows: list, task: Task, path: str, log) -> dict:
+    """The finished seeds that ``rows`` (an earlier call's, from ``path``) hold for ``task``'s
+    configuration."""
+    for row in rows:
         if row.get("env") != task.env:
             continue
         if not task.matches(row):
@@ -267,7 +299,6 @@ def main(argv=None) -> int:
     from brax_compat import meta
     from rl_jax import presets
     from rl_jax.config import UserError, parse_set
-    from rl_jax.sweep import atomic_write_json
 
     try:
         overrides = {k: str(v) for k, v in parse_set(args.set).items()}
@@ -276,31 +307,24 @@ def main(argv=None) -> int:
     tasks = args.env or ["hopper"]
     out = args.out or os.path.join(HERE, "results", f"returns_{args.algo}_{args.preset}.json")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    rows = load_rows(out)  # the other tasks' rows stay as they are
-    info = meta()
+    results = ResultsFile(out, meta())
     for env in tasks:
         task = Task(args.algo, env, args.preset, args.timesteps or presets.budget(args.algo, args.preset, env),
                     args.seeds, args.episodes, overrides, preset_fields(args.algo, args.preset, env))
-        done = earlier_records(out, task, print)
+        done = earlier_records(results.rows, task, out, print)
         if done:
             print(f"{env}: {len(done)} seeds finished earlier, kept from {out}", flush=True)
-        row = train_task(task, done, args.data, print, args.chunk_size, args.max_seconds)
-        for r in row["per_seed"]:
-            r.setdefault("machine", info["machine"])
-        rows = [r for r in rows if r.get("env") != env] + [row]
-        # after every task, atomically: the file is the record of hours of training
-        atomic_write_json(out, {**info, "evaluation": "deterministic policy (mean action), rl_jax.evaluation",
-                                "statistic": "per seed: mean return over its evaluation episodes; across seeds: IQM, "
-                                             "mean ± std, min-max", "rows": rows})
+        row = train_task(task, done, args.data, print, results.put, args.chunk_size, args.max_seconds)
+        results.put(row)  # (also a task whose seeds had all finished earlier, or none yet)
         if row["seeds"]:
             print(f"{args.algo} {args.preset} {env}: IQM {row['iqm']:.1f}, mean {row['mean']:.1f} ± {row['std']:.1f} "
                   f"over {row['seeds']} of {args.seeds} seeds (zoo {row['zoo']})", flush=True)
     base = os.path.splitext(out)[0]
     with open(base + ".md", "w") as f:
-        f.write(table(rows))
-    steps = sorted({r["env_steps"] for r in rows if r["seeds"]})
-    plot(rows, base + ".png", f"{args.algo} {args.preset}, {' / '.join(f'{n:,}' for n in steps)} env steps")
-    print(table(rows) + f"wrote {out}, {base}.md, {base}.png")
+        f.write(table(results.rows))
+    steps = sorted({r["env_steps"] for r in results.rows if r["seeds"]})
+    plot(results.rows, base + ".png", f"{args.algo} {args.preset}, {' / '.join(f'{n:,}' for n in steps)} env steps")
+    print(table(results.rows) + f"wrote {out}, {base}.md, {base}.png")
     return 0
 
 

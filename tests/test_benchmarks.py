@@ -367,15 +367,24 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     assert longer["per_seed"][:3] == row["per_seed"] and longer["seeds"] == 4
     assert longer["mean"] == pytest.approx(np.mean(longer["per_seed_eval_return"]))
     assert len(list((tmp_path / "elsewhere").rglob("result.json"))) == 2  # seed 3's and its configuration's
+    # one seed at a time, the file is written after each: a session ending mid-task keeps them
+    saved = []
+    real = mod.ResultsFile.put
+    try:
+        mod.ResultsFile.put = lambda self, row: (saved.append(row["seeds"]), real(self, row))
+        assert mod.main(fresh + ["--seeds", "6", "--chunk-size", "1"]) == 0
+    finally:
+        mod.ResultsFile.put = real
+    assert saved == [5, 6, 6]  # after seed 4, after seed 5, and the task's end
     # another configuration's row is not mixed into: it starts over
-    same = mod.Task("ppo", "hopper", "quick", 64, 4, 2, longer["overrides"], mod.preset_fields("ppo", "quick", "hopper"))
-    assert len(mod.earlier_records(str(out), same, print)) == 4
+    same = mod.Task("ppo", "hopper", "quick", 64, 6, 2, longer["overrides"], mod.preset_fields("ppo", "quick", "hopper"))
+    assert len(mod.earlier_records(mod.load_rows(str(out)), same, str(out), print)) == 6
     # the same values reached through a task's entry instead of an override are the same configuration
     entry = same._replace(preset_fields=dict(same.preset_fields, num_envs="2"),
                           overrides={k: v for k, v in same.overrides.items() if k != "num_envs"})
-    assert len(mod.earlier_records(str(out), entry, print)) == 4
+    assert len(mod.earlier_records(mod.load_rows(str(out)), entry, str(out), print)) == 6
     for other in (same._replace(episodes=3), same._replace(preset_fields=dict(same.preset_fields, gamma="0.9"))):
-        assert mod.earlier_records(str(out), other, print) == {}
+        assert mod.earlier_records(mod.load_rows(str(out)), other, str(out), print) == {}
         assert "another configuration's row; it is replaced" in capsys.readouterr().out
 
 
