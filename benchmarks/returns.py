@@ -102,8 +102,12 @@ def thin(steps, returns, points: int = CURVE_POINTS):
     return xs, ys
 
 
+TRAINING_CODE = ("rl_jax", "envs", "benchmarks/returns.py", "pyproject.toml")
+
+
 def commit() -> str:
-    """The checkout's commit, "+dirty" when its tracked files differ from it ("" outside git)."""
+    """The checkout's commit, "+dirty" when the code that trains differs from it ("" outside git;
+    the results files, which a long run rewrites, do not count)."""
     import subprocess
 
     def git(*a):
@@ -113,7 +117,7 @@ def commit() -> str:
         head = git("rev-parse", "--short", "HEAD")
         if head.returncode:
             return ""
-        dirty = git("status", "--porcelain", "--untracked-files=no").stdout.strip()
+        dirty = git("status", "--porcelain", "--untracked-files=no", "--", *TRAINING_CODE).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return ""
     return head.stdout.strip() + ("+dirty" if dirty else "")
