@@ -260,6 +260,7 @@ def describe(algo: str, name: str, env: str) -> str:
     """One line on what preset ``name`` is on ``env``: tuned or not, what it reached."""
     tuned = task_preset(algo, name, env)
     if tuned is None:
-        return f"{algo} {name}: the regime as it is (no {env} entry)"
+        return (f"{algo} {name}: the regime as it is; it has no {env} entry, so what it reaches on {env} "
+                f"has not been measured (rl-jax list shows what has)")
     changes = ", ".join(f"{k}={v}" for k, v in tuned.changes.items()) or "the regime unchanged"
     return f"{algo} {name} for {env} ({changes}): {standing(tuned)}"
