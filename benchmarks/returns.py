@@ -198,7 +198,11 @@ class ResultsFile:
 
         for r in row["per_seed"]:
             r.setdefault("machine", self.info["machine"])
-        self.rows = [r for r in self.rows if r.get("env") != row["env"]] + [row]
+        envs = [r.get("env") for r in self.rows]
+        if row["env"] in envs:  # in its place, so the tables keep their order
+            self.rows[envs.index(row["env"])] = row
+        else:
+            self.rows.append(row)
         atomic_write_json(self.path, {**self.info, "evaluation": "deterministic policy (mean action), rl_jax.evaluation",
                                       "statistic": "per seed: mean return over its evaluation episodes; across "
                                                    "seeds: IQM, mean ± std, min-max", "rows": self.rows})
