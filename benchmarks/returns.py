@@ -137,13 +137,14 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
         left = None if max_seconds is None else max_seconds - (time.perf_counter() - t0)
         if left is not None and left <= 0:
             break
+        chunk = pending[:chunk_size or len(pending)]  # (the sweep itself would go on to the next)
         spec = sweep.SweepSpec.from_dict(dict(algo=task.algo, env=task.env, preset=task.preset,
-                                              num_timesteps=task.timesteps, seeds=pending,
+                                              num_timesteps=task.timesteps, seeds=chunk,
                                               eval_episodes=task.episodes, set=task.overrides, chunk_size=chunk_size))
-        result = sweep.run_sweep(spec, folder, log=log, max_chunks=1, max_seconds=left)
+        result = sweep.run_sweep(spec, folder, log=log, max_seconds=left)
         (conf,) = result.configurations
         trained_at = commit()
-        finished = {s: seed_record(sweep.run_dir(folder, conf.config_id, s), s) for s in pending}
+        finished = {s: seed_record(sweep.run_dir(folder, conf.config_id, s), s) for s in chunk}
         finished = {s: dict(r, commit=trained_at, physics=result.physics) for s, r in finished.items() if r}
         if not finished:
             break  # cut short inside its chunk by max_seconds: the chunk's state is saved in --data
@@ -271,9 +272,10 @@ def table(rows: list) -> str:
         if not r["seeds"]:
             lines.append(f"| {r['env']} | {seeds} | – | – | – | {zoo if zoo is not None else '–'} | – |")
             continue
+        short = r["seeds"] < r.get("seeds_requested", r["seeds"])  # no verdict on part of the seeds
         lines.append(f"| {r['env']} | {seeds} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | "
                      f"{r['min']:.0f}–{r['max']:.0f} | {zoo if zoo is not None else '–'} | "
-                     f"{'–' if zoo is None else ('yes' if r['iqm'] >= zoo else 'no')} |")
+                     f"{'–' if zoo is None or short else ('yes' if r['iqm'] >= zoo else 'no')} |")
     return "\n".join(lines) + "\n"
 
 

@@ -318,7 +318,8 @@ def _returns_zoo(files: dict, st: _Style) -> list[str]:
             if not r["seeds"]:
                 continue  # a run spread over sessions that has finished no seed yet
             zoo = r.get("zoo")
-            verdict = "–" if zoo is None else ("yes" if r["iqm"] >= zoo else "no")
+            short = r["seeds"] < r.get("seeds_requested", r["seeds"])  # no verdict on part of the seeds
+            verdict = "–" if zoo is None or short else ("yes" if r["iqm"] >= zoo else "no")
             rows.append((f"| {st.name(k)} | {r['algo']} | {r['preset']} | {r['env']} | {_fmt(r.get('env_steps'))} | "
                          f"{seeds_done(r)} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | {r['min']:.0f}–{r['max']:.0f} | "
                          f"{zoo if zoo is not None else '–'} | {verdict} |", v))

@@ -403,7 +403,7 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     partial = {"rows": [dict(row, seeds=2, seeds_requested=5), {"env": "ant", "algo": "ppo", "preset": "classic",
                                                                "seeds": 0, "seeds_requested": 5, "zoo": 1327}]}
     lines = suite.tables({"returns_ppo_classic": dict(v, **partial)})
-    assert any("| hopper | 999,424 | 2 of 5 | 2600 |" in line for line in lines)
+    assert any("| hopper | 999,424 | 2 of 5 | 2600 |" in line and line.endswith("| 2410 | – |") for line in lines)
     assert not any("| ant |" in line for line in lines)
     (tmp_path / "cpu").mkdir()
     (tmp_path / "cpu" / "returns_ppo_classic.json").write_text(json.dumps(v))
