@@ -87,7 +87,7 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
         if "rows" in v:  # returns.py: a row per task, against the SB3 zoo's figure
             for r in (r for r in v["rows"] if r["seeds"]):
                 zoo = r.get("zoo")
-                ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo else ""
+                ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "
                              f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "

@@ -59,7 +59,7 @@ class Task(NamedTuple):
     seeds: int
     episodes: int
     overrides: Dict[str, str]
-    preset_fields: Dict[str, str] = {}  # what the preset resolves to on this task, before the overrides
+    preset_fields: Dict[str, str]  # what the preset resolves to on this task, before the overrides
 
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):
@@ -70,10 +70,11 @@ class Task(NamedTuple):
                    self.algo, self.env, self.timesteps, self.episodes, resolved(self.preset_fields, self.overrides))
 
 
-def resolved(fields, overrides) -> Dict[str, str]:
+def resolved(fields, overrides):
     """The values a run trained with: the preset's fields on the task, then the overrides (an
-    override spelled otherwise than the field prints, 3e-4 for 0.0003, reads as a change)."""
-    return {**(fields or {}), **(overrides or {})} if fields else {}
+    override spelled otherwise than the field prints, 3e-4 for 0.0003, reads as a change).
+    None for a row written before rows recorded the preset's fields: it matches nothing."""
+    return None if fields is None else {**fields, **(overrides or {})}
 
 
 def preset_fields(algo: str, preset: str, env: str) -> Dict[str, str]:
@@ -265,17 +266,18 @@ def plot(rows: list, path: str, title: str) -> None:
 
 
 def table(rows: list) -> str:
+    from suite import seeds_done, short_of_seeds
+
     lines = ["| task | seeds | IQM | mean ± std | min–max | SB3 zoo | IQM ≥ zoo |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         zoo = r["zoo"]
-        seeds = f"{r['seeds']}" if r["seeds"] >= r.get("seeds_requested", 0) else f"{r['seeds']} of {r['seeds_requested']}"
+        seeds = seeds_done(r)
         if not r["seeds"]:
             lines.append(f"| {r['env']} | {seeds} | – | – | – | {zoo if zoo is not None else '–'} | – |")
             continue
-        short = r["seeds"] < r.get("seeds_requested", r["seeds"])  # no verdict on part of the seeds
         lines.append(f"| {r['env']} | {seeds} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | "
                      f"{r['min']:.0f}–{r['max']:.0f} | {zoo if zoo is not None else '–'} | "
-                     f"{'–' if zoo is None or short else ('yes' if r['iqm'] >= zoo else 'no')} |")
+                     f"{'–' if zoo is None or short_of_seeds(r) else ('yes' if r['iqm'] >= zoo else 'no')} |")
     return "\n".join(lines) + "\n"
 
 

@@ -305,10 +305,15 @@ def _returns(files: dict, st: _Style) -> list[str]:
                     rows)
 
 
+def short_of_seeds(row: dict) -> bool:
+    """Whether a returns.py row holds fewer seeds than asked (a run spread over sessions): its
+    figures are shown, but not held to the reference."""
+    return row["seeds"] < row.get("seeds_requested", row["seeds"])
+
+
 def seeds_done(row: dict) -> str:
-    """A returns.py row's seeds: "3 of 5" while a run spread over sessions is short of its seeds."""
-    asked = row.get("seeds_requested", row["seeds"])
-    return f"{row['seeds']}" if row["seeds"] >= asked else f"{row['seeds']} of {asked}"
+    """A returns.py row's seeds: "3 of 5" while it is short of them."""
+    return f"{row['seeds']} of {row['seeds_requested']}" if short_of_seeds(row) else f"{row['seeds']}"
 
 
 def _returns_zoo(files: dict, st: _Style) -> list[str]:
@@ -318,8 +323,7 @@ def _returns_zoo(files: dict, st: _Style) -> list[str]:
             if not r["seeds"]:
                 continue  # a run spread over sessions that has finished no seed yet
             zoo = r.get("zoo")
-            short = r["seeds"] < r.get("seeds_requested", r["seeds"])  # no verdict on part of the seeds
-            verdict = "–" if zoo is None or short else ("yes" if r["iqm"] >= zoo else "no")
+            verdict = "–" if zoo is None or short_of_seeds(r) else ("yes" if r["iqm"] >= zoo else "no")
             rows.append((f"| {st.name(k)} | {r['algo']} | {r['preset']} | {r['env']} | {_fmt(r.get('env_steps'))} | "
                          f"{seeds_done(r)} | {r['iqm']:.0f} | {r['mean']:.0f} ± {r['std']:.0f} | {r['min']:.0f}–{r['max']:.0f} | "
                          f"{zoo if zoo is not None else '–'} | {verdict} |", v))

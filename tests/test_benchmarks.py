@@ -386,6 +386,9 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     for other in (same._replace(episodes=3), same._replace(preset_fields=dict(same.preset_fields, gamma="0.9"))):
         assert mod.earlier_records(mod.load_rows(str(out)), other, str(out), print) == {}
         assert "another configuration's row; it is replaced" in capsys.readouterr().out
+    # a row from before rows recorded the preset's values: its seeds are not taken as this configuration's
+    older = [{k: v for k, v in r.items() if k != "preset_fields"} for r in mod.load_rows(str(out))]
+    assert mod.earlier_records(older, same, str(out), print) == {}
 
 
 def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
@@ -407,6 +410,9 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     assert not any("| ant |" in line for line in lines)
     (tmp_path / "cpu").mkdir()
     (tmp_path / "cpu" / "returns_ppo_classic.json").write_text(json.dumps(v))
+    (tmp_path / "cpu" / "partial.json").write_text(json.dumps(dict(v, **partial)))
+    short = report.headline_table(str(tmp_path), [("PPO classic", "cpu/partial.json")])
+    assert "2 of 5 seeds" in short and "| 2410 (SB3 zoo, 1 seed) |  |" in short  # no ratio on part of the seeds
     table = report.headline_table(str(tmp_path), [("PPO classic", "cpu/returns_ppo_classic.json")])
     assert "| 2600 (2500 ± 300) | 2410 (SB3 zoo, 1 seed) | **1.08** |" in table
     assert "[PPO classic, `humanoid`]" in table
