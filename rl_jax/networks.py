@@ -1,8 +1,10 @@
 """MLPs for policies and value functions (flax.linen).
 
-Weights are initialised orthogonally (gain √2 in the hidden layers, a chosen gain in the head)
-or, with ``kernel_init="lecun_uniform"``, as brax's networks are: LeCun-uniform in every
-layer, the head included. Biases start at zero.
+Weights are initialised orthogonally (gain √2 in the hidden layers, a chosen gain in the head),
+with ``kernel_init="lecun_uniform"`` as brax's networks are (LeCun-uniform in every layer, the
+head included), or with ``kernel_init="torch"`` as PyTorch's ``nn.Linear`` is, which is what
+SB3 trains with when its ``ortho_init`` is off: weights and biases uniform in ±1/√fan_in, so
+each layer's output is √3 smaller than LeCun-uniform's. Biases start at zero otherwise.
 """
 
 from __future__ import annotations
@@ -19,13 +21,17 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "silu": nn.silu,
     "elu": nn.elu,
 }
-KERNEL_INITS = ("orthogonal", "lecun_uniform")
+KERNEL_INITS = ("orthogonal", "lecun_uniform", "torch")
+
+
+def _uniform(bound: float):
+    return lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound, bound)
 
 
 class MLP(nn.Module):
     """Hidden layers, then a linear head. ``kernel_init="orthogonal"``: orthogonal(√2) hidden
-    layers and an orthogonal(head_scale) head; ``"lecun_uniform"``: LeCun-uniform everywhere
-    (``head_scale`` unused)."""
+    layers and an orthogonal(head_scale) head; ``"lecun_uniform"`` and ``"torch"``: the same
+    rule everywhere (``head_scale`` unused)."""
 
     hidden: Sequence[int]
     out: int
@@ -37,15 +43,20 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
-        lecun = self.kernel_init == "lecun_uniform"
-        hidden_init = nn.initializers.lecun_uniform() if lecun else nn.initializers.orthogonal(jnp.sqrt(2.0))
-        head_init = nn.initializers.lecun_uniform() if lecun else nn.initializers.orthogonal(self.head_scale)
         for width in self.hidden:
-            x = nn.Dense(width, kernel_init=hidden_init, bias_init=nn.initializers.zeros)(x)
+            x = nn.Dense(width, **self._inits(x.shape[-1], jnp.sqrt(2.0)))(x)
             if self.layer_norm:
                 x = nn.LayerNorm()(x)
             x = act(x)
-        return nn.Dense(self.out, kernel_init=head_init, bias_init=nn.initializers.zeros)(x)
+        return nn.Dense(self.out, **self._inits(x.shape[-1], self.head_scale))(x)
+
+    def _inits(self, fan_in: int, gain: float) -> dict:
+        """A layer's kernel and bias initialisers (``gain``: the orthogonal scheme's)."""
+        if self.kernel_init == "torch":
+            return dict(kernel_init=_uniform(fan_in ** -0.5), bias_init=_uniform(fan_in ** -0.5))
+        kernel = (nn.initializers.lecun_uniform() if self.kernel_init == "lecun_uniform"
+                  else nn.initializers.orthogonal(gain))
+        return dict(kernel_init=kernel, bias_init=nn.initializers.zeros)
 
 
 class GaussianPolicy(nn.Module):

@@ -58,7 +58,7 @@ class PPOConfig:
     policy_hidden: Tuple[int, ...] = (64, 64)
     value_hidden: Tuple[int, ...] = (64, 64)
     activation: str = "tanh"
-    kernel_init: str = "orthogonal"  # or "lecun_uniform" (brax's), see rl_jax.networks
+    kernel_init: str = "orthogonal"  # or "lecun_uniform" (brax's), "torch" (SB3 without ortho_init), see rl_jax.networks
     init_log_std: float = 0.0
     policy_distribution: str = "normal"
     normalize_observations: bool = True

@@ -401,27 +401,42 @@ def test_segment_config_errors_name_the_field():
         ppo.PPOConfig(gae_segment_length=-1).validate()
 
 
-def test_lecun_uniform_init_is_brax_s_in_every_layer():
+def _layers(params):
+    """Each Dense layer's (kernel, bias) of one network's parameters."""
+    leaves = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_leaves_with_path(params)}
+    return [(k, leaves[path.replace("kernel", "bias")]) for path, k in leaves.items() if "kernel" in path]
+
+
+@pytest.mark.parametrize("init, kernel_var, bias_var", [
+    ("lecun_uniform", 1.0, 0.0),  # brax's networks
+    ("torch", 1.0 / 3.0, 1.0 / 3.0),  # PyTorch's nn.Linear, which SB3 keeps when ortho_init is off
+])
+def test_uniform_inits_hold_in_every_layer(init, kernel_var, bias_var):
     """kernel_init="lecun_uniform": every kernel, the heads included, is uniform within
-    ±√(3 / fan_in) with the variance 1 / fan_in (brax's networks); the default keeps the
-    orthogonal init with a 0.01-gain policy head."""
+    ±√(3 / fan_in) with the variance 1 / fan_in, biases zero; "torch": kernels and biases
+    uniform within ±1 / √fan_in (variance 1 / (3 fan_in)); the default keeps the orthogonal
+    init with a 0.01-gain policy head."""
     for dist in ("normal", "tanh_normal"):
         cfg = ppo.PPOConfig(policy_hidden=(256, 256), value_hidden=(256,), policy_distribution=dist,
-                            kernel_init="lecun_uniform")
+                            kernel_init=init)
         learner = ppo.make_learner(cfg, 64, 3)
         params = learner.init(jax.random.key(0), ppo.PPOHyperparams()).params
         for net in ("policy", "value"):
-            kernels = [x for path, x in jax.tree_util.tree_leaves_with_path(params[net])
-                       if "kernel" in jax.tree_util.keystr(path)]
-            assert len(kernels) == (3 if net == "policy" else 2)
-            for k in kernels:
+            layers = _layers(params[net])
+            assert len(layers) == (3 if net == "policy" else 2)
+            for k, b in layers:
                 fan_in = k.shape[0]
-                assert float(jnp.max(jnp.abs(k))) <= np.sqrt(3.0 / fan_in) + 1e-6
-                np.testing.assert_allclose(float(jnp.var(k)), 1.0 / fan_in, rtol=0.15)
+                bound = np.sqrt(3.0 * kernel_var / fan_in)
+                assert float(jnp.max(jnp.abs(k))) <= bound + 1e-6
+                np.testing.assert_allclose(float(jnp.var(k)), kernel_var / fan_in, rtol=0.15)
+                assert float(jnp.max(jnp.abs(b))) <= np.sqrt(3.0 * bias_var / fan_in) + 1e-6
+                assert (float(jnp.max(jnp.abs(b))) > 0) == (bias_var > 0)
+                if b.size >= 64 and bias_var:
+                    np.testing.assert_allclose(float(jnp.var(b)), bias_var / fan_in, rtol=0.3)
     default = ppo.make_learner(ppo.PPOConfig(policy_hidden=(256, 256)), 64, 3)
     head = default.init(jax.random.key(0), ppo.PPOHyperparams()).params["policy"]["params"]["MLP_0"]["Dense_2"]["kernel"]
     assert float(jnp.max(jnp.abs(head))) < 0.02  # orthogonal with gain 0.01
-    with pytest.raises(ValueError, match=r"kernel_init must be one of \['orthogonal', 'lecun_uniform'\]"):
+    with pytest.raises(ValueError, match=r"kernel_init must be one of \['orthogonal', 'lecun_uniform', 'torch'\]"):
         ppo.PPOConfig(kernel_init="xavier").validate()
 
 
