@@ -57,6 +57,8 @@ HEADLINES = [
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
     ("PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo", "cpu/returns_ppo_classic.json"),
+    ("PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo", "cpu/returns_ppo_classic_halfcheetah.json"),
+    ("SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo", "cpu/returns_sac_classic.json"),
 ]
 
 

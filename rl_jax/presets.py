@@ -115,7 +115,9 @@ class TaskPreset:
     num_timesteps: Optional[int] = None  # None: the regime's (BUDGETS)
     reached: Optional[Reached] = None
     held_to: Optional[str] = None  # the reference figure, e.g. the SB3 zoo's at 1M env steps
-    evidence: Optional[str] = None  # the sweep (its report folder) the changes were chosen by, or "published: <source>"
+    # where the changes come from: a sweep's report folder that chose them, a benchmarks/returns.py
+    # results file whose seeds trained them as overrides, or "published: <source>"
+    evidence: Optional[str] = None
 
 
 _PPO_SWEEP = "experiments/reports/ppo_vs_sac-full/numbers.json"
@@ -123,6 +125,8 @@ _H200 = "NVIDIA H200, MJX"
 _CPU = "2-core CPU, native MuJoCo"
 _PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
+_PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
+_SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 
 
 def _swept(task: str, changes: Mapping[str, Any], iqm: float, mean: float, std: float, held_to: str) -> TaskPreset:
@@ -136,10 +140,11 @@ def _swept(task: str, changes: Mapping[str, Any], iqm: float, mean: float, std: 
 
 
 # rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
-# ortho_init off, log_std_init -2, 256×256 ReLU, normalize: true for observations and rewards)
+# ortho_init off, so PyTorch's default init, log_std_init -2, 256×256 ReLU, normalize: true for
+# observations and rewards)
 ZOO_PPO_HALFCHEETAH = {"rollout_length": 512, "num_minibatches": 8, "num_epochs": 20,
                        "policy_hidden": (256, 256), "value_hidden": (256, 256), "activation": "relu",
-                       "kernel_init": "lecun_uniform", "init_log_std": -2.0, "normalize_rewards": True,
+                       "kernel_init": "torch", "init_log_std": -2.0, "normalize_rewards": True,
                        "learning_rate": 2.0633e-05, "gamma": 0.98, "gae_lambda": 0.92, "clip_eps": 0.1,
                        "ent_coef": 0.000401762, "vf_coef": 0.58096, "max_grad_norm": 0.8}
 
@@ -152,17 +157,26 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "parallel": _swept("hopper", {"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0}, 3450, 3450, 173,
                                "SB3 zoo 2410 at 1M env steps"),
         },
-        "sac": {"parallel": TaskPreset(
-            num_timesteps=500_000,
-            reached=Reached(652, 665, 110, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
-            held_to="SB3 zoo 2326 at 1M env steps")},
+        "sac": {
+            # one update per 4 env steps (8 envs, 2 updates each) trains in half an hour to an hour
+            # on a 2-core CPU instead of two to three; one per 8 lost a third of the return on one
+            # seed (docs/cli.md)
+            "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2},
+                                  reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
+                                  held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
+            "parallel": TaskPreset(
+                num_timesteps=500_000,
+                reached=Reached(652, 665, 110, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
+                held_to="SB3 zoo 2326 at 1M env steps"),
+        },
     },
     "halfcheetah": {
         "ppo": {
             # the lecture's loop left four seeds of five near 1,900 (NOTES); these are the SB3
-            # zoo's published HalfCheetah values, whose VecNormalize also scales rewards
+            # zoo's published HalfCheetah values, whose VecNormalize also scales rewards; with
+            # LeCun-uniform in place of PyTorch's init two seeds of five stayed near 1,500
             "classic": TaskPreset(changes=ZOO_PPO_HALFCHEETAH,
-                                  reached=Reached(3467, 3328, 1551, 5, 999_936, _CPU, _PPO_CLASSIC),
+                                  reached=Reached(4377, 4221, 1517, 5, 999_936, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
             "parallel": _swept("halfcheetah", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0}, 3568, 3568,
@@ -251,8 +265,12 @@ def standing(tuned: TaskPreset) -> str:
     held = f"; held to {tuned.held_to}" if tuned.held_to else ""
     chosen = ""
     if tuned.evidence:
-        published = tuned.evidence.startswith("published: ")
-        chosen = f"; values {tuned.evidence}" if published else f"; changes chosen by {tuned.evidence}"
+        if tuned.evidence.startswith("published: "):
+            chosen = f"; values {tuned.evidence}"
+        elif tuned.evidence.endswith(".json"):
+            chosen = f"; changes trained and measured in {tuned.evidence}"
+        else:
+            chosen = f"; changes chosen by {tuned.evidence}"
     return reached + held + chosen
 
 

@@ -21,6 +21,13 @@ def test_a_locomotion_task_defaults_to_its_classic_on_a_cpu_and_parallel_elsewhe
     assert presets.default_name("ppo", env, "tpu") == "parallel"
 
 
+def test_sac_on_hopper_takes_its_cpu_entry_at_one_update_per_four_env_steps():
+    assert presets.default_name("sac", "hopper", "cpu") == "classic"
+    config, _ = presets.get("sac", "classic", "hopper")
+    assert config.num_envs * config.steps_per_iteration == 4 * config.updates_per_iteration
+    assert presets.get("sac", "classic", "walker2d")[0] == presets.SAC_PRESETS["classic"][0]
+
+
 def test_a_small_task_keeps_the_quick_preset_on_a_cpu():
     assert presets.default_name("ppo", "cartpole", "cpu") == "quick"
     assert presets.default_name("sac", "pendulum", "cpu") == "quick"
@@ -68,13 +75,27 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                 hp.validate()
                 assert set(entry.changes) <= {f.name for f in dataclasses.fields(config)} | \
                     {f.name for f in dataclasses.fields(hp)}, (env, algo, name)
-                # changed values name where they come from: a sweep in the repository, or values
-                # published for the task (then measured here: the entry carries what they reached)
+                # changed values name where they come from: a sweep in the repository, values
+                # published for the task (then measured here: the entry carries what they reached),
+                # or a returns file whose seeds trained exactly the entry as it now stands
                 assert not entry.changes or entry.evidence, (env, algo, name)
                 if entry.evidence and entry.evidence.startswith("published: "):
                     assert entry.reached is not None, (env, algo, name)
+                elif entry.evidence and entry.evidence.endswith(".json"):
+                    assert _trained_by(entry.evidence, env, algo, name) >= 5, entry.evidence
                 elif entry.evidence:
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
+
+
+def _trained_by(source: str, env: str, algo: str, preset: str) -> int:
+    """How many seeds of benchmarks/returns.py's row for the task in ``source`` trained the
+    preset's values as they are now (its fields, then its overrides)."""
+    with open(os.path.join(ROOT, source)) as f:
+        (row,) = [r for r in json.load(f)["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
+    config, hp = presets.get(algo, preset, env)
+    now = {f.name: str(getattr(obj, f.name)) for obj in (config, hp) for f in dataclasses.fields(obj)}
+    assert {**row["preset_fields"], **row["overrides"]} == now, (source, env, algo, preset)
+    return row["seeds"]
 
 
 def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> dict:
@@ -93,7 +114,7 @@ def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> d
     if "rows" in data:
         (row,) = [r for r in data["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
         return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
-                "env_steps": row["env_steps"]}
+                "env_steps": row["env_steps"], "trained_values": "preset_fields" in row}
     s = data["summary"][f"{env}/{algo}"]
     return {"iqm": s["final_iqm"], "mean": s["final_mean"], "std": s["final_std"], "seeds": s["seeds"],
             "env_steps": s["env_steps"]}
@@ -107,6 +128,8 @@ def test_every_figure_the_tables_show_is_the_one_in_its_results_file():
                 if entry.reached is None:
                     continue
                 got = _recorded(entry.reached.source, env, algo, name, entry.changes)
+                if got.get("trained_values"):  # returns.py's newer rows: the figure is of the entry as it is
+                    _trained_by(entry.reached.source, env, algo, name)
                 r = entry.reached
                 assert (r.seeds, r.env_steps) == (got["seeds"], got["env_steps"]), (env, algo, name)
                 for key in ("iqm", "mean", "std"):
