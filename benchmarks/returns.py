@@ -17,8 +17,10 @@ spread over several, one seed per chunk (``--chunk-size 1``), with the JSON comm
 them. A row that trained other values (of the preset on the task with the overrides applied, the
 budget or the episodes) starts over.
 
-    python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env halfcheetah \\
-        --env ant --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json     # about 4 hours on 2 cores
+    python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env ant \\
+        --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json              # about 2 hours on 2 cores
+    python benchmarks/returns.py --algo ppo --preset classic --env halfcheetah --chunk-size 1 \\
+        --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # about 15 min a seed
     python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_quick.json                 # minutes
 

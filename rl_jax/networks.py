@@ -4,7 +4,7 @@ Weights are initialised orthogonally (gain √2 in the hidden layers, a chosen g
 with ``kernel_init="lecun_uniform"`` as brax's networks are (LeCun-uniform in every layer, the
 head included), or with ``kernel_init="torch"`` as PyTorch's ``nn.Linear`` is, which is what
 SB3 trains with when its ``ortho_init`` is off: weights and biases uniform in ±1/√fan_in, so
-each layer's output is √3 smaller than LeCun-uniform's. Biases start at zero otherwise.
+each kernel's bound is √3 smaller than LeCun-uniform's. Biases start at zero otherwise.
 """
 
 from __future__ import annotations

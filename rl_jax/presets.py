@@ -158,9 +158,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                "SB3 zoo 2410 at 1M env steps"),
         },
         "sac": {
-            # one update per 4 env steps (8 envs, 2 updates each) trains in half an hour to an hour
-            # on a 2-core CPU instead of two to three; one per 8 lost a third of the return on one
-            # seed (docs/cli.md)
+            # one update per 4 env steps (8 envs, 2 updates each): a quarter of classic's updates,
+            # which kept hopper's return; one per 8 lost a third of it on one seed (docs/cli.md)
             "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2},
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
