@@ -41,6 +41,7 @@ END = "<!-- End of the generated results table. -->"
 # A speed row reads a ``*_vs_brax_*`` comparison (a third item names another side of ours in the
 # same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file: against brax's trainer,
 # or (returns.py's files, a row per task) against the SB3 zoo's figure.
+_PPO_CLASSIC = "PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("the same, rl_jax on native MuJoCo", "cpu/ppo_vs_brax_inverted_pendulum_native.json"),
@@ -56,8 +57,8 @@ HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration", "cpu/returns_ppo_vs_brax_inverted_pendulum_491k.json"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
-    ("PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo", "cpu/returns_ppo_classic.json"),
-    ("PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo", "cpu/returns_ppo_classic_halfcheetah.json"),
+    (_PPO_CLASSIC, "cpu/returns_ppo_classic.json"),
+    (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     ("SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo", "cpu/returns_sac_classic.json"),
 ]
 

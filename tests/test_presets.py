@@ -2,6 +2,7 @@
 every figure the tables show is the one in the results file they cite."""
 
 import dataclasses
+import importlib.util
 import json
 import os
 
@@ -11,6 +12,9 @@ from rl_jax import cli, presets
 from rl_jax.plan import TrainRequest, plan_run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_spec = importlib.util.spec_from_file_location("returns", os.path.join(ROOT, "benchmarks", "returns.py"))
+returns = importlib.util.module_from_spec(_spec)  # benchmarks/ is no package
+_spec.loader.exec_module(returns)
 LOCOMOTION = ("hopper", "halfcheetah", "walker2d", "ant")
 
 
@@ -82,20 +86,24 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                 if entry.evidence and entry.evidence.startswith("published: "):
                     assert entry.reached is not None, (env, algo, name)
                 elif entry.evidence and entry.evidence.endswith(".json"):
-                    assert _trained_by(entry.evidence, env, algo, name) >= 5, entry.evidence
+                    row = _returns_row(entry.evidence, env, algo, name)
+                    assert _trains_the_entry(row, env, algo, name) and row["seeds"] >= 5, entry.evidence
                 elif entry.evidence:
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
 
 
-def _trained_by(source: str, env: str, algo: str, preset: str) -> int:
-    """How many seeds of benchmarks/returns.py's row for the task in ``source`` trained the
-    preset's values as they are now (its fields, then its overrides)."""
+def _returns_row(source: str, env: str, algo: str, preset: str) -> dict:
+    """benchmarks/returns.py's row for the task in ``source``."""
     with open(os.path.join(ROOT, source)) as f:
         (row,) = [r for r in json.load(f)["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
-    config, hp = presets.get(algo, preset, env)
-    now = {f.name: str(getattr(obj, f.name)) for obj in (config, hp) for f in dataclasses.fields(obj)}
-    assert {**row["preset_fields"], **row["overrides"]} == now, (source, env, algo, preset)
-    return row["seeds"]
+    return row
+
+
+def _trains_the_entry(row: dict, env: str, algo: str, preset: str) -> bool:
+    """Whether a returns.py row trained the preset's values on the task as they are now, by the
+    rule returns.py resumes by (a row without the values it trained matches nothing)."""
+    now = returns.resolved(returns.preset_fields(algo, preset, env), {})
+    return returns.resolved(row.get("preset_fields"), row["overrides"]) == now
 
 
 def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> dict:
@@ -113,8 +121,10 @@ def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> d
                 "seeds": row["seeds"], "env_steps": row["env_steps"]}
     if "rows" in data:
         (row,) = [r for r in data["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
+        # a row that records what it trained must have trained the entry as it is now
+        assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
         return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
-                "env_steps": row["env_steps"], "trained_values": "preset_fields" in row}
+                "env_steps": row["env_steps"]}
     s = data["summary"][f"{env}/{algo}"]
     return {"iqm": s["final_iqm"], "mean": s["final_mean"], "std": s["final_std"], "seeds": s["seeds"],
             "env_steps": s["env_steps"]}
@@ -128,8 +138,6 @@ def test_every_figure_the_tables_show_is_the_one_in_its_results_file():
                 if entry.reached is None:
                     continue
                 got = _recorded(entry.reached.source, env, algo, name, entry.changes)
-                if got.get("trained_values"):  # returns.py's newer rows: the figure is of the entry as it is
-                    _trained_by(entry.reached.source, env, algo, name)
                 r = entry.reached
                 assert (r.seeds, r.env_steps) == (got["seeds"], got["env_steps"]), (env, algo, name)
                 for key in ("iqm", "mean", "std"):
