@@ -23,8 +23,8 @@ PPO
 Per task (:data:`TASKS`), a regime may be tuned: the same name on that task starts from the
 regime above and changes the fields its entry lists, and it carries its budget of env steps and
 what its runs reached. Without a preset, a run takes its task's preset for the machine it runs on
-(:func:`default_name`): ``classic`` for the locomotion tasks on a CPU, ``parallel`` on an
-accelerator, ``quick`` for the small tasks on a CPU.
+(:func:`default_name`): ``parallel`` on an accelerator; on a CPU, ``classic`` where the task has
+a ``classic`` entry for the algorithm, else ``quick``.
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         },
         "sac": {
             # one update per 4 env steps (8 envs, 2 updates each): a quarter of classic's updates,
-            # which kept hopper's return; one per 8 lost a third of it on one seed (docs/cli.md)
+            # which keeps hopper's return at a quarter of the time; fewer lost return (docs/cli.md)
             "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2},
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
@@ -171,9 +171,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            # the lecture's loop left four seeds of five near 1,900 (NOTES); these are the SB3
-            # zoo's published HalfCheetah values, whose VecNormalize also scales rewards; with
-            # LeCun-uniform in place of PyTorch's init two seeds of five stayed near 1,500
+            # the SB3 zoo's published HalfCheetah values (the lecture's loop stalls near 1,900 on
+            # most seeds); their VecNormalize also scales rewards, and SB3 without ortho_init
+            # keeps PyTorch's init, which the zoo's figure depends on (benchmarks/NOTES.md)
             "classic": TaskPreset(changes=ZOO_PPO_HALFCHEETAH,
                                   reached=Reached(4377, 4221, 1517, 5, 999_936, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
@@ -198,8 +198,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
     "pendulum": {
-        # quick's cartpole settings left pendulum near a random policy (-1042 at 200k env steps);
-        # a dense reward over a short horizon wants γ 0.9, and more epochs per batch
+        # quick's cartpole settings leave pendulum near a random policy; a dense reward over a
+        # short horizon wants γ 0.9, and more epochs per batch
         "ppo": {"quick": TaskPreset(changes={"num_envs": 64, "num_minibatches": 8, "num_epochs": 10,
                                              "gamma": 0.9, "gae_lambda": 0.9}, num_timesteps=600_000,
                                     reached=Reached(-165, -195, 75, 5, 598_016, _CPU, _PPO_QUICK),
