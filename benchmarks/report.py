@@ -60,6 +60,7 @@ HEADLINES = [
     (_PPO_CLASSIC, "cpu/returns_ppo_classic.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     ("SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo", "cpu/returns_sac_classic.json"),
+    ("PPO `parallel` (`rl-jax train --env <task>` on a GPU), MJX", "gpu/returns_ppo_parallel_h100.json"),
 ]
 
 
