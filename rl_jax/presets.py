@@ -159,8 +159,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                "SB3 zoo 2410 at 1M env steps"),
         },
         "sac": {
-            # one update per 4 env steps (8 envs, 2 updates each): a quarter of classic's updates,
-            # which keeps hopper's return at a quarter of the time; fewer lost return (docs/cli.md)
+            # one update per 4 env steps (8 envs, 2 updates each): a quarter of classic's updates
+            # and of its time keeps hopper's return; one per 8 lost some (docs/cli.md)
             "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2},
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),

@@ -86,8 +86,8 @@ def gated(pred, true_fn, false_fn, operand, *, select: bool | None = None):
     On a CPU this is a ``lax.cond``: the branch not taken costs nothing. On other platforms
     both branches run and the result is selected: on a GPU, a conditional whose branch holds a
     loop costs more than the work it skips (SAC's updates behind their warm-up gate: about a
-    tenth of an iteration at 128 envs, ``benchmarks/NOTES.md``). Both forms compute the same values (XLA may fuse them
-    differently, so equal up to float rounding). ``select`` forces one
+    tenth of an iteration at 128 envs, ``benchmarks/NOTES.md``). Both forms compute the same
+    values (XLA may fuse them differently, so equal up to float rounding). ``select`` forces one
     form (``True``: select, ``False``: conditional) whatever the platform.
     """
     def by_cond(x):

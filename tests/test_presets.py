@@ -92,11 +92,15 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
 
 
-def _returns_row(source: str, env: str, algo: str, preset: str) -> dict:
-    """benchmarks/returns.py's row for the task in ``source``."""
-    with open(os.path.join(ROOT, source)) as f:
-        (row,) = [r for r in json.load(f)["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
+def _task_row(rows: list, env: str, algo: str, preset: str) -> dict:
+    """The one benchmarks/returns.py row of ``rows`` for the task, algorithm and preset."""
+    (row,) = [r for r in rows if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
     return row
+
+
+def _returns_row(source: str, env: str, algo: str, preset: str) -> dict:
+    with open(os.path.join(ROOT, source)) as f:
+        return _task_row(json.load(f)["rows"], env, algo, preset)
 
 
 def _trains_the_entry(row: dict, env: str, algo: str, preset: str) -> bool:
@@ -120,7 +124,7 @@ def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> d
         return {"iqm": row["eval_return_iqm"], "mean": row["eval_return_mean"], "std": row["eval_return_std"],
                 "seeds": row["seeds"], "env_steps": row["env_steps"]}
     if "rows" in data:
-        (row,) = [r for r in data["rows"] if (r["env"], r["algo"], r["preset"]) == (env, algo, preset)]
+        row = _task_row(data["rows"], env, algo, preset)
         # a row that records what it trained must have trained the entry as it is now
         assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
         return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
