@@ -40,8 +40,10 @@ END = "<!-- End of the generated results table. -->"
 # The top-level README's results table: (what was compared, the JSON under benchmarks/results/).
 # A speed row reads a ``*_vs_brax_*`` comparison (a third item names another side of ours in the
 # same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file: against brax's trainer,
-# or (returns.py's files, a row per task) against the SB3 zoo's figure.
+# or (returns.py's files, a row per task; a third item names the tasks to show) against the SB3
+# zoo's figure.
 _PPO_CLASSIC = "PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo"
+_PPO_PARALLEL = "PPO `parallel` (`rl-jax train --env <task>` on a GPU), MJX"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("the same, rl_jax on native MuJoCo", "cpu/ppo_vs_brax_inverted_pendulum_native.json"),
@@ -60,7 +62,10 @@ HEADLINES = [
     (_PPO_CLASSIC, "cpu/returns_ppo_classic.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     ("SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo", "cpu/returns_sac_classic.json"),
-    ("PPO `parallel` (`rl-jax train --env <task>` on a GPU), MJX", "gpu/returns_ppo_parallel_h100.json"),
+    # each task's row at the budget its entry runs (walker2d's and halfcheetah's 6M rows are in
+    # benchmarks/README.md)
+    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),
+    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h200.json"),
 ]
 
 
@@ -89,7 +94,7 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
         v = suite.load_file(os.path.join(results, path)) or {}
         link = f"[{what}](benchmarks/results/{path})"
         if "rows" in v:  # returns.py: a row per task, against the SB3 zoo's figure
-            for r in (r for r in v["rows"] if r["seeds"]):
+            for r in (r for r in v["rows"] if r["seeds"] and (not side or r["env"] in side[0])):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "

@@ -128,16 +128,16 @@ _PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
-_PPO_PARALLEL = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
+_PPO_PARALLEL = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"  # 6M env steps
+_PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 
 
-def _swept(task: str, changes: Mapping[str, Any], iqm: float, mean: float, std: float, held_to: str) -> TaskPreset:
-    """A ``parallel`` PPO entry chosen by ``experiments/specs/tune_ppo_parallel_<task>.yaml``
-    (2 seeds a configuration, 6M env steps), showing what ``benchmarks/returns.py`` measured of
-    the chosen values over 5 seeds."""
-    return TaskPreset(changes=changes, num_timesteps=6_000_000,
-                      reached=Reached(iqm, mean, std, 5, 5_963_776, _H100, _PPO_PARALLEL),
-                      held_to=held_to, evidence=f"experiments/reports/tune/tune_ppo_parallel_{task}")
+def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str) -> TaskPreset:
+    """A ``parallel`` PPO entry whose values ``experiments/specs/tune_ppo_parallel_<task>.yaml``
+    chose (2 seeds a configuration, 6M env steps), showing what ``benchmarks/returns.py``
+    measured of them over 5 seeds at the entry's budget."""
+    return TaskPreset(changes=changes, num_timesteps=num_timesteps, reached=reached, held_to=held_to,
+                      evidence=f"experiments/reports/tune/tune_ppo_parallel_{task}")
 
 
 # rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
@@ -155,7 +155,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         "ppo": {
             "classic": TaskPreset(reached=Reached(2746, 2674, 739, 5, 999_424, _CPU, _PPO_CLASSIC),
                                   held_to="SB3 zoo 2410 at 1M env steps"),
-            "parallel": _swept("hopper", {"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0}, 3310, 3361, 146,
+            "parallel": _swept("hopper", {"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0}, 6_000_000,
+                               Reached(3310, 3361, 146, 5, 5_963_776, _H100, _PPO_PARALLEL),
                                "SB3 zoo 2410 at 1M env steps"),
         },
         "sac": {
@@ -179,8 +180,10 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                   reached=Reached(4377, 4221, 1517, 5, 999_936, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
-            "parallel": _swept("halfcheetah", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0}, 2637, 2801,
-                               871, "SB3 zoo 5819 at 1M env steps"),
+            # at 6M env steps 2637; two of five seeds stay near 1,900 to 20M (a local optimum)
+            "parallel": _swept("halfcheetah", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
+                               Reached(4025, 3895, 1608, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
+                               "SB3 zoo 5819 at 1M env steps"),
         },
         "sac": {"parallel": TaskPreset(
             num_timesteps=500_000,
@@ -189,8 +192,11 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
                                                held_to="SB3 zoo 3479 at 1M env steps"),
+                         # 20M env steps: at 6M, three of five seeds were still below 1,800
                          "parallel": _swept("walker2d", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
-                                            1516, 2035, 1366, "SB3 zoo 3479 at 1M env steps")}},
+                                            20_000_000, Reached(5238, 5242, 625, 5, 19_988_480, _H200,
+                                                                _PPO_PARALLEL_20M),
+                                            "SB3 zoo 3479 at 1M env steps")}},
     "ant": {"ppo": {"classic": TaskPreset(reached=Reached(1351, 1418, 594, 5, 999_424, _CPU, _PPO_CLASSIC),
                                           held_to="SB3 zoo 1327 at 1M env steps"),
                     "parallel": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps")}},

@@ -127,6 +127,8 @@ def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> d
         row = _task_row(data["rows"], env, algo, preset)
         # a row that records what it trained must have trained the entry as it is now
         assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
+        # and for the budget the entry runs: a figure at another budget is not what a run gets
+        assert row["timesteps"] == presets.budget(algo, preset, env), (source, env, algo, preset)
         return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
                 "env_steps": row["env_steps"]}
     s = data["summary"][f"{env}/{algo}"]

@@ -1,12 +1,12 @@
 # rl-jax sweep --spec experiments/specs/tune_ppo_parallel_long_halfcheetah.yaml --out runs/tune/ppo_parallel_long_halfcheetah   # a GPU: minutes
 # Issue 33, second round on halfcheetah: the tuned parallel entry (tune_ppo_parallel_halfcheetah: rewards
-# unscaled) still ended below the SB3 zoo's figure at 6M env steps, and one run of 2048 envs
-# leaves a GPU mostly idle, so a budget of minutes holds many more env steps. γ and the learning
-# rate at 30M env steps, traced: 4 configurations × 2 seeds in one program.
+# unscaled) still ended below the SB3 zoo's figure at 6M env steps, and at 20M (5 seeds) two of
+# five seeds stayed near 1,900 while three passed 4,700: γ and the learning rate at 12M env
+# steps, traced, 4 configurations × 2 seeds in one program (about 6 minutes on one GPU).
 algo: ppo
 env: halfcheetah
 preset: parallel
-num_timesteps: 30000000
+num_timesteps: 12000000
 seeds: 2
 eval_episodes: 10
 grid:
