@@ -15,7 +15,7 @@
 #   bash benchmarks/gpu_run.sh loops  # the MJX step under XLA options that change how loops are launched (xla_loops.py)
 #   bash benchmarks/gpu_run.sh pick_loops full:is_collapse  # the same, halfcheetah only; what follows runs under the faster flags
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
-#   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS="--set gamma=0.995" overrides), beside the zoo
+#   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS: more returns.py flags, e.g. --set KEY=VALUE), beside the zoo
 #   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its summary.json back
 #   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)

@@ -62,8 +62,8 @@ HEADLINES = [
     (_PPO_CLASSIC, "cpu/returns_ppo_classic.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     ("SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo", "cpu/returns_sac_classic.json"),
-    # each task's row at the budget its entry runs (walker2d's and halfcheetah's 6M rows are in
-    # benchmarks/README.md)
+    # each task's row at the budget its entry runs (the file's walker2d and halfcheetah rows are
+    # at the 6M those entries ran before; benchmarks/README.md shows them)
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h200.json"),
 ]
@@ -94,7 +94,8 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
         v = suite.load_file(os.path.join(results, path)) or {}
         link = f"[{what}](benchmarks/results/{path})"
         if "rows" in v:  # returns.py: a row per task, against the SB3 zoo's figure
-            for r in (r for r in v["rows"] if r["seeds"] and (not side or r["env"] in side[0])):
+            shown = {side[0]} if side and isinstance(side[0], str) else set(side[0]) if side else None
+            for r in (r for r in v["rows"] if r["seeds"] and (shown is None or r["env"] in shown)):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "

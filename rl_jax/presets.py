@@ -128,14 +128,14 @@ _PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
-_PPO_PARALLEL = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"  # 6M env steps
+_PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 
 
 def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str) -> TaskPreset:
-    """A ``parallel`` PPO entry whose values ``experiments/specs/tune_ppo_parallel_<task>.yaml``
-    chose (2 seeds a configuration, 6M env steps), showing what ``benchmarks/returns.py``
-    measured of them over 5 seeds at the entry's budget."""
+    """A ``parallel`` PPO entry: values that ``experiments/specs/tune_ppo_parallel_<task>.yaml``
+    chose at 6M env steps (2 seeds a configuration), run for ``num_timesteps``, showing what
+    ``benchmarks/returns.py`` measured of them over 5 seeds at that budget."""
     return TaskPreset(changes=changes, num_timesteps=num_timesteps, reached=reached, held_to=held_to,
                       evidence=f"experiments/reports/tune/tune_ppo_parallel_{task}")
 
@@ -156,7 +156,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(reached=Reached(2746, 2674, 739, 5, 999_424, _CPU, _PPO_CLASSIC),
                                   held_to="SB3 zoo 2410 at 1M env steps"),
             "parallel": _swept("hopper", {"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0}, 6_000_000,
-                               Reached(3310, 3361, 146, 5, 5_963_776, _H100, _PPO_PARALLEL),
+                               Reached(3310, 3361, 146, 5, 5_963_776, _H100, _PPO_PARALLEL_6M),
                                "SB3 zoo 2410 at 1M env steps"),
         },
         "sac": {
@@ -180,7 +180,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                   reached=Reached(4377, 4221, 1517, 5, 999_936, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
-            # at 6M env steps 2637; two of five seeds stay near 1,900 to 20M (a local optimum)
+            # 20M: the return still rises past 6M; γ stays at the sweep's 0.99 until 5 seeds at 20M
+            # confirm the longer sweep's 0.995 (benchmarks/NOTES.md)
             "parallel": _swept("halfcheetah", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
                                Reached(4025, 3895, 1608, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
                                "SB3 zoo 5819 at 1M env steps"),
@@ -192,7 +193,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
                                                held_to="SB3 zoo 3479 at 1M env steps"),
-                         # 20M env steps: at 6M, three of five seeds were still below 1,800
+                         # 20M: most seeds are still climbing at 6M, and one run does 20M in
+                         # under 5 minutes on one GPU
                          "parallel": _swept("walker2d", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
                                             20_000_000, Reached(5238, 5242, 625, 5, 19_988_480, _H200,
                                                                 _PPO_PARALLEL_20M),

@@ -2,7 +2,7 @@
 # Issue 33, second round on halfcheetah: the tuned parallel entry (tune_ppo_parallel_halfcheetah: rewards
 # unscaled) still ended below the SB3 zoo's figure at 6M env steps, and at 20M (5 seeds) two of
 # five seeds stayed near 1,900 while three passed 4,700: γ and the learning rate at 12M env
-# steps, traced, 4 configurations × 2 seeds in one program (about 6 minutes on one GPU).
+# steps, traced, 4 configurations × 2 seeds (about 6 minutes on one GPU).
 algo: ppo
 env: halfcheetah
 preset: parallel

@@ -1,8 +1,8 @@
 # rl-jax sweep --spec experiments/specs/tune_ppo_parallel_long_walker2d.yaml --out runs/tune/ppo_parallel_long_walker2d   # a GPU: minutes
 # Issue 33, second round on walker2d: the tuned parallel entry (tune_ppo_parallel_walker2d: rewards
-# unscaled) still ended below the SB3 zoo's figure at 6M env steps, and one run of 2048 envs
-# leaves a GPU mostly idle, so a budget of minutes holds many more env steps. γ and the learning
-# rate at 30M env steps, traced: 4 configurations × 2 seeds in one program.
+# unscaled) ended below the SB3 zoo's figure at 6M env steps and above it at its 20M budget; this
+# asks whether γ or the learning rate gain more with a budget past what 5 minutes hold: 30M env
+# steps, traced, 4 configurations × 2 seeds in one program.
 algo: ppo
 env: walker2d
 preset: parallel
