@@ -43,6 +43,7 @@ END = "<!-- End of the generated results table. -->"
 # or (returns.py's files, a row per task; a third item names the tasks to show) against the SB3
 # zoo's figure.
 _PPO_CLASSIC = "PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo"
+_SAC_CLASSIC = "SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo"
 _PPO_PARALLEL = "PPO `parallel` (`rl-jax train --env <task>` on a GPU), MJX"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
@@ -61,7 +62,8 @@ HEADLINES = [
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
-    ("SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo", "cpu/returns_sac_classic.json"),
+    (_SAC_CLASSIC, "cpu/returns_sac_classic.json"),
+    (_SAC_CLASSIC, "cpu/returns_sac_classic_halfcheetah.json"),
     # each task's row at the budget its entry runs (the file's walker2d and halfcheetah rows are
     # at the 6M those entries ran before; benchmarks/README.md shows them)
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),

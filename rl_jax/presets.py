@@ -128,6 +128,7 @@ _PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
+_SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 
@@ -186,10 +187,18 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                Reached(4025, 3895, 1608, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
                                "SB3 zoo 5819 at 1M env steps"),
         },
-        "sac": {"parallel": TaskPreset(
-            num_timesteps=500_000,
-            reached=Reached(4769, 4602, 1147, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
-            held_to="SB3 zoo 9535 at 1M env steps")},
+        "sac": {
+            # hopper's quarter of the updates, which at lr 3e-4 cost halfcheetah a fifth of its
+            # return; learning rates (actor, critics, α) of 1e-3 make up for the fewer updates
+            "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2, "learning_rate": 1e-3,
+                                           "alpha_learning_rate": 1e-3},
+                                  reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
+                                  held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
+            "parallel": TaskPreset(
+                num_timesteps=500_000,
+                reached=Reached(4769, 4602, 1147, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
+                held_to="SB3 zoo 9535 at 1M env steps"),
+        },
     },
     "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
                                                held_to="SB3 zoo 3479 at 1M env steps"),

@@ -32,6 +32,14 @@ def test_sac_on_hopper_takes_its_cpu_entry_at_one_update_per_four_env_steps():
     assert presets.get("sac", "classic", "walker2d")[0] == presets.SAC_PRESETS["classic"][0]
 
 
+def test_sac_on_halfcheetah_takes_its_cpu_entry_with_the_learning_rates_raised():
+    assert presets.default_name("sac", "halfcheetah", "cpu") == "classic"
+    config, hp = presets.get("sac", "classic", "halfcheetah")
+    assert config.num_envs * config.steps_per_iteration == 4 * config.updates_per_iteration
+    assert hp.learning_rate == hp.alpha_learning_rate == 1e-3
+    assert presets.get("sac", "classic", "hopper")[1].learning_rate == 3e-4  # hopper's stay
+
+
 def test_a_small_task_keeps_the_quick_preset_on_a_cpu():
     assert presets.default_name("ppo", "cartpole", "cpu") == "quick"
     assert presets.default_name("sac", "pendulum", "cpu") == "quick"
