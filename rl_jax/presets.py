@@ -141,6 +141,18 @@ def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: R
                       evidence=f"experiments/reports/tune/tune_ppo_parallel_{task}")
 
 
+def _lecture_sac(iqm: float, mean: float, std: float, held_to: str) -> TaskPreset:
+    """A SAC ``parallel`` figure from the PPO-against-SAC lecture report: 5 seeds at its 500k
+    env steps, the regime's values as they are, the final training return."""
+    return TaskPreset(num_timesteps=500_000,
+                      reached=Reached(iqm, mean, std, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
+                      held_to=held_to)
+
+
+# SAC `classic` at one update per 4 env steps (8 envs, 2 updates each): a quarter of the
+# updates and of the time on a CPU
+_SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
+
 # rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
 # ortho_init off, so PyTorch's default init, log_std_init -2, 256×256 ReLU, normalize: true for
 # observations and rewards)
@@ -161,15 +173,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                "SB3 zoo 2410 at 1M env steps"),
         },
         "sac": {
-            # one update per 4 env steps (8 envs, 2 updates each): a quarter of classic's updates
-            # and of its time keeps hopper's return; one per 8 lost some (docs/cli.md)
-            "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2},
+            # a quarter of the updates keeps hopper's return; one per 8 env steps lost some
+            # (docs/cli.md)
+            "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
-            "parallel": TaskPreset(
-                num_timesteps=500_000,
-                reached=Reached(652, 665, 110, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
-                held_to="SB3 zoo 2326 at 1M env steps"),
+            "parallel": _lecture_sac(652, 665, 110, "SB3 zoo 2326 at 1M env steps"),
         },
     },
     "halfcheetah": {
@@ -190,14 +199,10 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         "sac": {
             # hopper's quarter of the updates, which at lr 3e-4 cost halfcheetah a fifth of its
             # return; learning rates (actor, critics, α) of 1e-3 make up for the fewer updates
-            "classic": TaskPreset(changes={"num_envs": 8, "updates_per_iteration": 2, "learning_rate": 1e-3,
-                                           "alpha_learning_rate": 1e-3},
+            "classic": TaskPreset(changes={**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3},
                                   reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
-            "parallel": TaskPreset(
-                num_timesteps=500_000,
-                reached=Reached(4769, 4602, 1147, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
-                held_to="SB3 zoo 9535 at 1M env steps"),
+            "parallel": _lecture_sac(4769, 4602, 1147, "SB3 zoo 9535 at 1M env steps"),
         },
     },
     "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
