@@ -96,7 +96,7 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
         v = suite.load_file(os.path.join(results, path)) or {}
         link = f"[{what}](benchmarks/results/{path})"
         if "rows" in v:  # returns.py: a row per task, against the SB3 zoo's figure
-            shown = {side[0]} if side and isinstance(side[0], str) else set(side[0]) if side else None
+            shown = set(side[0]) if side else None  # the tasks a third item names (a tuple), else all
             for r in (r for r in v["rows"] if r["seeds"] and (shown is None or r["env"] in shown)):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
