@@ -133,12 +133,14 @@ _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 
 
-def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str) -> TaskPreset:
-    """A ``parallel`` PPO entry: values that ``experiments/specs/tune_ppo_parallel_<task>.yaml``
-    chose at 6M env steps (2 seeds a configuration), run for ``num_timesteps``, showing what
-    ``benchmarks/returns.py`` measured of them over 5 seeds at that budget."""
+def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
+           sweep: str = "") -> TaskPreset:
+    """A ``parallel`` PPO entry: values that a sweep of ``experiments/specs/`` chose (2 seeds a
+    configuration; by default ``tune_ppo_parallel_<task>``, at 6M env steps), run for
+    ``num_timesteps``, showing what ``benchmarks/returns.py`` measured of them over 5 seeds at
+    that budget."""
     return TaskPreset(changes=changes, num_timesteps=num_timesteps, reached=reached, held_to=held_to,
-                      evidence=f"experiments/reports/tune/tune_ppo_parallel_{task}")
+                      evidence=f"experiments/reports/tune/{sweep or f'tune_ppo_parallel_{task}'}")
 
 
 def _lecture_sac(iqm: float, mean: float, std: float, held_to: str) -> TaskPreset:
@@ -190,11 +192,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                   reached=Reached(4377, 4221, 1517, 5, 999_936, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
-            # 20M: the return still rises past 6M; γ stays at the sweep's 0.99 until 5 seeds at 20M
-            # confirm the longer sweep's 0.995 (benchmarks/NOTES.md)
-            "parallel": _swept("halfcheetah", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
-                               Reached(4025, 3895, 1608, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
-                               "SB3 zoo 5819 at 1M env steps"),
+            # 20M: the return still rises past 6M; γ 0.995 from the 12M sweep, which the 6M one
+            # (γ 0.99 best) was too short to tell apart; over 5 seeds at 20M it beat 0.99 (IQM
+            # 4661 against 4025; benchmarks/NOTES.md)
+            "parallel": _swept("halfcheetah", {"gamma": 0.995, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
+                               Reached(4661, 4216, 1643, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
+                               "SB3 zoo 5819 at 1M env steps", sweep="tune_ppo_parallel_long_halfcheetah"),
         },
         "sac": {
             # hopper's quarter of the updates, which at lr 3e-4 cost halfcheetah a fifth of its
