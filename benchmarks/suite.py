@@ -295,8 +295,13 @@ def _brax_settings(files: dict, st: _Style) -> list[str]:
 
 def _returns(files: dict, st: _Style) -> list[str]:
     def seeds(v):
-        runs = _get(v, "runs", "rl_jax")
-        return len(runs) if isinstance(runs, list) else "–"
+        # each trainer's count where they differ (a run of brax's trainer alone: rl_jax 0)
+        counts = {t: len(r) for t in ("rl_jax", "brax") if isinstance(r := _get(v, "runs", t), list)}
+        if not counts:
+            return "–"
+        if len(set(counts.values())) == 1:
+            return next(iter(counts.values()))
+        return ", ".join(f"{t} {n}" for t, n in counts.items())
 
     rows = [(f"| {st.name(k)} | {_fmt(v.get('timesteps_per_run'))} | {seeds(v)} | "
              f"{_mean_std(_get(v, 'across_seeds', 'rl_jax'))} | {_mean_std(_get(v, 'across_seeds', 'brax'))} |", v)

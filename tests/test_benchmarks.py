@@ -149,6 +149,20 @@ def test_report_shows_brax_logging_and_every_side_of_a_comparison(tmp_path):
     assert "| 99.00 | 100 | **0.99** |" in table and "| 710 | 100 | **7.10** |" in table
 
 
+def test_report_counts_each_trainers_seeds_where_they_differ():
+    """A run of brax's trainer alone (``returns_vs_brax.py --trainers brax``) has seeds of brax's
+    and none of ours: the table says so rather than showing 0 seeds beside brax's figure."""
+    suite = _script("suite")
+    both = {"machine": "box", "timesteps_per_run": 1000, "runs": {"brax": [{}, {}], "rl_jax": [{}, {}]},
+            "across_seeds": {"brax": {"mean": 1.0, "std": 0.0, "min": 1.0, "max": 1.0},
+                             "rl_jax": {"mean": 2.0, "std": 0.0, "min": 2.0, "max": 2.0}}}
+    alone = {**both, "runs": {"brax": [{}], "rl_jax": []},
+             "across_seeds": {"brax": both["across_seeds"]["brax"], "rl_jax": {"mean": None}}}
+    lines = suite.tables({"returns_ppo_vs_brax_both": both, "returns_ppo_vs_brax_alone": alone})
+    assert any(line.startswith("| returns_ppo_vs_brax_both | 1,000 | 2 |") for line in lines)
+    assert any(line.startswith("| returns_ppo_vs_brax_alone | 1,000 | rl_jax 0, brax 1 | – |") for line in lines)
+
+
 def test_suite_steps_are_well_formed():
     suite = _script("suite")
     for machine in ("cpu", "gpu"):
