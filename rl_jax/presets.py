@@ -158,11 +158,11 @@ _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
 # rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
 # ortho_init off, so PyTorch's default init, log_std_init -2, 256×256 ReLU, normalize: true for
 # observations and rewards)
-ZOO_PPO_HALFCHEETAH = {"rollout_length": 512, "num_minibatches": 8, "num_epochs": 20,
-                       "policy_hidden": (256, 256), "value_hidden": (256, 256), "activation": "relu",
-                       "kernel_init": "torch", "init_log_std": -2.0, "normalize_rewards": True,
-                       "learning_rate": 2.0633e-05, "gamma": 0.98, "gae_lambda": 0.92, "clip_eps": 0.1,
-                       "ent_coef": 0.000401762, "vf_coef": 0.58096, "max_grad_norm": 0.8}
+# Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
+# 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
+# linearly over its 3M-step run's 1500 iterations
+TIANSHOU_PPO = {"num_envs": 8, "rollout_length": 256, "init_log_std": -0.5, "normalize_advantages": False,
+                "normalize_rewards": True, "lr_schedule": "linear", "schedule_iterations": 1500, "vf_coef": 0.25}
 
 # The task tables. A task not listed takes the regimes as they are.
 TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
@@ -185,13 +185,13 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            # the SB3 zoo's published HalfCheetah values (the lecture's loop stalls near 1,900 on
-            # most seeds); their VecNormalize also scales rewards, and SB3 without ortho_init
-            # keeps PyTorch's init, which the zoo's figure depends on (benchmarks/NOTES.md)
-            "classic": TaskPreset(changes=ZOO_PPO_HALFCHEETAH,
-                                  reached=Reached(4377, 4221, 1517, 5, 999_936, _CPU, _PPO_CLASSIC_HALFCHEETAH),
+            # Tianshou's shape with γ 0.995 (its sweep): 8 envs train 1M env steps in about 2 minutes
+            # on the native backend, against 15 for the SB3 zoo's one env at lr 2e-5, whose 5 seeds
+            # reached less (returns_ppo_classic_halfcheetah_zoo.json)
+            "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995},
+                                  reached=Reached(5163, 4867, 815, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
-                                  evidence="published: rl-baselines3-zoo hyperparams/ppo.yml, HalfCheetah-v3"),
+                                  evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah"),
             # 20M: the return still rises past 6M; γ 0.995 from the 12M sweep, which the 6M one
             # (γ 0.99 best) was too short to tell apart; over 5 seeds at 20M it beat 0.99 (IQM
             # 4661 against 4025; benchmarks/NOTES.md)
