@@ -129,12 +129,31 @@ def test_full_programs_fuse_on_a_gpu():
     from rl_jax import sweep
 
     def programs(s):
-        spec = sweep.SweepSpec.from_dict(dict(s, fuse="all"))
+        spec = common.lecture_spec(dict(s, fuse="all"))
         return {c.static_key for c in sweep.fuse(spec, sweep.expand(spec))}
 
     assert len(programs(is_collapse.spec("full"))) == 1
     assert len(programs(kl_vs_clip.spec("full"))) == 1
     assert len(programs(gae_lambda.spec("full"))) == 1
+
+
+def test_the_lecture_scripts_train_the_regimes_as_they_are_not_a_tasks_tuned_entry():
+    """is_collapse and kl_vs_clip name the clipped surrogate's ε 0.2 and the lecture's 64×64 tanh
+    networks; halfcheetah's tuned `classic` entry (presets.TASKS) changes the batch shape and
+    the learning-rate schedule, so a script's sweep leaves it out, and a user's spec keeps it."""
+    from rl_jax import presets, sweep
+
+    regime, _ = presets.get("ppo", "classic")
+    tuned, _ = presets.get("ppo", "classic", "halfcheetah")
+    assert tuned.lr_schedule != regime.lr_schedule  # the entry changes what the check below reads
+    for script in (is_collapse, kl_vs_clip):
+        configs = sweep.expand(common.lecture_spec(script.spec("full")))
+        assert {c.config.lr_schedule for c in configs} == {regime.lr_schedule}, script.NAME
+        assert {c.hp.clip_eps for c in configs} == {0.2}, script.NAME
+    user = sweep.SweepSpec.from_dict(dict(is_collapse.spec("full")))
+    assert {c.config.lr_schedule for c in sweep.expand(user)} == {tuned.lr_schedule}
+    with pytest.raises(sweep.SweepError, match="sweep tuned must be true or false"):
+        sweep.SweepSpec.from_dict(dict(is_collapse.spec("full"), tuned="no")).validate()
 
 
 def test_a_sweep_whose_state_cannot_be_carried_runs_whole_or_not_at_all(tmp_path):

@@ -16,7 +16,7 @@ The scripts reach every name through this package (``common.run``, ``common.fmt`
 
 from experiments.common.launch import TINY_COMMON, TINY_PPO, TINY_TIMESTEPS, Log, cli, folders, parse, parser, start
 from experiments.common.machines import machine, record_machine
-from experiments.common.sweeps import compile_seconds, run
+from experiments.common.sweeps import compile_seconds, lecture_spec, run
 from experiments.common.results import find, metrics, returns_summary, smooth, stacked, trained_fused
 from experiments.common.claims import check, checks_markdown, difference
 from experiments.common.report import duration, fmt, table, write_report

@@ -14,6 +14,12 @@ from experiments.common.machines import record_machine
 from rl_jax import sweep as sweeplib
 
 
+def lecture_spec(spec: Dict[str, Any], tensorboard: bool = True) -> sweeplib.SweepSpec:
+    """A script's sweep as it runs: the lecture's regimes as they are, since a task's tuned entry
+    (presets.TASKS) would change what a study compares, such as the clipping ε it names."""
+    return sweeplib.SweepSpec.from_dict({"tensorboard": tensorboard, "tuned": False, **spec})
+
+
 def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sweeplib.SweepResult:
     """Runs (or resumes) one sweep. The program layout lines of the invocation that trained are
     kept in ``<data>/layout.log``, so a report written from resumed data still shows them.
@@ -27,7 +33,7 @@ def run(spec: Dict[str, Any], data: str, log: Log, resumable: bool = True) -> sw
     left = None if log.deadline is None else max(0.0, log.deadline - time.perf_counter())
     if left is not None and not resumable:
         left = 0.0 if log.trained else None
-    sweep_spec = sweeplib.SweepSpec.from_dict({"tensorboard": log.tensorboard, **spec})
+    sweep_spec = lecture_spec(spec, log.tensorboard)
     result = sweeplib.run_sweep(sweep_spec, data, log=log, max_seconds=left, start_late=not log.trained)
     entries = log.trained_on.setdefault(sweep_spec.env, [])
     for e in record_machine(data, result.physics if result.ran else None):

@@ -58,7 +58,7 @@ def expand(spec: SweepSpec) -> List[Configuration]:
 
     spec.validate()
     try:
-        base_config, base_hp = presets.get(spec.algo, spec.preset, spec.env)
+        base_config, base_hp = presets.get(spec.algo, spec.preset, spec.env if spec.tuned else None)
     except ValueError as e:
         raise SweepError(str(e)) from None
     points = [dict(zip(g, values)) for g in spec.grids for values in itertools.product(*g.values())]

@@ -36,6 +36,9 @@ class SweepSpec:
     algo: str = "ppo"
     env: str = "cartpole"
     preset: str = "quick"
+    # False: the preset as its regime defines it, not as tuned for ``env`` (presets.TASKS), so
+    # that a study of the algorithm keeps its settings when a task's entry changes
+    tuned: bool = True
     num_timesteps: int = 100_000
     seeds: Tuple[int, ...] = (0,)
     set: Dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -109,6 +112,9 @@ class SweepSpec:
             raise SweepError("sweep seeds must name at least one seed")
         if len(set(self.seeds)) != len(self.seeds):
             raise SweepError(f"sweep seeds must be distinct, got {list(self.seeds)}")
+        if not isinstance(self.tuned, bool):
+            raise SweepError(f"sweep tuned must be true or false (false: the preset without the task's "
+                             f"tuned entry), got {self.tuned!r}")
         if not isinstance(self.checkpoint_every, int) or isinstance(self.checkpoint_every, bool) or self.checkpoint_every < 0:
             raise SweepError(f"sweep checkpoint_every must be an integer >= 0 (compiled calls between chunk "
                              f"checkpoints; 0: none), got {self.checkpoint_every!r}")
