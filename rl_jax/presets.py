@@ -155,9 +155,6 @@ def _lecture_sac(iqm: float, mean: float, std: float, held_to: str) -> TaskPrese
 # updates and of the time on a CPU
 _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
 
-# rl-baselines3-zoo's hyperparams/ppo.yml for HalfCheetah (n_steps 512, batch 64, 20 epochs,
-# ortho_init off, so PyTorch's default init, log_std_init -2, 256×256 ReLU, normalize: true for
-# observations and rewards)
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
 # 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
 # linearly over its 3M-step run's 1500 iterations
@@ -185,16 +182,14 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            # Tianshou's shape with γ 0.995 (its sweep): 8 envs train 1M env steps in about 2 minutes
-            # on the native backend, against 15 for the SB3 zoo's one env at lr 2e-5, whose 5 seeds
-            # reached less (returns_ppo_classic_halfcheetah_zoo.json)
+            # 8 envs: the native backend steps their physics as one batch, so 1M env steps take
+            # about 2 minutes on 2 cores, where one env (the SB3 zoo's shape) takes about 15
             "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995},
                                   reached=Reached(5163, 4867, 815, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah"),
-            # 20M: the return still rises past 6M; γ 0.995 from the 12M sweep, which the 6M one
-            # (γ 0.99 best) was too short to tell apart; over 5 seeds at 20M it beat 0.99 (IQM
-            # 4661 against 4025; benchmarks/NOTES.md)
+            # 20M: the return still rises past 6M, where γ 0.995's longer horizon pays
+            # (benchmarks/NOTES.md)
             "parallel": _swept("halfcheetah", {"gamma": 0.995, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
                                Reached(4661, 4216, 1643, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
                                "SB3 zoo 5819 at 1M env steps", sweep="tune_ppo_parallel_long_halfcheetah"),

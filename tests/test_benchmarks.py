@@ -158,9 +158,12 @@ def test_report_counts_each_trainers_seeds_where_they_differ():
                              "rl_jax": {"mean": 2.0, "std": 0.0, "min": 2.0, "max": 2.0}}}
     alone = {**both, "runs": {"brax": [{}], "rl_jax": []},
              "across_seeds": {"brax": both["across_seeds"]["brax"], "rl_jax": {"mean": None}}}
-    lines = suite.tables({"returns_ppo_vs_brax_both": both, "returns_ppo_vs_brax_alone": alone})
+    fewer = {**both, "runs": {"brax": [{}, {}, {}], "rl_jax": [{}, {}]}}
+    lines = suite.tables({"returns_ppo_vs_brax_both": both, "returns_ppo_vs_brax_alone": alone,
+                          "returns_ppo_vs_brax_fewer": fewer})
     assert any(line.startswith("| returns_ppo_vs_brax_both | 1,000 | 2 |") for line in lines)
     assert any(line.startswith("| returns_ppo_vs_brax_alone | 1,000 | rl_jax 0, brax 1 | – |") for line in lines)
+    assert any(line.startswith("| returns_ppo_vs_brax_fewer | 1,000 | rl_jax 2, brax 3 |") for line in lines)
 
 
 def test_suite_steps_are_well_formed():

@@ -3,8 +3,8 @@
 # 5 seeds against the zoo's 5819, at about 15 minutes a seed. Tianshou's published MuJoCo PPO
 # shape (examples/mujoco/mujoco_ppo.py: 8 envs × 256 steps, 10 epochs of 64-sample minibatches,
 # 64×64 tanh, log σ -0.5, no advantage normalisation, lr 3e-4 decaying linearly over its 3M-step
-# run, vf 0.25) trains 1M env steps in under 2 minutes here on the native backend and reached IQM
-# 4971 over 5 seeds. Around it: γ, the learning rate, and whether the decay ends at 1M (488
+# run, vf 0.25) trains 1M env steps in about 2 minutes here on the native backend and reached IQM
+# 4971 over 5 seeds (benchmarks/results/cpu/returns_ppo_classic_halfcheetah_gamma099.json). Around it: γ, the learning rate, and whether the decay ends at 1M (488
 # iterations) or at Tianshou's 3M (1500), 8 configurations × 2 seeds.
 algo: ppo
 env: halfcheetah
