@@ -68,6 +68,7 @@ HEADLINES = [
     # at the 6M those entries ran before; benchmarks/README.md shows them)
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h200.json"),
+    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
 ]
 
 

@@ -131,6 +131,7 @@ _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
+_PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
 
 
 def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
@@ -213,7 +214,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                             "SB3 zoo 3479 at 1M env steps")}},
     "ant": {"ppo": {"classic": TaskPreset(reached=Reached(1351, 1418, 594, 5, 999_424, _CPU, _PPO_CLASSIC),
                                           held_to="SB3 zoo 1327 at 1M env steps"),
-                    "parallel": TaskPreset(held_to="SB3 zoo 1327 at 1M env steps")}},
+                    # the regime as it is: brax's Ant configuration, made for this task
+                    "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
+                                           held_to="SB3 zoo 1327 at 1M env steps")}},
     "humanoid": {"ppo": {"parallel": TaskPreset()}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
