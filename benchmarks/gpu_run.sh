@@ -17,7 +17,7 @@
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
 #   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS: more returns.py flags, e.g. --set KEY=VALUE or --chunk-size 1 to keep each seed as it finishes; RESUME: an earlier call's JSON to go on from), beside the zoo
 #   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its summary.json back
-#   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS (BRAX_ARGS: more returns_vs_brax.py flags, e.g. --trainers brax)
+#   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS (BRAX_ARGS: more returns_vs_brax.py flags, e.g. --trainers brax; RESUME: an earlier call's JSON to go on from)
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
 #   bash benchmarks/gpu_run.sh scale_ppo  # several GPUs (issue 8): PPO ant on 1, 2, 4, 8 of them, returns at equal steps
 #   bash benchmarks/gpu_run.sh scale_ppo_weak  # the same with 4096 envs per GPU, throughput only
@@ -171,6 +171,8 @@ case "$mode" in
   brax_returns:*)
     # brax's trainer with its published configuration for the task beside ours, on brax's task
     IFS=: read -r _ algo env <<< "$mode"
+    # RESUME: an earlier call's JSON of the same comparison, whose finished seeds are kept
+    [ -n "${RESUME:-}" ] && cp "$RESUME" "$OUT/returns_${algo}_vs_brax_${env}_gpu.json"
     timeout $(( ${CALL_SECONDS:-560} - SECONDS )) python3 benchmarks/returns_vs_brax.py --algo "$algo" --env "$env" --seeds "${SEEDS:-5}" \
       ${STEPS:+--timesteps "$STEPS"} ${BRAX_ARGS:-} --compile-cache /tmp/jax_cache --out "$OUT/returns_${algo}_vs_brax_${env}_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/brax_returns_$env.log" ;;
   multi)

@@ -12,7 +12,8 @@ standard deviation, minimum and maximum across seeds.
     python benchmarks/returns_vs_brax.py --algo sac --env inverted_pendulum --seeds 3 --timesteps 59392
     python benchmarks/returns_vs_brax.py --algo ppo --env ant --seeds 3 --timesteps 10000000   # a GPU
 
-Results are written to ``--out`` after every run, so a run cut short keeps what it finished.
+Results are written to ``--out`` after every run, so a run cut short keeps what it finished; a
+later call with the same ``--out`` and comparison trains only the seeds it lacks.
 """
 
 from __future__ import annotations
@@ -91,6 +92,23 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
     return trainer.mode, state, time.perf_counter() - t, steps
 
 
+def _kept(out, algo, env, c, timesteps, episodes):
+    """The runs an earlier call wrote to ``out`` for the same comparison (none if it differs);
+    each run names its machine, since seeds of one file may come from different calls."""
+    try:
+        with open(out) as f:
+            old = json.load(f)
+    except (OSError, ValueError):
+        return {"brax": [], "rl_jax": []}
+    same = (old.get("algo"), old.get("env"), old.get("config"), old.get("timesteps_per_run"),
+            old.get("episodes_per_evaluation")) == (algo, env, c, timesteps, episodes)
+    if not same:
+        print(f"{out} holds another comparison: starting afresh", flush=True)
+        return {"brax": [], "rl_jax": []}
+    runs = old.get("runs", {})
+    return {t: list(runs.get(t, [])) for t in ("brax", "rl_jax")}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
@@ -144,7 +162,7 @@ def main():
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
         return float(np.mean(np.asarray(res["return"])))
 
-    results = {"brax": [], "rl_jax": []}
+    results = _kept(out, args.algo, args.env, c, timesteps, args.episodes)
 
     def summary():
         stats = {}
@@ -161,15 +179,19 @@ def main():
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     for seed in range(args.seeds):
         line = f"seed {seed}:"
-        if "brax" in trainers:
+        done = {t for t in trainers if any(r["seed"] == seed for r in results[t])}
+        if done == set(trainers):
+            continue
+        if "brax" in trainers and "brax" not in done:
             apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
-            results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall})
+            results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
+                                    "machine": brax_compat.machine()})
             line += f" brax {results['brax'][-1]['eval_return']:8.1f}"
-        if "rl_jax" in trainers:
+        if "rl_jax" in trainers and "rl_jax" not in done:
             apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy,
                                                    args.ours_warmup_actions)
             results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
-                                      "env_steps": steps})
+                                      "env_steps": steps, "machine": brax_compat.machine()})
             line += f"   rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)"
         print(line, flush=True)
         with open(out, "w") as f:

@@ -433,3 +433,33 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     table = report.headline_table(str(tmp_path), [("PPO classic", "cpu/returns_ppo_classic.json")])
     assert "| 2600 (2500 ± 300) | 2410 (SB3 zoo, 1 seed) | **1.08** |" in table
     assert "[PPO classic, `humanoid`]" in table
+
+
+def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypatch):
+    """A GPU call ends before all seeds of brax's trainer finish: the next call, given the same
+    ``--out``, trains only the seeds it lacks, and a file of another comparison is not mixed in."""
+    import sys
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    trained = []
+
+    def fake_brax(algo, env_name, c, timesteps, seed):
+        trained.append(seed)
+        return (lambda params, obs: obs), None, 1.0
+
+    monkeypatch.setattr(mod, "train_brax", fake_brax)
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [float(len(trained))]})
+    out = tmp_path / "r.json"
+
+    def main(*flags):
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--trainers", "brax", "--out", str(out), *flags])
+        mod.main()
+        return json.loads(out.read_text())
+
+    assert [r["seed"] for r in main("--seeds", "1")["runs"]["brax"]] == [0]
+    kept = main("--seeds", "3")
+    assert trained == [0, 1, 2]  # seed 0 not again
+    assert [r["seed"] for r in kept["runs"]["brax"]] == [0, 1, 2]
+    assert kept["across_seeds"]["brax"]["mean"] == 2.0 and all(r["machine"] for r in kept["runs"]["brax"])
+    main("--seeds", "1", "--timesteps", "4096")  # another comparison: starts afresh
+    assert trained == [0, 1, 2, 0]
