@@ -60,7 +60,7 @@ HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration", "cpu/returns_ppo_vs_brax_inverted_pendulum_491k.json"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
-    (_PPO_CLASSIC, "cpu/returns_ppo_classic.json"),
+    (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_halfcheetah.json"),

@@ -205,7 +205,7 @@ def short(m: str) -> str:
 # What the files that no table reads measure, by the start of their name (the index of the rest).
 OTHER = {
     "compile_": "compile time of each part of PPO's program (`compile_time.py`)",
-    "first_run_": "a newcomer's `rl-jax train --env <task>`, timed end to end (`gpu_run.sh first:`)",
+    "first_run_": "one `rl-jax train --env <task>` as typed (its `command` in the file), timed end to end",
     "learner_variants_": "the PPO update alone under one-change variants (`learner_variants.py`)",
     "rollout_ablation_": "the PPO rollout keeping less of each step (`ppo_stages.py --ablate`)",
     "sac_update_gate_": "SAC's warm-up gate as a conditional against a select (`sac_stages.py`)",

@@ -124,9 +124,10 @@ _PPO_SWEEP = "experiments/reports/ppo_vs_sac-full/numbers.json"
 _H200 = "NVIDIA H200, MJX"
 _H100 = "NVIDIA H100, MJX"
 _CPU = "2-core CPU, native MuJoCo"
-_PPO_CLASSIC = "benchmarks/results/cpu/returns_ppo_classic.json"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
+_PPO_CLASSIC_TIANSHOU = "benchmarks/results/cpu/returns_ppo_classic_tianshou.json"
+_TIANSHOU = "published: Tianshou's MuJoCo PPO (examples/mujoco/mujoco_ppo.py)"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
@@ -158,7 +159,9 @@ _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
 
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
 # 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
-# linearly over its 3M-step run's 1500 iterations
+# linearly over its 3M-step run's 1500 iterations. The locomotion tasks' `classic` entries take it:
+# the native backend steps 8 envs' physics as one batch, so 1M env steps take minutes on 2 cores
+# where `classic`'s one env takes a quarter of an hour or more
 TIANSHOU_PPO = {"num_envs": 8, "rollout_length": 256, "init_log_std": -0.5, "normalize_advantages": False,
                 "normalize_rewards": True, "lr_schedule": "linear", "schedule_iterations": 1500, "vf_coef": 0.25}
 
@@ -166,8 +169,9 @@ TIANSHOU_PPO = {"num_envs": 8, "rollout_length": 256, "init_log_std": -0.5, "nor
 TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "hopper": {
         "ppo": {
-            "classic": TaskPreset(reached=Reached(2746, 2674, 739, 5, 999_424, _CPU, _PPO_CLASSIC),
-                                  held_to="SB3 zoo 2410 at 1M env steps"),
+            "classic": TaskPreset(changes=TIANSHOU_PPO,
+                                  reached=Reached(3586, 3194, 851, 5, 999_424, _CPU, _PPO_CLASSIC_TIANSHOU),
+                                  held_to="SB3 zoo 2410 at 1M env steps", evidence=_TIANSHOU),
             "parallel": _swept("hopper", {"gamma": 0.995, "ent_coef": 1e-2, "reward_scale": 1.0}, 6_000_000,
                                Reached(3310, 3361, 146, 5, 5_963_776, _H100, _PPO_PARALLEL_6M),
                                "SB3 zoo 2410 at 1M env steps"),
@@ -183,8 +187,6 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            # 8 envs: the native backend steps their physics as one batch, so 1M env steps take
-            # about 2 minutes on 2 cores, where one env (the SB3 zoo's shape) takes about 15
             "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995},
                                   reached=Reached(5163, 4867, 815, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
@@ -204,16 +206,18 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "parallel": _lecture_sac(4769, 4602, 1147, "SB3 zoo 9535 at 1M env steps"),
         },
     },
-    "walker2d": {"ppo": {"classic": TaskPreset(reached=Reached(3911, 3926, 195, 5, 999_424, _CPU, _PPO_CLASSIC),
-                                               held_to="SB3 zoo 3479 at 1M env steps"),
+    "walker2d": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
+                                               reached=Reached(4529, 4491, 1289, 5, 999_424, _CPU, _PPO_CLASSIC_TIANSHOU),
+                                               held_to="SB3 zoo 3479 at 1M env steps", evidence=_TIANSHOU),
                          # 20M: most seeds are still climbing at 6M, and one run does 20M in
                          # under 5 minutes on one GPU
                          "parallel": _swept("walker2d", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
                                             20_000_000, Reached(5238, 5242, 625, 5, 19_988_480, _H200,
                                                                 _PPO_PARALLEL_20M),
                                             "SB3 zoo 3479 at 1M env steps")}},
-    "ant": {"ppo": {"classic": TaskPreset(reached=Reached(1351, 1418, 594, 5, 999_424, _CPU, _PPO_CLASSIC),
-                                          held_to="SB3 zoo 1327 at 1M env steps"),
+    "ant": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
+                                          reached=Reached(1603, 1610, 306, 5, 999_424, _CPU, _PPO_CLASSIC_TIANSHOU),
+                                          held_to="SB3 zoo 1327 at 1M env steps", evidence=_TIANSHOU),
                     # the regime as it is: brax's Ant configuration, made for this task
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
                                            held_to="SB3 zoo 1327 at 1M env steps")}},

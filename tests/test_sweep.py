@@ -503,10 +503,10 @@ def test_sac_configuration_ids_are_those_of_sweeps_written_before_next_action_ex
 def test_ppo_configuration_ids_are_those_of_sweeps_written_before_normalize_rewards_existed():
     """PPOConfig.normalize_rewards at its default is left out of a configuration's id, so PPO
     sweep folders written before it (benchmarks/returns.py's 5-seed runs among them) still
-    resume (ids computed at commit 2ce1ad9)."""
+    resume (ids computed at commit 2ce1ad9, on `classic` as it is: hopper's entry came later)."""
     spec = sw.SweepSpec.from_dict(dict(algo="ppo", env="hopper", preset="classic", num_timesteps=1_000_000,
-                                       seeds=[0, 1, 2, 3, 4], eval_episodes=10))
+                                       seeds=[0, 1, 2, 3, 4], eval_episodes=10, tuned=False))
     assert [c.config_id for c in sw.expand(spec)] == ["41d26ba5fa"]
     spec = sw.SweepSpec.from_dict(dict(algo="ppo", env="hopper", preset="classic", num_timesteps=1_000_000,
-                                       seeds=[0], eval_episodes=10, grid={"normalize_rewards": [True]}))
+                                       seeds=[0], eval_episodes=10, grid={"normalize_rewards": [True]}, tuned=False))
     assert [c.config_id for c in sw.expand(spec)] != ["41d26ba5fa"]
