@@ -153,7 +153,7 @@ case "$mode" in
     flags=(); for t in ${tasks//,/ }; do flags+=(--env "$t"); done
     name="returns_${algo}_${preset}_${tasks//,/_}_gpu"
     # RESUME: a results file of an earlier call (carried in the tree), whose finished seeds are kept
-    [ -n "${RESUME:-}" ] && cp "$RESUME" "$OUT/$name.json"
+    if [ -n "${RESUME:-}" ]; then cp "$RESUME" "$OUT/$name.json" || { echo "RESUME: no $RESUME" | tee -a "$OUT/skipped.log"; continue; }; fi
     timeout $(( ${CALL_SECONDS:-560} - SECONDS )) python3 benchmarks/returns.py --algo "$algo" --preset "$preset" "${flags[@]}" \
       ${STEPS:+--timesteps "$STEPS"} --seeds "${SEEDS:-5}" ${RETURNS_ARGS:-} --data runs/returns --out "$OUT/$name.json" 2>&1 | grep -v -i warn | tee "$OUT/$name.log" ;;
   first:*)
@@ -172,7 +172,7 @@ case "$mode" in
     # brax's trainer with its published configuration for the task beside ours, on brax's task
     IFS=: read -r _ algo env <<< "$mode"
     # RESUME: an earlier call's JSON of the same comparison, whose finished seeds are kept
-    [ -n "${RESUME:-}" ] && cp "$RESUME" "$OUT/returns_${algo}_vs_brax_${env}_gpu.json"
+    if [ -n "${RESUME:-}" ]; then cp "$RESUME" "$OUT/returns_${algo}_vs_brax_${env}_gpu.json" || { echo "RESUME: no $RESUME" | tee -a "$OUT/skipped.log"; continue; }; fi
     timeout $(( ${CALL_SECONDS:-560} - SECONDS )) python3 benchmarks/returns_vs_brax.py --algo "$algo" --env "$env" --seeds "${SEEDS:-5}" \
       ${STEPS:+--timesteps "$STEPS"} ${BRAX_ARGS:-} --compile-cache /tmp/jax_cache --out "$OUT/returns_${algo}_vs_brax_${env}_gpu.json" 2>&1 | grep -v -i warn | tee "$OUT/brax_returns_$env.log" ;;
   multi)

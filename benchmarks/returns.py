@@ -18,7 +18,7 @@ them. A row that trained other values (of the preset on the task with the overri
 budget or the episodes) starts over.
 
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env ant \\
-        --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic.json              # about 2 hours on 2 cores
+        --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou.json     # about 13 min on 2 cores
     python benchmarks/returns.py --algo ppo --preset classic --env halfcheetah \\
         --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # about 11 min
     python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\

@@ -92,7 +92,7 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
     return trainer.mode, state, time.perf_counter() - t, steps
 
 
-def _kept(out, algo, env, c, timesteps, episodes):
+def _kept(out, algo, env, c, timesteps, episodes, target_entropy, warmup_actions):
     """The runs an earlier call wrote to ``out`` for the same comparison (none if it differs);
     each run names its machine, since seeds of one file may come from different calls."""
     try:
@@ -101,7 +101,8 @@ def _kept(out, algo, env, c, timesteps, episodes):
     except (OSError, ValueError):
         return {"brax": [], "rl_jax": []}
     same = (old.get("algo"), old.get("env"), old.get("config"), old.get("timesteps_per_run"),
-            old.get("episodes_per_evaluation")) == (algo, env, c, timesteps, episodes)
+            old.get("episodes_per_evaluation"), old.get("ours_target_entropy_per_dim"),
+            old.get("ours_warmup_actions")) == (algo, env, c, timesteps, episodes, target_entropy, warmup_actions)
     if not same:
         print(f"{out} holds another comparison: starting afresh", flush=True)
         return {"brax": [], "rl_jax": []}
@@ -162,7 +163,8 @@ def main():
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
         return float(np.mean(np.asarray(res["return"])))
 
-    results = _kept(out, args.algo, args.env, c, timesteps, args.episodes)
+    results = _kept(out, args.algo, args.env, c, timesteps, args.episodes, args.ours_target_entropy,
+                    args.ours_warmup_actions)
 
     def summary():
         stats = {}
@@ -170,7 +172,11 @@ def main():
             r = [x["eval_return"] for x in rows]
             stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
                         "min": min(r) if r else None, "max": max(r) if r else None}
-        return {**brax_compat.meta(), "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
+        # the file's machine: every machine its kept and new runs trained on
+        here = brax_compat.meta()
+        machines = sorted({x["machine"] for rows in results.values() for x in rows if x.get("machine")})
+        here["machine"] = "; ".join(machines) or here["machine"]
+        return {**here, "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
                 "episodes_per_evaluation": args.episodes, "ours_target_entropy_per_dim": args.ours_target_entropy,
                 "ours_warmup_actions": args.ours_warmup_actions,
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",

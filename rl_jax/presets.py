@@ -160,8 +160,8 @@ _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
 # 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
 # linearly over its 3M-step run's 1500 iterations. The locomotion tasks' `classic` entries take it:
-# the native backend steps 8 envs' physics as one batch, so 1M env steps take minutes on 2 cores
-# where `classic`'s one env takes a quarter of an hour or more
+# the native backend steps 8 envs' physics as one batch, so a CPU run is several times shorter
+# than with `classic`'s one env
 TIANSHOU_PPO = {"num_envs": 8, "rollout_length": 256, "init_log_std": -0.5, "normalize_advantages": False,
                 "normalize_rewards": True, "lr_schedule": "linear", "schedule_iterations": 1500, "vf_coef": 0.25}
 
@@ -218,7 +218,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "ant": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
                                           reached=Reached(1603, 1610, 306, 5, 999_424, _CPU, _PPO_CLASSIC_TIANSHOU),
                                           held_to="SB3 zoo 1327 at 1M env steps", evidence=_TIANSHOU),
-                    # the regime as it is: brax's Ant configuration, made for this task
+                    # the regime as it is: its values are brax's Ant hyperparameters
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
                                            held_to="SB3 zoo 1327 at 1M env steps")}},
     "humanoid": {"ppo": {"parallel": TaskPreset()}},

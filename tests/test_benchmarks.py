@@ -456,10 +456,15 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
         mod.main()
         return json.loads(out.read_text())
 
-    assert [r["seed"] for r in main("--seeds", "1")["runs"]["brax"]] == [0]
+    first = main("--seeds", "1")
+    assert [r["seed"] for r in first["runs"]["brax"]] == [0]
+    first["runs"]["brax"][0]["machine"] = "another box"  # as if an earlier call ran on another card
+    out.write_text(json.dumps(first))
     kept = main("--seeds", "3")
     assert trained == [0, 1, 2]  # seed 0 not again
     assert [r["seed"] for r in kept["runs"]["brax"]] == [0, 1, 2]
-    assert kept["across_seeds"]["brax"]["mean"] == 2.0 and all(r["machine"] for r in kept["runs"]["brax"])
+    assert kept["across_seeds"]["brax"]["mean"] == 2.0
+    here = kept["runs"]["brax"][1]["machine"]
+    assert kept["machine"] == "; ".join(sorted({"another box", here}))  # the file names both
     main("--seeds", "1", "--timesteps", "4096")  # another comparison: starts afresh
     assert trained == [0, 1, 2, 0]
