@@ -187,10 +187,10 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     },
     "halfcheetah": {
         "ppo": {
-            "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995},
-                                  reached=Reached(5163, 4867, 815, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
+            "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995, "gae_lambda": 0.9},
+                                  reached=Reached(5222, 5241, 1251, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
-                                  evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah"),
+                                  evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah_round2"),
             # 20M: the return still rises past 6M, where γ 0.995's longer horizon pays
             # (benchmarks/NOTES.md)
             "parallel": _swept("halfcheetah", {"gamma": 0.995, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
