@@ -20,7 +20,7 @@ budget or the episodes) starts over.
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env ant \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou.json     # about 13 min on 2 cores
     python benchmarks/returns.py --algo ppo --preset classic --env halfcheetah \\
-        --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # 5-11 min
+        --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # about 15 min
     python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_quick.json                 # minutes
 
@@ -31,6 +31,7 @@ Each task trains for its preset's budget (``rl_jax.presets.budget``: what ``rl-j
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import os
 import sys
@@ -72,11 +73,22 @@ class Task(NamedTuple):
                    self.algo, self.env, self.timesteps, self.episodes, resolved(self.preset_fields, self.overrides))
 
 
+def _spelled(value: str) -> str:
+    """A value as the field prints it: ``--set`` spellings of the same value (3e-4 and 0.0003,
+    [256, 256] and (256, 256)) must not read as another configuration."""
+    try:
+        v = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return value
+    return str(tuple(v) if isinstance(v, list) else v)
+
+
 def resolved(fields, overrides):
-    """The values a run trained with: the preset's fields on the task, then the overrides (an
-    override spelled otherwise than the field prints, 3e-4 for 0.0003, reads as a change).
-    None for a row written before rows recorded the preset's fields: it matches nothing."""
-    return None if fields is None else {**fields, **(overrides or {})}
+    """The values a run trained with: the preset's fields on the task, then the overrides. None
+    for a row written before rows recorded the preset's fields: it matches nothing."""
+    if fields is None:
+        return None
+    return {k: _spelled(v) for k, v in {**fields, **(overrides or {})}.items()}
 
 
 def preset_fields(algo: str, preset: str, env: str) -> Dict[str, str]:

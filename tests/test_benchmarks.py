@@ -358,6 +358,10 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     import numpy as np
 
     mod = _script("returns")
+    # an override is the value it spells, whichever way --set spells it
+    fields = {"policy_hidden": "(256, 256)", "learning_rate": "0.0003", "lr_schedule": "linear"}
+    assert mod.resolved(fields, {"policy_hidden": "[256, 256]", "learning_rate": "3e-4"}) == mod.resolved(fields, {})
+    assert mod.resolved(fields, {"learning_rate": "1e-4"}) != mod.resolved(fields, {})
     out = tmp_path / "r.json"
     argv = ["--algo", "ppo", "--preset", "quick", "--env", "hopper", "--timesteps", "64", "--seeds", "3",
             "--episodes", "2", "--set", "num_envs=2", "--set", "rollout_length=8", "--set", "num_minibatches=2",
