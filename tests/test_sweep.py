@@ -447,6 +447,21 @@ def test_the_example_spec_files_resolve(name):
         assert len(confs) == 7 and len({c.static_key for c in confs}) == 1
 
 
+@pytest.mark.parametrize("name", ["tune_ppo_classic_halfcheetah", "tune_ppo_classic_halfcheetah_round2",
+                                  "tune_ppo_classic_halfcheetah_round3", "tune_ppo_parallel_long_halfcheetah",
+                                  "tune_ppo_quick_pendulum_long"])
+def test_a_tuning_spec_still_resolves_to_the_configurations_of_its_report(name):
+    """A sweep that starts from a task's entry moves when a later sweep changes the entry; the
+    spec must keep naming the configurations its committed report trained (``tuned: false`` with
+    the values restated, where the entry has moved since)."""
+    import csv
+    root = os.path.join(os.path.dirname(__file__), "..", "experiments")
+    with open(os.path.join(root, "reports", "tune", name, "results.csv")) as f:
+        reported = {row["config_id"] for row in csv.DictReader(f)}
+    spec = sw.SweepSpec.from_dict(sw.load_spec(os.path.join(root, "specs", f"{name}.yaml")))
+    assert {c.config_id for c in sw.expand(spec)} == reported
+
+
 def test_fusion_edge_cases_are_refused_or_kept_apart():
     base = dict(algo="ppo", env="cartpole", preset="quick", num_timesteps=4096, seeds=1, fuse="all")
     # a run's own active_epochs is checked against its num_epochs before anything compiles
