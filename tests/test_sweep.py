@@ -447,9 +447,11 @@ def test_the_example_spec_files_resolve(name):
         assert len(confs) == 7 and len({c.static_key for c in confs}) == 1
 
 
-@pytest.mark.parametrize("name", ["tune_ppo_classic_halfcheetah", "tune_ppo_classic_halfcheetah_round2",
-                                  "tune_ppo_classic_halfcheetah_round3", "tune_ppo_parallel_long_halfcheetah",
-                                  "tune_ppo_quick_pendulum_long"])
+_TUNE_REPORTS = os.path.join(os.path.dirname(__file__), "..", "experiments", "reports", "tune")
+
+
+@pytest.mark.parametrize("name", sorted(n for n in os.listdir(_TUNE_REPORTS)
+                                        if os.path.isfile(os.path.join(_TUNE_REPORTS, n, "results.csv"))))
 def test_a_tuning_spec_still_resolves_to_the_configurations_of_its_report(name):
     """A sweep that starts from a task's entry moves when a later sweep changes the entry; the
     spec must keep naming the configurations its committed report trained (``tuned: false`` with

@@ -2,10 +2,11 @@
 # Issue 33: the quick PPO preset (made for cartpole) does not swing pendulum up in 200k env steps
 # (IQM -1042 over 5 seeds). Pendulum's reward is dense and its horizon short, so the discount is
 # the first suspect (the SB3 zoo's PPO uses 0.9 there); the learning rate beside it. All traced:
-# one program.
+# one program, from `quick` as it was before pendulum had an entry (`tuned: false`).
 algo: ppo
 env: pendulum
 preset: quick
+tuned: false
 num_timesteps: 200000
 seeds: 2
 eval_episodes: 10
