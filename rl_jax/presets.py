@@ -188,13 +188,15 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "halfcheetah": {
         "ppo": {
             # 256×256 networks, as the SB3 zoo's HalfCheetah agent has, with a lower learning rate
-            # to match: slower on a CPU than 64×64, for a return that varies less across seeds
+            # to match: slower on a CPU than 64×64, for a return that varies less across seeds. A
+            # narrower initial policy than Tianshou's (log σ -1 against -0.5) returns more; the zoo's
+            # -2 returns less
             "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995, "gae_lambda": 0.9,
                                            "policy_hidden": (256, 256), "value_hidden": (256, 256),
-                                           "learning_rate": 1e-4},
-                                  reached=Reached(5738, 5744, 649, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
+                                           "learning_rate": 1e-4, "init_log_std": -1.0},
+                                  reached=Reached(6894, 6665, 1063, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
-                                  evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah_round3"),
+                                  evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah_round4"),
             # 20M: the return still rises past 6M, where γ 0.995's longer horizon pays
             # (benchmarks/NOTES.md)
             "parallel": _swept("halfcheetah", {"gamma": 0.995, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
