@@ -227,7 +227,14 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                     # the regime as it is: its values are brax's Ant hyperparameters
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
                                            held_to="SB3 zoo 1327 at 1M env steps")}},
-    "humanoid": {"ppo": {"parallel": TaskPreset()}},
+    # Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too few for PPO
+    # to make the humanoid walk (its episodes end when it falls, after about 140 steps); the SB3
+    # zoo has no PPO figure for it
+    "humanoid": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
+                                               reached=Reached(838, 839, 136, 5, 999_424, _CPU,
+                                                               "benchmarks/results/cpu/returns_ppo_classic_humanoid.json"),
+                                               evidence=_TIANSHOU),
+                         "parallel": TaskPreset()}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
