@@ -20,7 +20,7 @@ budget or the episodes) starts over.
     python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env ant \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou.json     # about 13 min on 2 cores
     python benchmarks/returns.py --algo ppo --preset classic --env halfcheetah \\
-        --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # about 15 min
+        --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # about 17 min
     python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_quick.json                 # minutes
 

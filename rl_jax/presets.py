@@ -188,9 +188,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "halfcheetah": {
         "ppo": {
             # 256×256 networks, as the SB3 zoo's HalfCheetah agent has, with a lower learning rate
-            # to match: slower on a CPU than 64×64, for a return that varies less across seeds. A
-            # narrower initial policy than Tianshou's (log σ -1 against -0.5) returns more; the zoo's
-            # -2 returns less
+            # to match: slower on a CPU than 64×64, for a higher return. A narrower initial policy
+            # than Tianshou's (log σ -1 against -0.5) returns more, the zoo's -2 less than -1; the
+            # zoo's ε 0.1 narrows the spread across seeds but lowers the IQM
             "classic": TaskPreset(changes={**TIANSHOU_PPO, "gamma": 0.995, "gae_lambda": 0.9,
                                            "policy_hidden": (256, 256), "value_hidden": (256, 256),
                                            "learning_rate": 1e-4, "init_log_std": -1.0},
