@@ -127,6 +127,7 @@ _CPU = "2-core CPU, native MuJoCo"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _PPO_CLASSIC_TIANSHOU = "benchmarks/results/cpu/returns_ppo_classic_tianshou.json"
+_PPO_CLASSIC_LOGSTD1 = "benchmarks/results/cpu/returns_ppo_classic_tianshou_logstd1.json"
 _TIANSHOU = "published: Tianshou's MuJoCo PPO (examples/mujoco/mujoco_ppo.py)"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
@@ -212,18 +213,21 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "parallel": _lecture_sac(4769, 4602, 1147, "SB3 zoo 9535 at 1M env steps"),
         },
     },
-    "walker2d": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
-                                               reached=Reached(4529, 4491, 1289, 5, 999_424, _CPU, _PPO_CLASSIC_TIANSHOU),
-                                               held_to="SB3 zoo 3479 at 1M env steps", evidence=_TIANSHOU),
+    # walker2d and ant start from a narrower policy than Tianshou's (log σ -1 against -0.5), as
+    # halfcheetah does: every seed rank of ant's return rose with it, walker2d's spread narrowed;
+    # hopper's return fell, so hopper keeps -0.5
+    "walker2d": {"ppo": {"classic": TaskPreset(changes={**TIANSHOU_PPO, "init_log_std": -1.0},
+                                               reached=Reached(4820, 4837, 870, 5, 999_424, _CPU, _PPO_CLASSIC_LOGSTD1),
+                                               held_to="SB3 zoo 3479 at 1M env steps", evidence=_PPO_CLASSIC_LOGSTD1),
                          # 20M: most seeds are still climbing at 6M, and one run does 20M in
                          # under 5 minutes on one GPU
                          "parallel": _swept("walker2d", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
                                             20_000_000, Reached(5238, 5242, 625, 5, 19_988_480, _H200,
                                                                 _PPO_PARALLEL_20M),
                                             "SB3 zoo 3479 at 1M env steps")}},
-    "ant": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
-                                          reached=Reached(1603, 1610, 306, 5, 999_424, _CPU, _PPO_CLASSIC_TIANSHOU),
-                                          held_to="SB3 zoo 1327 at 1M env steps", evidence=_TIANSHOU),
+    "ant": {"ppo": {"classic": TaskPreset(changes={**TIANSHOU_PPO, "init_log_std": -1.0},
+                                          reached=Reached(2111, 2108, 233, 5, 999_424, _CPU, _PPO_CLASSIC_LOGSTD1),
+                                          held_to="SB3 zoo 1327 at 1M env steps", evidence=_PPO_CLASSIC_LOGSTD1),
                     # the regime as it is: its values are brax's Ant hyperparameters
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
                                            held_to="SB3 zoo 1327 at 1M env steps")}},
