@@ -17,8 +17,10 @@ spread over several, one seed per chunk (``--chunk-size 1``), with the JSON comm
 them. A row that trained other values (of the preset on the task with the overrides applied, the
 budget or the episodes) starts over.
 
-    python benchmarks/returns.py --algo ppo --preset classic --env hopper --env walker2d --env ant \\
-        --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou.json     # about 13 min on 2 cores
+    python benchmarks/returns.py --algo ppo --preset classic --env hopper \\
+        --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou.json     # about 4 min on 2 cores
+    python benchmarks/returns.py --algo ppo --preset classic --env walker2d --env ant \\
+        --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou_logstd1.json  # about 10 min
     python benchmarks/returns.py --algo ppo --preset classic --env halfcheetah \\
         --out benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json            # about 17 min
     python benchmarks/returns.py --algo ppo --preset quick --env cartpole --env cartpole_swingup --env pendulum \\
@@ -31,7 +33,6 @@ Each task trains for its preset's budget (``rl_jax.presets.budget``: what ``rl-j
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import sys
@@ -76,10 +77,9 @@ class Task(NamedTuple):
 def _spelled(value: str) -> str:
     """A value as the field prints it: ``--set`` spellings of the same value (3e-4 and 0.0003,
     [256, 256] and (256, 256)) must not read as another configuration."""
-    try:
-        v = ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return value
+    from rl_jax.config import parse_set
+
+    v = parse_set([f"v={value}"])["v"]
     return str(tuple(v) if isinstance(v, list) else v)
 
 

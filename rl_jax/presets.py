@@ -128,6 +128,7 @@ _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _PPO_CLASSIC_TIANSHOU = "benchmarks/results/cpu/returns_ppo_classic_tianshou.json"
 _PPO_CLASSIC_LOGSTD1 = "benchmarks/results/cpu/returns_ppo_classic_tianshou_logstd1.json"
+_PPO_CLASSIC_HUMANOID = "benchmarks/results/cpu/returns_ppo_classic_humanoid.json"
 _TIANSHOU = "published: Tianshou's MuJoCo PPO (examples/mujoco/mujoco_ppo.py)"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
@@ -232,11 +233,10 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
                                            held_to="SB3 zoo 1327 at 1M env steps")}},
     # Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too few for PPO
-    # to make the humanoid walk (its episodes end when it falls, after about 140 steps); the SB3
+    # to make the humanoid walk (its episodes end when it falls, after 120-190 steps); the SB3
     # zoo has no PPO figure for it
     "humanoid": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
-                                               reached=Reached(838, 839, 136, 5, 999_424, _CPU,
-                                                               "benchmarks/results/cpu/returns_ppo_classic_humanoid.json"),
+                                               reached=Reached(838, 839, 136, 5, 999_424, _CPU, _PPO_CLASSIC_HUMANOID),
                                                evidence=_TIANSHOU),
                          "parallel": TaskPreset()}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),

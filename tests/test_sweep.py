@@ -457,10 +457,9 @@ def test_a_tuning_spec_still_resolves_to_the_configurations_of_its_report(name):
     spec must keep naming the configurations its committed report trained (``tuned: false`` with
     the values restated, where the entry has moved since)."""
     import csv
-    root = os.path.join(os.path.dirname(__file__), "..", "experiments")
-    with open(os.path.join(root, "reports", "tune", name, "results.csv")) as f:
+    with open(os.path.join(_TUNE_REPORTS, name, "results.csv")) as f:
         reported = {row["config_id"] for row in csv.DictReader(f)}
-    spec = sw.SweepSpec.from_dict(sw.load_spec(os.path.join(root, "specs", f"{name}.yaml")))
+    spec = sw.SweepSpec.from_dict(sw.load_spec(os.path.join(_TUNE_REPORTS, "..", "..", "specs", f"{name}.yaml")))
     assert {c.config_id for c in sw.expand(spec)} == reported
 
 
