@@ -65,10 +65,11 @@ HEADLINES = [
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_halfcheetah.json"),
-    # each task's row at the budget its entry runs (the file's walker2d and halfcheetah rows are
-    # at the 6M those entries ran before; benchmarks/README.md shows them)
+    # each task's row as its entry now trains it (the other rows are entries before;
+    # benchmarks/README.md shows them)
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),
-    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h200.json"),
+    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h200.json", ("walker2d",)),
+    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_halfcheetah_h200.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
 ]
 

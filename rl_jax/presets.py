@@ -135,6 +135,7 @@ _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheet
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
+_PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfcheetah_h200.json"
 
 
 def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
@@ -199,11 +200,16 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                   reached=Reached(6894, 6665, 1063, 5, 999_424, _CPU, _PPO_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 5819 at 1M env steps",
                                   evidence="experiments/reports/tune/tune_ppo_classic_halfcheetah_round4"),
-            # 20M: the return still rises past 6M, where γ 0.995's longer horizon pays
+            # γ, the entropy bonus and the reward scale from tune_ppo_parallel_long_halfcheetah;
+            # 20M: the return still rises past 6M, where γ 0.995's longer horizon pays. 8192 envs
+            # × 8 steps keep the batch (65,536 env steps) and so the gradient steps; one H200 run
+            # of each trained 205k env steps/s against 80k for 2048 × 32. Log σ -1 as on the CPU
             # (benchmarks/NOTES.md)
-            "parallel": _swept("halfcheetah", {"gamma": 0.995, "ent_coef": 1e-3, "reward_scale": 1.0}, 20_000_000,
-                               Reached(4661, 4216, 1643, 5, 19_988_480, _H200, _PPO_PARALLEL_20M),
-                               "SB3 zoo 5819 at 1M env steps", sweep="tune_ppo_parallel_long_halfcheetah"),
+            "parallel": TaskPreset(changes={"gamma": 0.995, "ent_coef": 1e-3, "reward_scale": 1.0,
+                                            "num_envs": 8192, "rollout_length": 8, "init_log_std": -1.0},
+                                   num_timesteps=20_000_000,
+                                   reached=Reached(6505, 6142, 1712, 5, 19_988_480, _H200, _PPO_PARALLEL_HALFCHEETAH),
+                                   held_to="SB3 zoo 5819 at 1M env steps", evidence=_PPO_PARALLEL_HALFCHEETAH),
         },
         "sac": {
             # hopper's quarter of the updates, which at lr 3e-4 cost halfcheetah a fifth of its

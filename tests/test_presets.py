@@ -9,6 +9,7 @@ import os
 import pytest
 
 from rl_jax import cli, presets
+from rl_jax.config import fit_length
 from rl_jax.plan import TrainRequest, plan_run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -118,6 +119,12 @@ def _trains_the_entry(row: dict, env: str, algo: str, preset: str) -> bool:
     return returns.resolved(row.get("preset_fields"), row["overrides"]) == now
 
 
+def _iterations(algo: str, preset: str, env: str, num_timesteps: int) -> int:
+    """The iterations a run of the task's preset trains for ``num_timesteps`` env steps."""
+    config, hp = presets.get(algo, preset, env)
+    return fit_length(algo, config, hp, num_timesteps)[1]
+
+
 def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> dict:
     """The across-seed figures a results file holds for one task: benchmarks/returns.py's rows,
     a tuning sweep's row of the entry's values (evaluation return), or a lecture report's
@@ -136,7 +143,9 @@ def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> d
         # a row that records what it trained must have trained the entry as it is now
         assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
         # and for the budget the entry runs: a figure at another budget is not what a run gets
-        assert row["timesteps"] == presets.budget(algo, preset, env), (source, env, algo, preset)
+        # (a row that asked for fewer env steps ran the same iterations when both end alike)
+        assert _iterations(algo, preset, env, row["timesteps"]) == \
+            _iterations(algo, preset, env, presets.budget(algo, preset, env)), (source, env, algo, preset)
         return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
                 "env_steps": row["env_steps"]}
     s = data["summary"][f"{env}/{algo}"]
