@@ -37,7 +37,7 @@ import json
 import os
 import sys
 import time
-from typing import Dict, NamedTuple
+from typing import Dict, NamedTuple, Optional
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:0] = [os.path.dirname(HERE), HERE]
@@ -68,10 +68,21 @@ class Task(NamedTuple):
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):
         the same values in every field, however they were named (a task's entry can change, or
-        come to hold what an earlier run gave as overrides)."""
-        return (row.get("algo"), row.get("env"), row.get("timesteps"), row.get("episodes_per_seed"),
-                resolved(row.get("preset_fields"), row.get("overrides"))) == (
-                   self.algo, self.env, self.timesteps, self.episodes, resolved(self.preset_fields, self.overrides))
+        come to hold what an earlier run gave as overrides), for the same whole iterations (a
+        run asked for 19,988,480 env steps trains what 20M does)."""
+        mine, theirs = resolved(self.preset_fields, self.overrides), resolved(row.get("preset_fields"), row.get("overrides"))
+        return (row.get("algo"), row.get("env"), row.get("episodes_per_seed"), theirs) == (
+            self.algo, self.env, self.episodes, mine) and iterations(row.get("timesteps"), theirs) == iterations(
+            self.timesteps, mine)
+
+
+def iterations(timesteps: Optional[int], fields: Optional[Dict[str, str]]) -> Optional[int]:
+    """The whole iterations ``timesteps`` env steps make with these resolved fields (PPO's env
+    steps an iteration are num_envs × rollout_length, SAC's num_envs × steps_per_iteration)."""
+    if timesteps is None or fields is None:
+        return None
+    per = int(fields["num_envs"]) * int(fields.get("rollout_length") or fields["steps_per_iteration"])
+    return int(timesteps) // per
 
 
 def _spelled(value: str) -> str:
