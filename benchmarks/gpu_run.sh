@@ -16,7 +16,7 @@
 #   bash benchmarks/gpu_run.sh pick_loops full:is_collapse  # the same, halfcheetah only; what follows runs under the faster flags
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
 #   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS: more returns.py flags, e.g. --set KEY=VALUE or --chunk-size 1 to keep each seed as it finishes; RESUME: an earlier call's JSON to go on from), beside the zoo
-#   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its summary.json back (FIRST_ARGS: more train flags, to time a candidate entry)
+#   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its first_run_<task>.json back (FIRST_ARGS: more train flags, to time a candidate entry)
 #   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS (BRAX_ARGS: more returns_vs_brax.py flags, e.g. --trainers brax; RESUME: an earlier call's JSON to go on from)
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
 #   bash benchmarks/gpu_run.sh scale_ppo  # several GPUs (issue 8): PPO ant on 1, 2, 4, 8 of them, returns at equal steps
@@ -158,15 +158,14 @@ case "$mode" in
       ${STEPS:+--timesteps "$STEPS"} --seeds "${SEEDS:-5}" ${RETURNS_ARGS:-} --data runs/returns --out "$OUT/$name.json" 2>&1 | grep -v -i warn | tee "$OUT/$name.log" ;;
   first:*)
     # issue 33: a newcomer's first command on each task (rl-jax train --env <task>: the task's
-    # preset for this machine and its budget), timed end to end; each run's summary.json comes back
+    # preset for this machine and its budget), timed end to end by benchmarks/first_run.py, whose
+    # results file (first_run_<task>.json: the machine, the command, its wall clock, its summary.json) comes back
     IFS=: read -r _ tasks <<< "$mode"
     for t in ${tasks//,/ }; do
       left=$(( ${CALL_SECONDS:-560} - SECONDS ))
       if [ "$left" -lt "${NEED:-120}" ]; then echo "skipping first:$t: ${left} s left in this call" | tee -a "$OUT/skipped.log"; continue; fi
-      start=$SECONDS
-      timeout "$left" python3 -m rl_jax train --env "$t" --out "runs/first/$t" --overwrite --no-progress ${FIRST_ARGS:-} 2>&1 | grep -v -i warn | tee "$OUT/first_$t.log"
-      echo "wall clock of the whole command: $(( SECONDS - start )) s" | tee -a "$OUT/first_$t.log"
-      cp "runs/first/$t/summary.json" "$OUT/first_$t.json" 2>/dev/null
+      what=(); [ -z "${FIRST_ARGS:-}" ] || what=(--what "a candidate entry: the command with FIRST_ARGS, timed end to end (benchmarks/first_run.py)")
+      timeout "$left" python3 benchmarks/first_run.py --env "$t" --out "$OUT/first_run_$t.json" "${what[@]}" -- ${FIRST_ARGS:-} 2>&1 | grep -v -i warn | tee "$OUT/first_$t.log"
     done ;;
   brax_returns:*)
     # brax's trainer with its published configuration for the task beside ours, on brax's task

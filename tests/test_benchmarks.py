@@ -475,3 +475,22 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert kept["machine"] == "; ".join(sorted({"another box", here}))  # the file names both
     main("--seeds", "1", "--timesteps", "4096")  # another comparison: starts afresh
     assert trained == [0, 1, 2, 0]
+
+
+def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):
+    """benchmarks/first_run.py runs `rl-jax train --env <task>` (its extra flags after --) in a
+    child, and writes what it took, end to end, beside the run's own summary."""
+    mod = _script("first_run")
+    out = tmp_path / "first_run_cartpole.json"
+    assert mod.main(["--env", "cartpole", "--folder", str(tmp_path / "run"), "--out", str(out),
+                     "--", "--num-timesteps", "2048"]) == 0
+    d = json.loads(out.read_text())
+    assert d["summary"]["env_steps"] == 2048 and d["summary"]["env"] == "cartpole"
+    assert d["first_line"].startswith("preset quick (cartpole's default on a CPU)")
+    assert d["command"] == f"rl-jax train --env cartpole --out {tmp_path / 'run'} --overwrite --no-progress --num-timesteps 2048"
+    assert d["wall_s_whole_command"] >= d["summary"]["compile_seconds"] + d["summary"]["train_seconds"]
+    assert d["machine"] and d["versions"]["jax"] and d["max_rss_mib"] > 0 and "what" in d
+    with pytest.raises(SystemExit, match="the command ended with status 2"):
+        mod.main(["--env", "cartpole", "--folder", str(tmp_path / "bad"), "--out", str(tmp_path / "bad.json"),
+                  "--", "--num-timesteps", "-5"])
+    assert not (tmp_path / "bad.json").exists()
