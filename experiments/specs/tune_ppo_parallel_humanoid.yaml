@@ -3,7 +3,9 @@
 # training return near 600 at 8M env steps. brax's own humanoid configuration scales rewards by
 # 0.1 with an entropy bonus of 1e-3 and 8 epochs a batch; the other tasks' sweeps found unscaled
 # rewards and γ ≥ 0.99 better. γ × reward scale at brax's humanoid entropy bonus and epochs, all
-# traced (the epochs are set for every run), 4 configurations × 2 seeds in one program.
+# traced (the epochs are set for every run), 4 configurations × 2 seeds in one program. The
+# shape is halfcheetah's entry (8192 envs × 8 steps, the same 65,536 env steps a batch, from
+# log σ -1), which trains several times more env steps a second on one GPU than 2048 × 32.
 algo: ppo
 env: humanoid
 preset: parallel
@@ -14,6 +16,9 @@ eval_episodes: 10
 set:
   ent_coef: 1.0e-3
   num_epochs: 8
+  num_envs: 8192
+  rollout_length: 8
+  init_log_std: -1.0
 grid:
   gamma: [0.97, 0.99]
   reward_scale: [0.1, 1.0]
