@@ -65,6 +65,7 @@ HEADLINES = [
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_halfcheetah.json"),
+    (_SAC_CLASSIC, "cpu/returns_sac_classic_walker2d.json"),
     # each task's row as its entry now trains it (the other rows are entries before;
     # benchmarks/README.md shows them)
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),

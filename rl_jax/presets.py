@@ -132,6 +132,7 @@ _PPO_CLASSIC_HUMANOID = "benchmarks/results/cpu/returns_ppo_classic_humanoid.jso
 _TIANSHOU = "published: Tianshou's MuJoCo PPO (examples/mujoco/mujoco_ppo.py)"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
+_SAC_CLASSIC_WALKER2D = "benchmarks/results/cpu/returns_sac_classic_walker2d.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
@@ -231,7 +232,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                          "parallel": _swept("walker2d", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 1.0},
                                             20_000_000, Reached(5238, 5242, 625, 5, 19_988_480, _H200,
                                                                 _PPO_PARALLEL_20M),
-                                            "SB3 zoo 3479 at 1M env steps")}},
+                                            "SB3 zoo 3479 at 1M env steps")},
+                 # hopper's quarter of the updates at SAC's usual rates: walker2d, like hopper,
+                 # ends an episode at a fall
+                 "sac": {"classic": TaskPreset(changes=_SAC_QUARTER,
+                                               reached=Reached(3362, 3310, 326, 5, 1_000_000, _CPU, _SAC_CLASSIC_WALKER2D),
+                                               held_to="SB3 zoo 3863 at 1M env steps", evidence=_SAC_CLASSIC_WALKER2D)}},
     "ant": {"ppo": {"classic": TaskPreset(changes={**TIANSHOU_PPO, "init_log_std": -1.0},
                                           reached=Reached(2111, 2108, 233, 5, 999_424, _CPU, _PPO_CLASSIC_LOGSTD1),
                                           held_to="SB3 zoo 1327 at 1M env steps", evidence=_PPO_CLASSIC_LOGSTD1),
