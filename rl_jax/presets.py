@@ -133,6 +133,7 @@ _TIANSHOU = "published: Tianshou's MuJoCo PPO (examples/mujoco/mujoco_ppo.py)"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _SAC_CLASSIC_WALKER2D = "benchmarks/results/cpu/returns_sac_classic_walker2d.json"
+_SAC_PARALLEL_HOPPER = "benchmarks/results/cpu/returns_sac_parallel_hopper.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
@@ -186,7 +187,11 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
-            "parallel": _lecture_sac(652, 665, 110, "SB3 zoo 2326 at 1M env steps"),
+            # the regime as it is, at the lecture report's 500k env steps: its final training
+            # return (652) understated what the policy does when evaluated deterministically
+            "parallel": TaskPreset(num_timesteps=500_000,
+                                   reached=Reached(1714, 1646, 569, 5, 499_968, _CPU, _SAC_PARALLEL_HOPPER),
+                                   held_to="SB3 zoo 2326 at 1M env steps"),
         },
     },
     "halfcheetah": {
