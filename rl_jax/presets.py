@@ -187,8 +187,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
-            # the regime as it is, at the lecture report's 500k env steps: its final training
-            # return (652) understated what the policy does when evaluated deterministically
+            # the regime as it is, at the lecture report's 500k env steps
             "parallel": TaskPreset(num_timesteps=500_000,
                                    reached=Reached(1714, 1646, 569, 5, 499_968, _CPU, _SAC_PARALLEL_HOPPER),
                                    held_to="SB3 zoo 2326 at 1M env steps"),

@@ -4,8 +4,8 @@
 # 0.1 with an entropy bonus of 1e-3 and 8 epochs a batch; the other tasks' sweeps found unscaled
 # rewards and γ ≥ 0.99 better. γ × reward scale at brax's humanoid entropy bonus and epochs, all
 # traced (the epochs are set for every run), 4 configurations × 2 seeds in one program. The
-# shape is halfcheetah's entry (8192 envs × 8 steps, the same 65,536 env steps a batch, from
-# log σ -1), which trains several times more env steps a second on one GPU than 2048 × 32.
+# shape is halfcheetah's entry (8192 envs × 8 steps from log σ -1): the same 65,536 env steps a
+# batch in a quarter of the sequential physics steps, which a GPU runs side by side.
 algo: ppo
 env: humanoid
 preset: parallel
