@@ -140,8 +140,8 @@ _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
 _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfcheetah_h200.json"
 
 
-def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
-           sweep: str = "") -> TaskPreset:
+def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Optional[Reached],
+           held_to: Optional[str], sweep: str = "") -> TaskPreset:
     """A ``parallel`` PPO entry: values that a sweep of ``experiments/specs/`` chose (2 seeds a
     configuration; by default ``tune_ppo_parallel_<task>``, at 6M env steps), run for
     ``num_timesteps``, showing what ``benchmarks/returns.py`` measured of them over 5 seeds at
@@ -254,7 +254,11 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "humanoid": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
                                                reached=Reached(838, 839, 136, 5, 999_424, _CPU, _PPO_CLASSIC_HUMANOID),
                                                evidence=_TIANSHOU),
-                         "parallel": TaskPreset()}},
+                         # γ and the reward scale from tune_ppo_parallel_humanoid, at brax's humanoid
+                         # entropy bonus and epochs, in halfcheetah's 8192 × 8 shape from log σ -1
+                         "parallel": _swept("humanoid", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 0.1,
+                                                         "num_epochs": 8, "num_envs": 8192, "rollout_length": 8,
+                                                         "init_log_std": -1.0}, 12_000_000, None, None)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
