@@ -72,6 +72,7 @@ HEADLINES = [
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h200.json", ("walker2d",)),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_halfcheetah_h200.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
+    (_PPO_PARALLEL, "gpu/returns_ppo_parallel_humanoid_h200.json"),
 ]
 
 
@@ -107,7 +108,7 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "
                              f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
-                             f"{zoo if zoo is not None else '–'} (SB3 zoo, 1 seed) | {ratio} |")
+                             f"{f'{zoo} (SB3 zoo, 1 seed)' if zoo is not None else 'none (no SB3 zoo figure)'} | {ratio} |")
         elif os.path.basename(path).startswith("returns_"):
             steps, seeds = v.get("timesteps_per_run"), suite._get(v, "runs", "rl_jax")
             seeds = f", {len(seeds)} seeds" if isinstance(seeds, list) else ""

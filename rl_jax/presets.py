@@ -120,7 +120,6 @@ class TaskPreset:
     evidence: Optional[str] = None
 
 
-_PPO_SWEEP = "experiments/reports/ppo_vs_sac-full/numbers.json"
 _H200 = "NVIDIA H200, MJX"
 _H100 = "NVIDIA H100, MJX"
 _CPU = "2-core CPU, native MuJoCo"
@@ -134,10 +133,12 @@ _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _SAC_CLASSIC_WALKER2D = "benchmarks/results/cpu/returns_sac_classic_walker2d.json"
 _SAC_PARALLEL_HOPPER = "benchmarks/results/cpu/returns_sac_parallel_hopper.json"
+_SAC_PARALLEL_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_parallel_halfcheetah.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
 _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfcheetah_h200.json"
+_PPO_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_ppo_parallel_humanoid_h200.json"
 
 
 def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Optional[Reached],
@@ -148,14 +149,6 @@ def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: O
     that budget."""
     return TaskPreset(changes=changes, num_timesteps=num_timesteps, reached=reached, held_to=held_to,
                       evidence=f"experiments/reports/tune/{sweep or f'tune_ppo_parallel_{task}'}")
-
-
-def _lecture_sac(iqm: float, mean: float, std: float, held_to: str) -> TaskPreset:
-    """A SAC ``parallel`` figure from the PPO-against-SAC lecture report: 5 seeds at its 500k
-    env steps, the regime's values as they are, the final training return."""
-    return TaskPreset(num_timesteps=500_000,
-                      reached=Reached(iqm, mean, std, 5, 499_968, _H200, _PPO_SWEEP, "final training return"),
-                      held_to=held_to)
 
 
 # SAC `classic` at one update per 4 env steps (8 envs, 2 updates each): a quarter of the
@@ -222,7 +215,10 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes={**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3},
                                   reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
-            "parallel": _lecture_sac(4769, 4602, 1147, "SB3 zoo 9535 at 1M env steps"),
+            # the regime as it is, at the lecture report's 500k env steps
+            "parallel": TaskPreset(num_timesteps=500_000,
+                                   reached=Reached(6398, 6317, 682, 5, 499_968, _CPU, _SAC_PARALLEL_HALFCHEETAH),
+                                   held_to="SB3 zoo 9535 at 1M env steps"),
         },
     },
     # walker2d and ant start from a narrower policy than Tianshou's (log σ -1 against -0.5), as
@@ -258,7 +254,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                          # entropy bonus and epochs, in halfcheetah's 8192 × 8 shape from log σ -1
                          "parallel": _swept("humanoid", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 0.1,
                                                          "num_epochs": 8, "num_envs": 8192, "rollout_length": 8,
-                                                         "init_log_std": -1.0}, 12_000_000, None, None)}},
+                                                         "init_log_std": -1.0}, 12_000_000,
+                                            Reached(6377, 6332, 848, 5, 11_993_088, _H200, _PPO_PARALLEL_HUMANOID),
+                                            "5000, what an episode pays a humanoid that stands still (5 a step)")}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
