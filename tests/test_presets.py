@@ -126,9 +126,8 @@ def _iterations(algo: str, preset: str, env: str, num_timesteps: int) -> int:
 
 
 def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> dict:
-    """The across-seed figures a results file holds for one task: benchmarks/returns.py's rows,
-    a tuning sweep's row of the entry's values (evaluation return), or a lecture report's
-    numbers.json summary (final training return)."""
+    """The across-seed figures a results file holds for one task: benchmarks/returns.py's rows or
+    a tuning sweep's row of the entry's values (evaluation return)."""
     with open(os.path.join(ROOT, source)) as f:
         data = json.load(f)
     if "best_by" in data:  # rl-jax sweep's results.json
@@ -138,19 +137,15 @@ def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> d
         (row,) = [r for r in data["rows"] if all(r[k] == changes[k] for k in spec["grid"])]
         return {"iqm": row["eval_return_iqm"], "mean": row["eval_return_mean"], "std": row["eval_return_std"],
                 "seeds": row["seeds"], "env_steps": row["env_steps"]}
-    if "rows" in data:
-        row = _task_row(data["rows"], env, algo, preset)
-        # a row that records what it trained must have trained the entry as it is now
-        assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
-        # and for the budget the entry runs: a figure at another budget is not what a run gets
-        # (a row that asked for fewer env steps ran the same iterations when both end alike)
-        assert _iterations(algo, preset, env, row["timesteps"]) == \
-            _iterations(algo, preset, env, presets.budget(algo, preset, env)), (source, env, algo, preset)
-        return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
-                "env_steps": row["env_steps"]}
-    s = data["summary"][f"{env}/{algo}"]
-    return {"iqm": s["final_iqm"], "mean": s["final_mean"], "std": s["final_std"], "seeds": s["seeds"],
-            "env_steps": s["env_steps"]}
+    row = _task_row(data["rows"], env, algo, preset)
+    # a row that records what it trained must have trained the entry as it is now
+    assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
+    # and for the budget the entry runs: a figure at another budget is not what a run gets
+    # (a row that asked for fewer env steps ran the same iterations when both end alike)
+    assert _iterations(algo, preset, env, row["timesteps"]) == \
+        _iterations(algo, preset, env, presets.budget(algo, preset, env)), (source, env, algo, preset)
+    return {"iqm": row["iqm"], "mean": row["mean"], "std": row["std"], "seeds": row["seeds"],
+            "env_steps": row["env_steps"]}
 
 
 def test_every_figure_the_tables_show_is_the_one_in_its_results_file():
