@@ -105,10 +105,11 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
             for r in (r for r in v["rows"] if r["seeds"] and (shown is None or r["env"] in shown)):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
+                ref = f"{zoo} (SB3 zoo, 1 seed)" if zoo is not None else "none (no SB3 zoo figure)"
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "
                              f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
-                             f"{f'{zoo} (SB3 zoo, 1 seed)' if zoo is not None else 'none (no SB3 zoo figure)'} | {ratio} |")
+                             f"{ref} | {ratio} |")
         elif os.path.basename(path).startswith("returns_"):
             steps, seeds = v.get("timesteps_per_run"), suite._get(v, "runs", "rl_jax")
             seeds = f", {len(seeds)} seeds" if isinstance(seeds, list) else ""

@@ -87,11 +87,8 @@ BUDGETS = {"ppo": {"quick": 200_000, "classic": 1_000_000, "parallel": 10_000_00
 
 @dataclasses.dataclass(frozen=True)
 class Reached:
-    """What a task preset's runs reached, and where the figure is recorded.
-
-    ``statistic`` says which return it is: the deterministic evaluation of each seed's final
-    policy, or (for older runs) the training episodes' return at the end.
-    """
+    """What a task preset's runs reached (the deterministic evaluation of each seed's final
+    policy), and where the figure is recorded."""
 
     iqm: float
     mean: float
@@ -100,11 +97,10 @@ class Reached:
     env_steps: int
     machine: str
     source: str  # the results file in the repository that holds the per-seed figures
-    statistic: str = "deterministic evaluation"
 
     def line(self) -> str:
         return (f"IQM {self.iqm:.0f}, {self.mean:.0f} ± {self.std:.0f} over {self.seeds} seeds at "
-                f"{self.env_steps:,} env steps ({self.statistic}; {self.machine}; {self.source})")
+                f"{self.env_steps:,} env steps (deterministic evaluation; {self.machine}; {self.source})")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,10 +137,10 @@ _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfche
 _PPO_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_ppo_parallel_humanoid_h200.json"
 
 
-def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Optional[Reached],
-           held_to: Optional[str], sweep: str = "") -> TaskPreset:
+def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
+           sweep: str = "") -> TaskPreset:
     """A ``parallel`` PPO entry: values that a sweep of ``experiments/specs/`` chose (2 seeds a
-    configuration; by default ``tune_ppo_parallel_<task>``, at 6M env steps), run for
+    configuration; by default ``tune_ppo_parallel_<task>``), run for
     ``num_timesteps``, showing what ``benchmarks/returns.py`` measured of them over 5 seeds at
     that budget."""
     return TaskPreset(changes=changes, num_timesteps=num_timesteps, reached=reached, held_to=held_to,
@@ -244,9 +240,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                     # the regime as it is: its values are brax's Ant hyperparameters
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
                                            held_to="SB3 zoo 1327 at 1M env steps")}},
-    # Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too few for PPO
-    # to make the humanoid walk (its episodes end when it falls, after 120-190 steps); the SB3
-    # zoo has no PPO figure for it
+    # `classic`: Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too
+    # few for PPO to make the humanoid walk (its episodes end when it falls, after 120-190
+    # steps); the SB3 zoo has no PPO figure for it
     "humanoid": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
                                                reached=Reached(838, 839, 136, 5, 999_424, _CPU, _PPO_CLASSIC_HUMANOID),
                                                evidence=_TIANSHOU),

@@ -125,19 +125,9 @@ def _iterations(algo: str, preset: str, env: str, num_timesteps: int) -> int:
     return fit_length(algo, config, hp, num_timesteps)[1]
 
 
-def _recorded(source: str, env: str, algo: str, preset: str, changes: dict) -> dict:
-    """The across-seed figures a results file holds for one task: benchmarks/returns.py's rows or
-    a tuning sweep's row of the entry's values (evaluation return)."""
-    with open(os.path.join(ROOT, source)) as f:
-        data = json.load(f)
-    if "best_by" in data:  # rl-jax sweep's results.json
-        with open(os.path.join(os.path.dirname(os.path.join(ROOT, source)), "sweep.json")) as f:
-            spec = json.load(f)
-        assert (spec["env"], spec["algo"], spec["preset"]) == (env, algo, preset), source
-        (row,) = [r for r in data["rows"] if all(r[k] == changes[k] for k in spec["grid"])]
-        return {"iqm": row["eval_return_iqm"], "mean": row["eval_return_mean"], "std": row["eval_return_std"],
-                "seeds": row["seeds"], "env_steps": row["env_steps"]}
-    row = _task_row(data["rows"], env, algo, preset)
+def _recorded(source: str, env: str, algo: str, preset: str) -> dict:
+    """The across-seed figures of one task in a benchmarks/returns.py results file."""
+    row = _returns_row(source, env, algo, preset)
     # a row that records what it trained must have trained the entry as it is now
     assert "preset_fields" not in row or _trains_the_entry(row, env, algo, preset), (source, env, algo, preset)
     # and for the budget the entry runs: a figure at another budget is not what a run gets
@@ -155,7 +145,7 @@ def test_every_figure_the_tables_show_is_the_one_in_its_results_file():
             for name, entry in table.items():
                 if entry.reached is None:
                     continue
-                got = _recorded(entry.reached.source, env, algo, name, entry.changes)
+                got = _recorded(entry.reached.source, env, algo, name)
                 r = entry.reached
                 assert (r.seeds, r.env_steps) == (got["seeds"], got["env_steps"]), (env, algo, name)
                 for key in ("iqm", "mean", "std"):

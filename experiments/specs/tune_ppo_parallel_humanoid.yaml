@@ -1,8 +1,8 @@
 # rl-jax sweep --spec experiments/specs/tune_ppo_parallel_humanoid.yaml --out runs/tune/tune_ppo_parallel_humanoid   # a GPU: minutes
-# Issue 33: humanoid takes the parallel regime as it is (brax's Ant values), which reached a
-# training return near 600 at 8M env steps. brax's own humanoid configuration scales rewards by
-# 0.1 with an entropy bonus of 1e-3 and 8 epochs a batch; the other tasks' sweeps found unscaled
-# rewards and γ ≥ 0.99 better. γ × reward scale at brax's humanoid entropy bonus and epochs, all
+# Issue 33: the parallel regime as it is (brax's Ant values) reached a humanoid training return
+# near 600 at 8M env steps. brax's own humanoid configuration scales rewards by 0.1 with an
+# entropy bonus of 1e-3 and 8 epochs a batch; the other tasks' sweeps found unscaled rewards and
+# γ ≥ 0.99 better. γ × reward scale at brax's humanoid entropy bonus and epochs, all
 # traced (the epochs are set for every run), 4 configurations × 2 seeds in one program. The
 # shape is halfcheetah's entry (8192 envs × 8 steps from log σ -1): the same 65,536 env steps a
 # batch in a quarter of the sequential physics steps, which a GPU runs side by side.
