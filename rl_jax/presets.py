@@ -128,6 +128,7 @@ _TIANSHOU = "published: Tianshou's MuJoCo PPO (examples/mujoco/mujoco_ppo.py)"
 _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _SAC_CLASSIC_WALKER2D = "benchmarks/results/cpu/returns_sac_classic_walker2d.json"
+_SAC_CLASSIC_ANT = "benchmarks/results/cpu/returns_sac_classic_ant.json"
 _SAC_PARALLEL_HOPPER = "benchmarks/results/cpu/returns_sac_parallel_hopper.json"
 _SAC_PARALLEL_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_parallel_halfcheetah.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
@@ -239,7 +240,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                           held_to="SB3 zoo 1327 at 1M env steps", evidence=_PPO_CLASSIC_LOGSTD1),
                     # the regime as it is: its values are brax's Ant hyperparameters
                     "parallel": TaskPreset(reached=Reached(2892, 2557, 712, 5, 9_961_472, _H100, _PPO_PARALLEL_ANT),
-                                           held_to="SB3 zoo 1327 at 1M env steps")}},
+                                           held_to="SB3 zoo 1327 at 1M env steps")},
+            # halfcheetah's shape and learning rates: at SAC's usual 3e-4 the ant learned to stand
+            # still (benchmarks/NOTES.md)
+            "sac": {"classic": TaskPreset(changes={**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3},
+                                          reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
+                                          held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT)}},
     # `classic`: Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too
     # few for PPO to make the humanoid walk (its episodes end when it falls, after 120-190
     # steps); the SB3 zoo has no PPO figure for it

@@ -30,7 +30,7 @@ def test_sac_on_hopper_takes_its_cpu_entry_at_one_update_per_four_env_steps():
     assert presets.default_name("sac", "hopper", "cpu") == "classic"
     config, _ = presets.get("sac", "classic", "hopper")
     assert config.num_envs * config.steps_per_iteration == 4 * config.updates_per_iteration
-    assert presets.get("sac", "classic", "ant")[0] == presets.SAC_PRESETS["classic"][0]
+    assert presets.get("sac", "classic", "humanoid")[0] == presets.SAC_PRESETS["classic"][0]
 
 
 def test_sac_on_halfcheetah_takes_its_cpu_entry_with_the_learning_rates_raised():
