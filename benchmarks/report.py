@@ -42,9 +42,9 @@ END = "<!-- End of the generated results table. -->"
 # same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file: against brax's trainer,
 # or (returns.py's files, a row per task; a third item names the tasks to show) against the SB3
 # zoo's figure.
-_PPO_CLASSIC = "PPO `classic` (`rl-jax train --env <task>` on a CPU), native MuJoCo"
-_SAC_CLASSIC = "SAC `classic` (`rl-jax train --algo sac --env <task>` on a CPU), native MuJoCo"
-_PPO_PARALLEL = "PPO `parallel` (`rl-jax train --env <task>` on a GPU), MJX"
+_PPO_CLASSIC = "PPO `classic` on a CPU (native MuJoCo)"
+_SAC_CLASSIC = "SAC `classic` on a CPU (native MuJoCo)"
+_PPO_PARALLEL = "PPO `parallel` on a GPU (MJX)"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("the same, rl_jax on native MuJoCo", "cpu/ppo_vs_brax_inverted_pendulum_native.json"),
@@ -66,6 +66,7 @@ HEADLINES = [
     (_SAC_CLASSIC, "cpu/returns_sac_classic.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_halfcheetah.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_walker2d.json"),
+    (_SAC_CLASSIC, "cpu/returns_sac_classic_ant.json"),
     # each task's row as its entry now trains it (the other rows are entries before;
     # benchmarks/README.md shows them)
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_h100.json", ("hopper",)),
