@@ -151,6 +151,13 @@ def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: R
 # SAC `classic` at one update per 4 env steps (8 envs, 2 updates each): a quarter of the
 # updates and of the time on a CPU
 _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
+# the same with learning rates (actor, critics, α) of 1e-3, which make up for the fewer updates
+_SAC_QUARTER_FAST = {**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3}
+
+
+def _sac_parallel(reached: Reached, held_to: str) -> TaskPreset:
+    """A SAC ``parallel`` entry: the regime as it is, at the lecture report's 500k env steps."""
+    return TaskPreset(num_timesteps=500_000, reached=reached, held_to=held_to)
 
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
 # 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
@@ -177,10 +184,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
-            # the regime as it is, at the lecture report's 500k env steps
-            "parallel": TaskPreset(num_timesteps=500_000,
-                                   reached=Reached(1714, 1646, 569, 5, 499_968, _CPU, _SAC_PARALLEL_HOPPER),
-                                   held_to="SB3 zoo 2326 at 1M env steps"),
+            "parallel": _sac_parallel(Reached(1714, 1646, 569, 5, 499_968, _CPU, _SAC_PARALLEL_HOPPER),
+                                      "SB3 zoo 2326 at 1M env steps"),
         },
     },
     "halfcheetah": {
@@ -208,14 +213,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
         },
         "sac": {
             # hopper's quarter of the updates, which at lr 3e-4 cost halfcheetah a fifth of its
-            # return; learning rates (actor, critics, α) of 1e-3 make up for the fewer updates
-            "classic": TaskPreset(changes={**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3},
+            # return; the raised learning rates make up for the fewer updates
+            "classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                   reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
-            # the regime as it is, at the lecture report's 500k env steps
-            "parallel": TaskPreset(num_timesteps=500_000,
-                                   reached=Reached(6398, 6317, 682, 5, 499_968, _CPU, _SAC_PARALLEL_HALFCHEETAH),
-                                   held_to="SB3 zoo 9535 at 1M env steps"),
+            "parallel": _sac_parallel(Reached(6398, 6317, 682, 5, 499_968, _CPU, _SAC_PARALLEL_HALFCHEETAH),
+                                      "SB3 zoo 9535 at 1M env steps"),
         },
     },
     # walker2d and ant start from a narrower policy than Tianshou's (log σ -1 against -0.5), as
@@ -243,7 +246,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                            held_to="SB3 zoo 1327 at 1M env steps")},
             # halfcheetah's shape and learning rates: at SAC's usual 3e-4 the ant learned to stand
             # still (benchmarks/NOTES.md)
-            "sac": {"classic": TaskPreset(changes={**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3},
+            "sac": {"classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT)}},
     # `classic`: Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too
