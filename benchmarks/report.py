@@ -139,7 +139,9 @@ def body(results: str) -> str:
             return
         prefix = f"results/{folder}/" if folder else "results/"
         png = os.path.join(results, folder, "scaling.png")
-        machines = sorted({suite.machine_of(v) for v in data.values() if "machine" in v or "device_kind" in v})
+        # a file whose runs came from several machines names them all, "; " between them
+        machines = sorted({m for v in data.values() if "machine" in v or "device_kind" in v
+                           for m in suite.machine_of(v).split("; ")})
         lines.extend([f"## {title}", "", *intro,
                       f"Machines, as the JSON names them: {'; '.join(machines) or 'not recorded'}.", ""])
         for line in suite.tables(data, link=lambda k: f"[{k}]({prefix}{k}.json)", per_row=True,

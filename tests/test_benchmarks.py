@@ -129,6 +129,22 @@ def test_report_check_names_a_stale_table(tmp_path, capsys):
         report.stale(str(tmp_path), headlines)
 
 
+def test_report_names_each_machine_once_where_a_file_holds_runs_of_several(tmp_path):
+    """A comparison resumed on another machine names both ("A; B"): the benchmarks README's list
+    of machines shows each of them once."""
+    report = _script("report")
+    (tmp_path / "benchmarks" / "results" / "gpu").mkdir(parents=True)
+    speed = {"date": "2026-12-15", "config": {}, "rl_jax_steady_sps": 2.0, "brax_steady_sps": 1.0, "runs": {}}
+    for name, machine in (("a", "box A (gpu); box B (gpu)"), ("b", "box A (gpu)")):
+        (tmp_path / "benchmarks" / "results" / "gpu" / f"ppo_vs_brax_{name}.json").write_text(
+            json.dumps(dict(speed, machine=machine)))
+    (tmp_path / "benchmarks" / "README.md").write_text("# Benchmarks\n\n" + report.MARK + "\n")
+    (tmp_path / "README.md").write_text(f"# x\n\n{report.BEGIN}\n{report.END}\n")
+    report.write(str(tmp_path), [])
+    bench = (tmp_path / "benchmarks" / "README.md").read_text()
+    assert "Machines, as the JSON names them: box A (gpu); box B (gpu).\n" in bench
+
+
 def test_report_shows_brax_logging_and_every_side_of_a_comparison(tmp_path):
     """A comparison that timed more of our backends in its rounds (``sac_vs_brax.py --also native``)
     gets a row per side, each with its own ratio, and brax's logging setting is shown where recorded."""
