@@ -63,6 +63,7 @@ HEADLINES = [
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
+    (_PPO_CLASSIC, "cpu/returns_ppo_classic_humanoid.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_halfcheetah.json"),
     (_SAC_CLASSIC, "cpu/returns_sac_classic_walker2d.json"),

@@ -159,6 +159,14 @@ def _sac_parallel(reached: Reached, held_to: str) -> TaskPreset:
     """A SAC ``parallel`` entry: the regime as it is, at the lecture report's 500k env steps."""
     return TaskPreset(num_timesteps=500_000, reached=reached, held_to=held_to)
 
+# humanoid's `parallel` values: γ and the reward scale from tune_ppo_parallel_humanoid, at brax's
+# humanoid entropy bonus and epochs, from log σ -1 as halfcheetah
+_HUMANOID_PARALLEL = {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 0.1, "num_epochs": 8, "init_log_std": -1.0}
+# the `parallel` regime's networks and clipping, for an entry that starts from `classic`
+_PARALLEL_NETWORKS = {"policy_hidden": (32, 32, 32, 32), "value_hidden": (256,) * 5, "activation": "silu",
+                      "clip_eps": 0.3, "max_grad_norm": 1.0}
+_STANDING_STILL = "5000, what an episode pays a humanoid that stands still (5 a step)"
+
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
 # 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
 # linearly over its 3M-step run's 1500 iterations. The locomotion tasks' `classic` entries take it:
@@ -249,19 +257,21 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "sac": {"classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT)}},
-    # `classic`: Tianshou's shape, as the other locomotion tasks on a CPU. 1M env steps are too
-    # few for PPO to make the humanoid walk (its episodes end when it falls, after 120-190
-    # steps); the SB3 zoo has no PPO figure for it
-    "humanoid": {"ppo": {"classic": TaskPreset(changes=TIANSHOU_PPO,
-                                               reached=Reached(838, 839, 136, 5, 999_424, _CPU, _PPO_CLASSIC_HUMANOID),
-                                               evidence=_TIANSHOU),
-                         # γ and the reward scale from tune_ppo_parallel_humanoid, at brax's humanoid
-                         # entropy bonus and epochs, in halfcheetah's 8192 × 8 shape from log σ -1
-                         "parallel": _swept("humanoid", {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 0.1,
-                                                         "num_epochs": 8, "num_envs": 8192, "rollout_length": 8,
-                                                         "init_log_std": -1.0}, 12_000_000,
+    # `classic`: humanoid's `parallel` values in 256 envs × 32 steps, a value network of 2 × 256
+    # and 10M env steps, which a CPU trains in about 20 minutes. Tianshou's shape, as the other
+    # locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the humanoid
+    # fell within 120-190 steps (benchmarks/NOTES.md)
+    "humanoid": {"ppo": {"classic": TaskPreset(changes={**_HUMANOID_PARALLEL, **_PARALLEL_NETWORKS,
+                                                        "num_envs": 256, "rollout_length": 32,
+                                                        "num_minibatches": 4, "value_hidden": (256, 256)},
+                                               num_timesteps=10_000_000,
+                                               reached=Reached(5189, 4781, 2369, 5, 9_994_240, _CPU, _PPO_CLASSIC_HUMANOID),
+                                               held_to=_STANDING_STILL, evidence=_PPO_CLASSIC_HUMANOID),
+                         # in halfcheetah's 8192 × 8 shape
+                         "parallel": _swept("humanoid", {**_HUMANOID_PARALLEL, "num_envs": 8192, "rollout_length": 8},
+                                            12_000_000,
                                             Reached(6377, 6332, 848, 5, 11_993_088, _H200, _PPO_PARALLEL_HUMANOID),
-                                            "5000, what an episode pays a humanoid that stands still (5 a step)")}},
+                                            _STANDING_STILL)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
