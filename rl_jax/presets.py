@@ -159,12 +159,15 @@ def _sac_parallel(reached: Reached, held_to: str) -> TaskPreset:
     """A SAC ``parallel`` entry: the regime as it is, at the lecture report's 500k env steps."""
     return TaskPreset(num_timesteps=500_000, reached=reached, held_to=held_to)
 
+
 # humanoid's `parallel` values: γ and the reward scale from tune_ppo_parallel_humanoid, at brax's
 # humanoid entropy bonus and epochs, from log σ -1 as halfcheetah
 _HUMANOID_PARALLEL = {"gamma": 0.99, "ent_coef": 1e-3, "reward_scale": 0.1, "num_epochs": 8, "init_log_std": -1.0}
-# the `parallel` regime's networks and clipping, for an entry that starts from `classic`
-_PARALLEL_NETWORKS = {"policy_hidden": (32, 32, 32, 32), "value_hidden": (256,) * 5, "activation": "silu",
-                      "clip_eps": 0.3, "max_grad_norm": 1.0}
+# the `parallel` regime's policy network and clipping, for an entry that starts from `classic`
+_PARALLEL_NETWORKS = {"policy_hidden": PPO_PRESETS["parallel"][0].policy_hidden,
+                      "activation": PPO_PRESETS["parallel"][0].activation,
+                      "clip_eps": PPO_PRESETS["parallel"][1].clip_eps,
+                      "max_grad_norm": PPO_PRESETS["parallel"][1].max_grad_norm}
 _STANDING_STILL = "5000, what an episode pays a humanoid that stands still (5 a step)"
 
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
@@ -258,9 +261,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT)}},
     # `classic`: humanoid's `parallel` values in 256 envs × 32 steps, a value network of 2 × 256
-    # and 10M env steps, which a CPU trains in about 20 minutes. Tianshou's shape, as the other
-    # locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the humanoid
-    # fell within 120-190 steps (benchmarks/NOTES.md)
+    # and 10M env steps, which one seed trained in 16 minutes on a CPU. Tianshou's shape, as the
+    # other locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the
+    # humanoid fell within 120-190 steps (benchmarks/NOTES.md)
     "humanoid": {"ppo": {"classic": TaskPreset(changes={**_HUMANOID_PARALLEL, **_PARALLEL_NETWORKS,
                                                         "num_envs": 256, "rollout_length": 32,
                                                         "num_minibatches": 4, "value_hidden": (256, 256)},
