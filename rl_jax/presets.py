@@ -261,7 +261,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT)}},
     # `classic`: humanoid's `parallel` values in 256 envs × 32 steps, a value network of 2 × 256
-    # and 10M env steps, which one seed trained in 16 minutes on a CPU. Tianshou's shape, as the
+    # and 10M env steps, which one seed trained in 14 minutes on a CPU. Tianshou's shape, as the
     # other locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the
     # humanoid fell within 120-190 steps (benchmarks/NOTES.md)
     "humanoid": {"ppo": {"classic": TaskPreset(changes={**_HUMANOID_PARALLEL, **_PARALLEL_NETWORKS,
