@@ -208,6 +208,7 @@ OTHER = {
     "first_run_": "one `rl-jax train --env <task>` as typed (its `command` in the file), timed end to end",
     "learner_variants_": "the PPO update alone under one-change variants (`learner_variants.py`)",
     "rollout_ablation_": "the PPO rollout keeping less of each step (`ppo_stages.py --ablate`)",
+    "sac_humanoid_shapes_": "SAC on humanoid at several updates per env step, one seed each (`rl-jax train`)",
     "sac_update_gate_": "SAC's warm-up gate as a conditional against a select (`sac_stages.py`)",
     "sac_warmup_actions_": "our SAC with uniform against policy warm-up actions, over seeds (`rl-jax train`)",
     "stages_ppo_": "time of each stage of one PPO iteration (`ppo_stages.py`)",
