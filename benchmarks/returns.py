@@ -64,6 +64,7 @@ class Task(NamedTuple):
     episodes: int
     overrides: Dict[str, str]
     preset_fields: Dict[str, str]  # what the preset resolves to on this task, before the overrides
+    backend: str = "auto"  # the physics of our own tasks, as rl-jax train --backend
 
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):
@@ -71,8 +72,8 @@ class Task(NamedTuple):
         come to hold what an earlier run gave as overrides), for the same whole iterations (a
         run asked for 19,988,480 env steps trains what 20M does)."""
         mine, theirs = resolved(self.preset_fields, self.overrides), resolved(row.get("preset_fields"), row.get("overrides"))
-        return (row.get("algo"), row.get("env"), row.get("episodes_per_seed"), theirs) == (
-            self.algo, self.env, self.episodes, mine) and iterations(row.get("timesteps"), theirs) == iterations(
+        return (row.get("algo"), row.get("env"), row.get("episodes_per_seed"), row.get("backend", "auto"), theirs) == (
+            self.algo, self.env, self.episodes, self.backend, mine) and iterations(row.get("timesteps"), theirs) == iterations(
             self.timesteps, mine)
 
 
@@ -156,7 +157,10 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
     from rl_jax import sweep
 
     done = {s: r for s, r in done.items() if s < task.seeds}
-    folder = os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}")
+    # a backend named apart from the machine's default trains in a folder of its own, so that
+    # neither's finished seeds count as the other's
+    backend = "" if task.backend == "auto" else f"-{task.backend}"
+    folder = os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}{backend}")
     t0 = time.perf_counter()
     row = task_row(task, done, folder, 0.0)
     while pending := [s for s in range(task.seeds) if s not in done]:
@@ -166,7 +170,8 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
         chunk = pending[:chunk_size or len(pending)]  # (the sweep itself would go on to the next)
         spec = sweep.SweepSpec.from_dict(dict(algo=task.algo, env=task.env, preset=task.preset,
                                               num_timesteps=task.timesteps, seeds=chunk,
-                                              eval_episodes=task.episodes, set=task.overrides, chunk_size=chunk_size))
+                                              eval_episodes=task.episodes, set=task.overrides, chunk_size=chunk_size,
+                                              backend=task.backend))
         result = sweep.run_sweep(spec, folder, log=log, max_seconds=left)
         (conf,) = result.configurations
         trained_at = commit()
@@ -187,7 +192,7 @@ def task_row(task: Task, done: dict, folder: str, wall: float) -> dict:
     records = [done[s] for s in sorted(done)]
     row = {"env": task.env, "algo": task.algo, "preset": task.preset, "timesteps": task.timesteps,
            "seeds": len(records), "seeds_requested": task.seeds, "episodes_per_seed": task.episodes,
-           "overrides": task.overrides, "preset_fields": task.preset_fields,
+           "overrides": task.overrides, "preset_fields": task.preset_fields, "backend": task.backend,
            "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall, "folder": folder,
            "per_seed": records}
     if records:
@@ -321,6 +326,9 @@ def main(argv=None) -> int:
                         "each seed as it finishes")
     p.add_argument("--max-seconds", type=float, default=None,
                    help="stop after the first compiled call past this many seconds (its chunk saved in --data)")
+    p.add_argument("--backend", default="auto", choices=["auto", "native", "mjx"],
+                   help="physics of our own tasks (auto: native on a CPU, mjx elsewhere; native on a GPU steps "
+                        "MuJoCo's C engine on the host's cores, the learner on the GPU)")
     p.add_argument("--data", default=os.path.join("runs", "returns"), help="the sweeps' folders (resumable)")
     p.add_argument("--out", default=None, help="JSON path (the table and the PNG are written beside it); "
                                                "its finished seeds are kept")
@@ -347,7 +355,7 @@ def main(argv=None) -> int:
     results = ResultsFile(out, meta())
     for env in tasks:
         task = Task(args.algo, env, args.preset, args.timesteps or presets.budget(args.algo, args.preset, env),
-                    args.seeds, args.episodes, overrides, preset_fields(args.algo, args.preset, env))
+                    args.seeds, args.episodes, overrides, preset_fields(args.algo, args.preset, env), args.backend)
         done = earlier_records(results.rows, task, out, print)
         if done:
             print(f"{env}: {len(done)} seeds finished earlier, kept from {out}", flush=True)

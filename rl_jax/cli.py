@@ -94,6 +94,8 @@ def _sweep_parser(sub) -> None:
     p.add_argument("--fuse", choices=["auto", "all", "none"],
                    help="PPO: train runs that differ only in objective or num_epochs in one program "
                         "(auto: off the CPU, where it saves time; see rl_jax.sweep.fuse)")
+    p.add_argument("--backend", help="physics of our own tasks: auto (native on CPU, mjx on GPU/TPU; the default), "
+                                      "native, mjx")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--out", help="results folder (default runs/sweeps/<algo>-<env>)")
 
@@ -153,7 +155,7 @@ def sweep_spec(args):
 
     d = load_spec(args.spec) if args.spec else {}
     for name in ("algo", "env", "preset", "num_timesteps", "num_samples", "search_seed", "eval_episodes",
-                 "segments", "chunk_size", "devices", "checkpoint_every", "fuse"):
+                 "segments", "chunk_size", "devices", "checkpoint_every", "fuse", "backend"):
         if getattr(args, name) is not None:
             d[name] = getattr(args, name)
     if args.seeds is not None:

@@ -426,6 +426,7 @@ def test_chunk_size_from_the_footprint(small_trainer):
     (dict(devices=0), r"sweep devices \(--devices\) must be an integer in \[1, "),
     (dict(checkpoint_every=-1), "checkpoint_every must be an integer >= 0"),
     (dict(fuse="yes"), r"fuse must be one of \['auto', 'all', 'none'\]"),
+    (dict(backend="warp"), r"sweep backend must be one of \['auto', 'mjx', 'native'\]"),
     (dict(grid=[]), "must be a mapping of field -> values or a non-empty list"),
     (dict(grid=[{"kl_beta": [1.0]}, "clip"]), "must be a mapping of field -> values or a non-empty list"),
     (dict(grid=[{"kl_beta": []}]), "grid 'kl_beta' must be a non-empty list"),
@@ -434,6 +435,17 @@ def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
     with pytest.raises(sw.SweepError, match=message):
         sw.run_sweep(sw.SweepSpec.from_dict(dict(dict(env="cartpole", num_timesteps=4096), **spec)), str(tmp_path))
     assert not os.path.exists(tmp_path / "runs")  # nothing was started
+
+
+def test_a_sweep_steps_the_physics_backend_it_names(tmp_path):
+    """``backend`` picks the physics as ``rl-jax train --backend`` does: on a CPU, ``auto`` is
+    MuJoCo's C engine and ``mjx`` MJX (told before anything compiles)."""
+    def physics(**kw):
+        return sw.run_sweep(tiny_spec(**kw), str(tmp_path / str(kw)), log=lambda _: None, max_seconds=0,
+                            start_late=False).physics
+
+    assert physics().startswith("native") and physics(backend="native") == physics()
+    assert physics(backend="mjx") == "mjx"
 
 
 @pytest.mark.parametrize("name", sorted(os.listdir(os.path.join(os.path.dirname(__file__), "..", "experiments", "specs"))))
@@ -481,9 +493,12 @@ def test_fusion_edge_cases_are_refused_or_kept_apart():
     assert [c.program_hp.active_epochs for c in confs] == [1, 1] and len({c.static_key for c in confs}) == 2
 
 
-def test_the_launcher_passes_fuse_and_refuses_grid_flags_on_a_list_of_grids(tmp_path):
+def test_the_launcher_passes_fuse_and_backend_and_refuses_grid_flags_on_a_list_of_grids(tmp_path):
     parse = lambda *argv: cli.build_parser().parse_args(["sweep", *argv])  # noqa: E731
     assert cli.sweep_spec(parse("--algo", "ppo", "--env", "cartpole", "--grid", "num_epochs=1,2", "--fuse", "all")).fuse == "all"
+    assert cli.sweep_spec(parse("--env", "cartpole", "--backend", "mjx")).backend == "mjx"
+    with pytest.raises(sw.SweepError, match=r"sweep backend must be one of \['auto', 'mjx', 'native'\]"):
+        cli.sweep_spec(parse("--env", "cartpole", "--backend", "gpu"))
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "specs", "cartpole_objectives.yaml")
     with pytest.raises(cli.UserError, match="--grid cannot extend a spec file whose grid is a list of grids"):
         cli.sweep_spec(parse("--spec", path, "--grid", "learning_rate=1e-3"))

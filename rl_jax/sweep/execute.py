@@ -139,7 +139,7 @@ def _check_physics(spec: SweepSpec, out: str, pending: List[Run], log) -> str:
     that a call under another physics backend saved part way (before anything compiles)."""
     if not pending:
         return ""
-    record = _physics_record(make_env(spec.env, pending[0][0].env_updates))
+    record = _physics_record(make_env(spec.env, pending[0][0].env_updates, spec.backend))
     _check_partials(out, record, log)
     return record["physics"]
 

@@ -58,6 +58,9 @@ class SweepSpec:
     # train PPO runs that differ only in objective or num_epochs in one compiled program:
     # "auto" (off the CPU), "all" or "none"; see ``fuse``
     fuse: str = "auto"
+    # physics of our own tasks: "auto" (native on a CPU, MJX elsewhere), "native" or "mjx", as
+    # ``rl-jax train --backend``; native on a GPU steps MuJoCo's C engine on the host's cores
+    backend: str = "auto"
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "SweepSpec":
@@ -121,6 +124,11 @@ class SweepSpec:
         if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size <= 0):
             raise SweepError(f"sweep chunk_size must be a positive integer, got {self.chunk_size!r}")
         self.validate_fuse()
+        from envs import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise SweepError(f"sweep backend must be one of {list(BACKENDS)} (auto: native on a CPU, mjx "
+                             f"elsewhere), got {self.backend!r}")
         self.num_devices()
         if not isinstance(self.grid, (dict, list, tuple)) or (not isinstance(self.grid, dict) and not self.grid):
             raise SweepError(f"sweep grid must be a mapping of field -> values or a non-empty list of them, "
