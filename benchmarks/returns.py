@@ -15,7 +15,7 @@ curve, thinned): the same command with the same ``--out`` trains only the seeds 
 so a run longer than one session (SAC on a CPU: about an hour per seed and 1M env steps) is
 spread over several, one seed per chunk (``--chunk-size 1``), with the JSON committed between
 them. A row that trained other values (of the preset on the task with the overrides applied, the
-budget or the episodes) starts over.
+budget, the episodes or the physics backend) starts over.
 
     python benchmarks/returns.py --algo ppo --preset classic --env hopper \\
         --seeds 5 --out benchmarks/results/cpu/returns_ppo_classic_tianshou.json     # about 4 min on 2 cores
@@ -66,15 +66,30 @@ class Task(NamedTuple):
     preset_fields: Dict[str, str]  # what the preset resolves to on this task, before the overrides
     backend: str = "auto"  # the physics of our own tasks, as rl-jax train --backend
 
+    def physics_backend(self) -> str:
+        """What ``backend`` means on this machine (``native`` or ``mjx``; brax's and Playground's
+        envs their own name)."""
+        import envs
+
+        return self.env.split(":")[0] if ":" in self.env else envs.resolve_backend(self.backend)
+
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):
         the same values in every field, however they were named (a task's entry can change, or
         come to hold what an earlier run gave as overrides), for the same whole iterations (a
-        run asked for 19,988,480 env steps trains what 20M does)."""
+        run asked for 19,988,480 env steps trains what 20M does), on the same physics."""
         mine, theirs = resolved(self.preset_fields, self.overrides), resolved(row.get("preset_fields"), row.get("overrides"))
-        return (row.get("algo"), row.get("env"), row.get("episodes_per_seed"), row.get("backend", "auto"), theirs) == (
-            self.algo, self.env, self.episodes, self.backend, mine) and iterations(row.get("timesteps"), theirs) == iterations(
-            self.timesteps, mine)
+        same = (row.get("algo"), row.get("env"), row.get("episodes_per_seed"), theirs) == (
+            self.algo, self.env, self.episodes, mine)
+        return (same and row_backend(row) in ("", self.physics_backend())
+                and iterations(row.get("timesteps"), theirs) == iterations(self.timesteps, mine))
+
+
+def row_backend(row: dict) -> str:
+    """The physics backend a row's seeds trained on: as recorded, or for a row from before rows
+    recorded it, the first word of its physics ("native (MuJoCo ... C engine)", "mjx"); "" where
+    neither says."""
+    return row.get("backend") or (row.get("physics") or "").split(" ")[0]
 
 
 def iterations(timesteps: Optional[int], fields: Optional[Dict[str, str]]) -> Optional[int]:
@@ -157,9 +172,10 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
     from rl_jax import sweep
 
     done = {s: r for s, r in done.items() if s < task.seeds}
-    # a backend named apart from the machine's default trains in a folder of its own, so that
-    # neither's finished seeds count as the other's
-    backend = "" if task.backend == "auto" else f"-{task.backend}"
+    # a backend other than the machine's default trains in a folder of its own, so that neither's
+    # finished seeds count as the other's (the sweep refuses such a mix in one folder as well)
+    backend = task.physics_backend()
+    backend = "" if backend == task._replace(backend="auto").physics_backend() else f"-{backend}"
     folder = os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}{backend}")
     t0 = time.perf_counter()
     row = task_row(task, done, folder, 0.0)
@@ -192,7 +208,8 @@ def task_row(task: Task, done: dict, folder: str, wall: float) -> dict:
     records = [done[s] for s in sorted(done)]
     row = {"env": task.env, "algo": task.algo, "preset": task.preset, "timesteps": task.timesteps,
            "seeds": len(records), "seeds_requested": task.seeds, "episodes_per_seed": task.episodes,
-           "overrides": task.overrides, "preset_fields": task.preset_fields, "backend": task.backend,
+           "overrides": task.overrides, "preset_fields": task.preset_fields,
+           "backend": task.physics_backend(),
            "zoo": ZOO.get(task.algo, {}).get(task.env), "wall_s_this_call": wall, "folder": folder,
            "per_seed": records}
     if records:

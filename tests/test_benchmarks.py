@@ -420,10 +420,14 @@ def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     entry = same._replace(preset_fields=dict(same.preset_fields, num_envs="2"),
                           overrides={k: v for k, v in same.overrides.items() if k != "num_envs"})
     assert len(mod.earlier_records(mod.load_rows(str(out)), entry, str(out), print)) == 6
+    # the backend this machine's default stands for is the same physics
+    assert len(mod.earlier_records(mod.load_rows(str(out)), same._replace(backend=same.physics_backend()), str(out),
+                                   print)) == 6
     # a budget that ends at the same whole iteration (4 of 2 envs × 8 steps) trains the same run
     assert len(mod.earlier_records(mod.load_rows(str(out)), same._replace(timesteps=70), str(out), print)) == 6
     for other in (same._replace(episodes=3), same._replace(preset_fields=dict(same.preset_fields, gamma="0.9")),
-                  same._replace(timesteps=80), same._replace(backend="mjx")):
+                  same._replace(timesteps=80),
+                  same._replace(backend={"native": "mjx", "mjx": "native"}[same.physics_backend()])):
         assert mod.earlier_records(mod.load_rows(str(out)), other, str(out), print) == {}
         assert "another configuration's row; it is replaced" in capsys.readouterr().out
     # a row from before rows recorded the preset's values: its seeds are not taken as this configuration's

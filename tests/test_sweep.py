@@ -15,6 +15,7 @@ import jax
 import numpy as np
 import pytest
 
+import envs
 from rl_jax import cli
 from rl_jax import sweep as sw
 from rl_jax.utils import as_float_arrays
@@ -427,6 +428,7 @@ def test_chunk_size_from_the_footprint(small_trainer):
     (dict(checkpoint_every=-1), "checkpoint_every must be an integer >= 0"),
     (dict(fuse="yes"), r"fuse must be one of \['auto', 'all', 'none'\]"),
     (dict(backend="warp"), r"sweep backend must be one of \['auto', 'mjx', 'native'\]"),
+    (dict(env="brax:ant", backend="native"), r"backend 'native' steps our own tasks only; 'brax:ant'"),
     (dict(grid=[]), "must be a mapping of field -> values or a non-empty list"),
     (dict(grid=[{"kl_beta": [1.0]}, "clip"]), "must be a mapping of field -> values or a non-empty list"),
     (dict(grid=[{"kl_beta": []}]), "grid 'kl_beta' must be a non-empty list"),
@@ -437,15 +439,25 @@ def test_bad_specs_are_refused_before_compiling(spec, message, tmp_path):
     assert not os.path.exists(tmp_path / "runs")  # nothing was started
 
 
-def test_a_sweep_steps_the_physics_backend_it_names(tmp_path):
-    """``backend`` picks the physics as ``rl-jax train --backend`` does: on a CPU, ``auto`` is
-    MuJoCo's C engine and ``mjx`` MJX (told before anything compiles)."""
+def test_a_sweep_steps_the_physics_backend_it_names(swept, tmp_path):
+    """``backend`` picks the physics as ``rl-jax train --backend`` does (told before anything
+    compiles), and a folder whose runs finished on one backend is refused on the other."""
     def physics(**kw):
         return sw.run_sweep(tiny_spec(**kw), str(tmp_path / str(kw)), log=lambda _: None, max_seconds=0,
                             start_late=False).physics
 
-    assert physics().startswith("native") and physics(backend="native") == physics()
-    assert physics(backend="mjx") == "mjx"
+    native, mjx = physics(backend="native"), physics(backend="mjx")
+    assert native.startswith("native (MuJoCo") and mjx == "mjx"
+    here = envs.resolve_backend("auto")  # native on a CPU, mjx elsewhere
+    assert physics() == {"native": native, "mjx": mjx}[here]
+    other = {"native": "mjx", "mjx": "native"}[here]
+    moved = str(tmp_path / "moved")
+    shutil.copytree(swept[0], moved)
+    lines = []
+    with pytest.raises(sw.SweepError, match=rf"holds \d+ runs finished on the {here} physics backend; this call steps "
+                                            f"{other} .*Give backend {here}, or another folder"):
+        sw.run_sweep(tiny_spec(backend=other), moved, log=lines.append)
+    assert not lines and json.load(open(os.path.join(moved, "sweep.json")))["physics_backend"] == here
 
 
 @pytest.mark.parametrize("name", sorted(os.listdir(os.path.join(os.path.dirname(__file__), "..", "experiments", "specs"))))

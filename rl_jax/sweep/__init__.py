@@ -1,7 +1,8 @@
 """Sweeps: many training runs of one algorithm on one task, in as few compiled programs as possible.
 
 A :class:`SweepSpec` names an algorithm, a task, a preset, base overrides, a grid and/or a random
-search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec, out)``:
+search over fields, a number of timesteps, a list of seeds and the physics backend.
+``run_sweep(spec, out)``:
 
 1. expands the spec into *configurations* (one per grid point × random sample) and *runs*
    (configuration × seed), and checks every value before anything is compiled;
@@ -36,7 +37,7 @@ search over fields, a number of timesteps and a list of seeds. ``run_sweep(spec,
    inside a chunk, ``checkpoint_every`` (and a ``run_sweep(max_seconds=...)`` budget running out)
    saves the chunk's whole state under ``partial/``, and the next call goes on from it (on the
    same physics backend only: a chunk saved on one backend is refused on another, see
-   ``partial._check_partials``);
+   ``partial._check_partials``, and so is a folder whose finished runs another backend trained);
 5. writes the table ``results.csv`` / ``results.json`` (per configuration: mean, standard
    deviation and interquartile mean across seeds), ``best.json`` and ``curves.png`` (mean
    return against env steps with a band of ± one standard deviation across seeds).

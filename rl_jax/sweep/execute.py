@@ -4,6 +4,7 @@ written as it ends, so that a sweep started again in the same folder resumes whe
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import shutil
@@ -19,7 +20,7 @@ from rl_jax.sweep.plan import _segment_length, default_memory_budget, estimate_r
 from rl_jax.sweep.program import Program, _batched_hp, _get_program, _keys, make_trainer
 from rl_jax.sweep.results import (ChunkInfo, _write_config_result, atomic_write_json, run_dir, write_config_file,
                                   write_run, write_tables)
-from rl_jax.sweep.spec import SweepSpec
+from rl_jax.sweep.spec import SweepError, SweepSpec
 
 Run = Tuple[Configuration, int]  # a configuration and a seed
 
@@ -107,11 +108,12 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     spec.validate()
     num_devices = spec.num_devices()
     configs = fuse(spec, expand(spec))
-    os.makedirs(out, exist_ok=True)
-    atomic_write_json(os.path.join(out, "sweep.json"), dict(spec.to_json(), devices=num_devices))
     runs = [(c, s) for c in configs for s in spec.seeds]
     pending = [(c, s) for c, s in runs if not os.path.exists(os.path.join(run_dir(out, c.config_id, s), "result.json"))]
     skipped = [(c.config_id, s) for c, s in runs if (c, s) not in pending]
+    backend = _check_backend(spec, out, len(skipped))
+    os.makedirs(out, exist_ok=True)
+    atomic_write_json(os.path.join(out, "sweep.json"), dict(spec.to_json(), devices=num_devices, physics_backend=backend))
     physics = _check_physics(spec, out, pending, log)
     static = _announce(spec, configs, len(runs), physics, num_devices, log)
     if skipped:
@@ -132,6 +134,25 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     rows, best = write_tables(spec, out, configs)
     return SweepResult(out, rows, best, call.ran, skipped, programs, configs, call.stopped, physics,
                        call.resumed_seconds, call.unfinished_seconds)
+
+
+def _check_backend(spec: SweepSpec, out: str, finished: int) -> str:
+    """The physics backend this call steps (``native`` or ``mjx``; brax's and Playground's envs
+    their own name), after refusing a folder whose finished runs another one trained: their
+    table would mix two experiments. A folder from before sweeps recorded it is not checked."""
+    import envs
+
+    backend = spec.env.split(":")[0] if ":" in spec.env else envs.resolve_backend(spec.backend)
+    try:
+        with open(os.path.join(out, "sweep.json")) as f:
+            before = json.load(f).get("physics_backend")
+    except (OSError, ValueError, AttributeError):
+        before = None
+    if finished and before and before != backend:
+        raise SweepError(f"{out} holds {finished} runs finished on the {before} physics backend; this call "
+                         f"steps {backend} (sweep backend {spec.backend!r}). Give backend {before}, or another "
+                         f"folder for the {backend} runs")
+    return backend
 
 
 def _check_physics(spec: SweepSpec, out: str, pending: List[Run], log) -> str:

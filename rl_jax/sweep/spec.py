@@ -129,6 +129,9 @@ class SweepSpec:
         if self.backend not in BACKENDS:
             raise SweepError(f"sweep backend must be one of {list(BACKENDS)} (auto: native on a CPU, mjx "
                              f"elsewhere), got {self.backend!r}")
+        if self.backend == "native" and ":" in self.env:
+            raise SweepError(f"sweep backend 'native' steps our own tasks only; {self.env!r} runs on its own "
+                             f"MJX pipeline: give backend auto or mjx")
         self.num_devices()
         if not isinstance(self.grid, (dict, list, tuple)) or (not isinstance(self.grid, dict) and not self.grid):
             raise SweepError(f"sweep grid must be a mapping of field -> values or a non-empty list of them, "
