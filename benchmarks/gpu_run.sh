@@ -15,7 +15,7 @@
 #   bash benchmarks/gpu_run.sh loops  # the MJX step under XLA options that change how loops are launched (xla_loops.py)
 #   bash benchmarks/gpu_run.sh pick_loops full:is_collapse  # the same, halfcheetah only; what follows runs under the faster flags
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
-#   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS: more returns.py flags, e.g. --set KEY=VALUE, --backend native (MuJoCo's C engine on the host's cores, the learner on the GPU; the output's name does not say it, so RESUME only a file of the same backend) or --chunk-size 1 to keep each seed as it finishes; RESUME: an earlier call's JSON to go on from), beside the zoo
+#   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS: more returns.py flags, e.g. --set KEY=VALUE, --backend native (MuJoCo's C engine on the host's cores, the learner on the GPU; its output is named ..._native_gpu.json) or --chunk-size 1 to keep each seed as it finishes; RESUME: an earlier call's JSON to go on from), beside the zoo
 #   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its first_run_<task>.json back (FIRST_ARGS: more train flags, to time a candidate entry)
 #   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS (BRAX_ARGS: more returns_vs_brax.py flags, e.g. --trainers brax; RESUME: an earlier call's JSON to go on from)
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
@@ -151,7 +151,9 @@ case "$mode" in
     # deterministically, beside the SB3 zoo's figure; the JSON, table and PNG come back in $OUT
     IFS=: read -r _ algo preset tasks <<< "$mode"
     flags=(); for t in ${tasks//,/ }; do flags+=(--env "$t"); done
-    name="returns_${algo}_${preset}_${tasks//,/_}_gpu"
+    # the native backend's results are named apart from MJX's (returns.py keeps each backend's rows apart)
+    native=""; case " ${RETURNS_ARGS:-} " in *" --backend native "*) native="_native" ;; esac
+    name="returns_${algo}_${preset}_${tasks//,/_}${native}_gpu"
     # RESUME: a results file of an earlier call (carried in the tree), whose finished seeds are kept
     if [ -n "${RESUME:-}" ]; then cp "$RESUME" "$OUT/$name.json" || { echo "RESUME: no $RESUME" | tee -a "$OUT/skipped.log"; continue; }; fi
     timeout $(( ${CALL_SECONDS:-560} - SECONDS )) python3 benchmarks/returns.py --algo "$algo" --preset "$preset" "${flags[@]}" \
