@@ -84,6 +84,11 @@ CONFIGS = {
         learning_rate=3e-4, entropy_cost=1e-3, discounting=0.95, reward_scaling=1.0,
         normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
     ),
+    "humanoid": dict(
+        num_envs=2048, batch_size=1024, num_minibatches=32, unroll_length=10, num_updates_per_batch=8,
+        learning_rate=3e-4, entropy_cost=1e-3, discounting=0.97, reward_scaling=0.1,
+        normalize_observations=True, episode_length=1000, clipping_epsilon=0.3, gae_lambda=0.95,
+    ),
 }
 CONFIGS["halfcheetah_cpu"] = dict(CONFIGS["halfcheetah"], num_envs=256, batch_size=256, num_minibatches=8)
 POLICY_HIDDEN = (32, 32, 32, 32)

@@ -514,3 +514,16 @@ def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):
         mod.main(["--env", "cartpole", "--folder", str(tmp_path / "bad"), "--out", str(tmp_path / "bad.json"),
                   "--", "--num-timesteps", "-5"])
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_brax_configurations_become_whole_rollouts_of_ours(monkeypatch):
+    """Each of brax's published PPO configurations that the comparisons run translates into our
+    config with the same env steps per training step, in whole unrolls of brax's length."""
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))  # its brax_compat
+    mod = _script("ppo_vs_brax")
+    assert {"ant", "halfcheetah", "humanoid"} <= set(mod.CONFIGS)
+    for name, c in mod.CONFIGS.items():
+        config, hp = mod.ours_config(c)
+        per_step = c["batch_size"] * c["num_minibatches"] * c["unroll_length"]
+        assert config.num_envs * config.rollout_length == per_step, name
+        assert config.rollout_length % c["unroll_length"] == 0 and hp.gamma == c["discounting"], name
