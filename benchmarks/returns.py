@@ -71,7 +71,7 @@ class Task(NamedTuple):
         envs their own name)."""
         import envs
 
-        return self.env.split(":")[0] if ":" in self.env else envs.resolve_backend(self.backend)
+        return envs.backend_for(self.env, self.backend)
 
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):

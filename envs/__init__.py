@@ -59,6 +59,22 @@ def resolve_backend(backend: str = "auto") -> str:
     return backend
 
 
+def backend_for(name: str, backend: str = "auto") -> str:
+    """The physics that steps the env ``name`` under ``backend``, as its env's ``backend``
+    attribute will say: our own tasks' ``"native"`` or ``"mjx"`` (:func:`resolve_backend`);
+    ``"brax"`` or ``"playground"`` for their envs, which run on their own MJX pipelines and so
+    refuse ``"native"``."""
+    resolved = resolve_backend(backend)
+    if name.startswith(("brax:", "playground:")):
+        if backend == "native":
+            raise ValueError(
+                f"{name}: brax and Playground envs run on their own MJX pipelines; backend 'native' "
+                f"runs our own tasks {names()}; use backend='mjx' or 'auto'"
+            )
+        return name.split(":")[0]
+    return resolved
+
+
 def describe_backend(env: Env) -> str:
     """One line naming the physics that steps ``env``, e.g. ``native (MuJoCo 3.3 C engine, 2 threads)``."""
     inner = env.unwrapped
@@ -81,17 +97,9 @@ def make(name: str, backend: str = "auto", episode_length: int | None = None,
         not depend on it. Refused for ``backend="mjx"``.
       **overrides: task fields to change (see :func:`task_fields`).
     """
-    requested = backend
-    backend = resolve_backend(backend)
-    if num_threads is not None and requested == "mjx":
+    if num_threads is not None and backend == "mjx":
         raise ValueError("num_threads applies to the native backend only; got backend='mjx'")
-    if name.startswith(("brax:", "playground:")):
-        if requested == "native":
-            raise ValueError(
-                f"{name}: brax and Playground envs run on their own MJX pipelines; backend 'native' "
-                f"runs our own tasks {names()}; use backend='mjx' or 'auto'"
-            )
-        backend = "mjx"
+    backend = backend_for(name, backend)
     if name.startswith("brax:"):
         from envs import adapters
 
@@ -127,5 +135,5 @@ from envs import classic as _classic  # noqa: E402,F401
 
 from envs import locomotion as _locomotion  # noqa: E402,F401
 
-__all__ = ["BACKENDS", "Env", "EnvState", "MjxEnv", "Task", "TaskEnv", "TimeLimit", "Wrapper", "describe_backend",
-           "make", "names", "register", "resolve_backend", "task_fields"]
+__all__ = ["BACKENDS", "Env", "EnvState", "MjxEnv", "Task", "TaskEnv", "TimeLimit", "Wrapper", "backend_for",
+           "describe_backend", "make", "names", "register", "resolve_backend", "task_fields"]

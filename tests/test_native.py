@@ -136,6 +136,12 @@ def test_backend_choice_and_errors():
         envs.make("cartpole", backend="mjx", num_threads=2)
     with pytest.raises(ValueError, match="brax:ant: brax and Playground envs run on their own MJX pipelines"):
         envs.make("brax:ant", backend="native")
+    # what backend_for says steps an env is what the built env says (told before building it)
+    for name, backend in (("cartpole", "auto"), ("cartpole", "native"), ("cartpole", "mjx"),
+                          ("brax:inverted_pendulum", "auto")):
+        assert envs.backend_for(name, backend) == envs.make(name, backend=backend).unwrapped.backend, (name, backend)
+    with pytest.raises(ValueError, match="brax:ant: brax and Playground envs run on their own MJX pipelines"):
+        envs.backend_for("brax:ant", "native")
 
 
 def test_native_env_pickles_without_its_thread_pool():

@@ -427,8 +427,8 @@ def test_chunk_size_from_the_footprint(small_trainer):
     (dict(devices=0), r"sweep devices \(--devices\) must be an integer in \[1, "),
     (dict(checkpoint_every=-1), "checkpoint_every must be an integer >= 0"),
     (dict(fuse="yes"), r"fuse must be one of \['auto', 'all', 'none'\]"),
-    (dict(backend="warp"), r"sweep backend must be one of \['auto', 'mjx', 'native'\]"),
-    (dict(env="brax:ant", backend="native"), r"backend 'native' steps our own tasks only; 'brax:ant'"),
+    (dict(backend="warp"), r"sweep backend \(--backend.*unknown backend 'warp'; allowed: \['auto', 'mjx', 'native'\]"),
+    (dict(env="brax:ant", backend="native"), r"sweep backend \(--backend.*brax:ant: brax and Playground envs run on"),
     (dict(grid=[]), "must be a mapping of field -> values or a non-empty list"),
     (dict(grid=[{"kl_beta": [1.0]}, "clip"]), "must be a mapping of field -> values or a non-empty list"),
     (dict(grid=[{"kl_beta": []}]), "grid 'kl_beta' must be a non-empty list"),
@@ -509,7 +509,7 @@ def test_the_launcher_passes_fuse_and_backend_and_refuses_grid_flags_on_a_list_o
     parse = lambda *argv: cli.build_parser().parse_args(["sweep", *argv])  # noqa: E731
     assert cli.sweep_spec(parse("--algo", "ppo", "--env", "cartpole", "--grid", "num_epochs=1,2", "--fuse", "all")).fuse == "all"
     assert cli.sweep_spec(parse("--env", "cartpole", "--backend", "mjx")).backend == "mjx"
-    with pytest.raises(sw.SweepError, match=r"sweep backend must be one of \['auto', 'mjx', 'native'\]"):
+    with pytest.raises(sw.SweepError, match=r"sweep backend \(--backend.*allowed: \['auto', 'mjx', 'native'\]"):
         cli.sweep_spec(parse("--env", "cartpole", "--backend", "gpu"))
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "specs", "cartpole_objectives.yaml")
     with pytest.raises(cli.UserError, match="--grid cannot extend a spec file whose grid is a list of grids"):

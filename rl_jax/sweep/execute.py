@@ -113,7 +113,8 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
     skipped = [(c.config_id, s) for c, s in runs if (c, s) not in pending]
     backend = _check_backend(spec, out, len(skipped))
     os.makedirs(out, exist_ok=True)
-    atomic_write_json(os.path.join(out, "sweep.json"), dict(spec.to_json(), devices=num_devices, physics_backend=backend))
+    atomic_write_json(os.path.join(out, "sweep.json"),
+                      dict(spec.to_json(), devices=num_devices, physics_backend=backend))
     physics = _check_physics(spec, out, pending, log)
     static = _announce(spec, configs, len(runs), physics, num_devices, log)
     if skipped:
@@ -140,9 +141,7 @@ def _check_backend(spec: SweepSpec, out: str, finished: int) -> str:
     """The physics backend this call steps (``native`` or ``mjx``; brax's and Playground's envs
     their own name), after refusing a folder whose finished runs another one trained: their
     table would mix two experiments. A folder from before sweeps recorded it is not checked."""
-    import envs
-
-    backend = spec.env.split(":")[0] if ":" in spec.env else envs.resolve_backend(spec.backend)
+    backend = spec.physics_backend()
     try:
         with open(os.path.join(out, "sweep.json")) as f:
             before = json.load(f).get("physics_backend")

@@ -100,7 +100,8 @@ def _init_function(spec: SweepSpec, conf: Configuration, trainer) -> Callable:
     fields = dataclasses.asdict(conf.program_config)
     if spec.algo == "ppo":
         fields = {k: v for k, v in fields.items() if k not in _PPO_UPDATE_ONLY}
-    key = (spec.algo, spec.env, spec.backend, json.dumps([fields, conf.env_updates], sort_keys=True, default=_jsonable))
+    key = (spec.algo, spec.env, spec.physics_backend(),
+           json.dumps([fields, conf.env_updates], sort_keys=True, default=_jsonable))
     if key not in _INITS:
         _INITS[key] = jax.jit(trainer.init)
     return _INITS[key]
@@ -134,7 +135,7 @@ def _get_program(spec: SweepSpec, conf: Configuration, chunk: int, seg: int, bud
     mesh = distributed.make_mesh(n, axis=distributed.SWEEP_AXIS)
     by_run = NamedSharding(mesh, P(distributed.SWEEP_AXIS))
     while True:
-        cache_key = (spec.algo, spec.env, spec.backend, conf.static_key, chunk, seg, n)
+        cache_key = (spec.algo, spec.env, spec.physics_backend(), conf.static_key, chunk, seg, n)
         if cache_key in _PROGRAMS:
             program = _PROGRAMS[cache_key]
             if spec.eval_episodes and spec.eval_episodes not in program.evaluate:

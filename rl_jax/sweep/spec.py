@@ -124,14 +124,7 @@ class SweepSpec:
         if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size <= 0):
             raise SweepError(f"sweep chunk_size must be a positive integer, got {self.chunk_size!r}")
         self.validate_fuse()
-        from envs import BACKENDS
-
-        if self.backend not in BACKENDS:
-            raise SweepError(f"sweep backend must be one of {list(BACKENDS)} (auto: native on a CPU, mjx "
-                             f"elsewhere), got {self.backend!r}")
-        if self.backend == "native" and ":" in self.env:
-            raise SweepError(f"sweep backend 'native' steps our own tasks only; {self.env!r} runs on its own "
-                             f"MJX pipeline: give backend auto or mjx")
+        self.physics_backend()
         self.num_devices()
         if not isinstance(self.grid, (dict, list, tuple)) or (not isinstance(self.grid, dict) and not self.grid):
             raise SweepError(f"sweep grid must be a mapping of field -> values or a non-empty list of them, "
@@ -150,6 +143,15 @@ class SweepSpec:
         for k, v in self.random.items():
             _parse_distribution(k, v)
         return self
+
+    def physics_backend(self) -> str:
+        """What steps the runs (``envs.backend_for``): ``native`` or ``mjx`` for our own tasks."""
+        import envs
+
+        try:
+            return envs.backend_for(self.env, self.backend)
+        except ValueError as e:
+            raise SweepError(f"sweep backend (--backend; auto: native on a CPU, mjx elsewhere): {e}") from None
 
     def validate_fuse(self) -> None:
         if self.fuse not in FUSE:
