@@ -65,7 +65,10 @@ def train_brax(algo, env_name, c, timesteps, seed):
 
 
 def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_actions=None):
-    """rl_jax's trainer on ``env``; returns ``(apply(state, obs) -> action, state, wall seconds, env steps)``."""
+    """rl_jax's trainer on ``env``; returns ``(apply(state, obs) -> action, state, wall seconds, env steps,
+    training curve)``: the curve holds each per-iteration scalar metric (the training episodes'
+    return, the losses, KL, ...) at up to 100 points, to tell a run that never learned from one
+    that learned and then fell."""
     t = time.perf_counter()
     if algo == "ppo":
         config, hp = ppo_vs_brax.ours_config(c)
@@ -86,10 +89,24 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
     hp = as_float_arrays(hp)
     state = jax.jit(trainer.init)(jax.random.key(seed), hp)
     run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0)
+    curve = {}
     for n in runs:
-        state, _ = run(state, hp, n)
+        state, metrics = run(state, hp, n)
+        for k, v in metrics.items():
+            v = np.asarray(v)
+            if v.ndim == 1 and np.issubdtype(v.dtype, np.number):
+                curve.setdefault(k, []).extend(v.tolist())
     jax.block_until_ready(state)
-    return trainer.mode, state, time.perf_counter() - t, steps
+    return trainer.mode, state, time.perf_counter() - t, steps, _thinned(curve)
+
+
+def _thinned(curve, points=100):
+    """Each series at up to ``points`` evenly spaced entries, the last one kept."""
+    out = {}
+    for k, v in curve.items():
+        idx = sorted(set(np.linspace(0, len(v) - 1, min(points, len(v))).round().astype(int).tolist()))
+        out[k] = [round(float(v[i]), 6) for i in idx]
+    return out
 
 
 def _kept(out, algo, env, c, timesteps, episodes, target_entropy, warmup_actions):
@@ -194,10 +211,10 @@ def main():
                                     "machine": brax_compat.machine()})
             line += f" brax {results['brax'][-1]['eval_return']:8.1f}"
         if "rl_jax" in trainers and "rl_jax" not in done:
-            apply, params, wall, steps = train_ours(args.algo, env, c, timesteps, seed, args.ours_target_entropy,
-                                                   args.ours_warmup_actions)
+            apply, params, wall, steps, curve = train_ours(args.algo, env, c, timesteps, seed,
+                                                           args.ours_target_entropy, args.ours_warmup_actions)
             results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
-                                      "env_steps": steps, "machine": brax_compat.machine()})
+                                      "env_steps": steps, "machine": brax_compat.machine(), "curve": curve})
             line += f"   rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)"
         print(line, flush=True)
         with open(out, "w") as f:

@@ -497,6 +497,16 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert trained == [0, 1, 2, 0]
 
 
+def test_returns_vs_brax_keeps_our_training_curve_short_with_its_ends(monkeypatch):
+    """Our runs record each per-iteration metric at up to 100 points, the first and last kept, so
+    a result file can tell a run that never learned from one that learned and fell."""
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    c = mod._thinned({"episode_return": list(range(1000)), "kl": [0.5, 0.25]})
+    assert len(c["episode_return"]) == 100 and c["episode_return"][0] == 0 and c["episode_return"][-1] == 999
+    assert c["kl"] == [0.5, 0.25]
+
+
 def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):
     """benchmarks/first_run.py runs `rl-jax train --env <task>` (its extra flags after --) in a
     child, and writes what it took, end to end, beside the run's own summary."""
