@@ -45,6 +45,7 @@ END = "<!-- End of the generated results table. -->"
 _PPO_CLASSIC = "PPO `classic` on a CPU (native MuJoCo)"
 _SAC_CLASSIC = "SAC `classic` on a CPU (native MuJoCo)"
 _PPO_PARALLEL = "PPO `parallel` on a GPU (MJX)"
+_SAC_PARALLEL = "SAC `parallel` on a GPU (native MuJoCo on the host)"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("the same, rl_jax on native MuJoCo", "cpu/ppo_vs_brax_inverted_pendulum_native.json"),
@@ -75,6 +76,7 @@ HEADLINES = [
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_halfcheetah_h200.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_humanoid_h200.json"),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_humanoid_native_h200.json"),
 ]
 
 

@@ -67,11 +67,12 @@ class Task(NamedTuple):
     backend: str = "auto"  # the physics of our own tasks, as rl-jax train --backend
 
     def physics_backend(self) -> str:
-        """What ``backend`` means on this machine (``native`` or ``mjx``; brax's and Playground's
-        envs their own name)."""
+        """What ``backend`` means on this machine for this task's entry (``native`` or ``mjx``;
+        brax's and Playground's envs their own name)."""
         import envs
+        from rl_jax import presets
 
-        return envs.backend_for(self.env, self.backend)
+        return envs.backend_for(self.env, presets.physics_backend(self.algo, self.preset, self.env, self.backend))
 
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):
@@ -344,7 +345,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-seconds", type=float, default=None,
                    help="stop after the first compiled call past this many seconds (its chunk saved in --data)")
     p.add_argument("--backend", default="auto", choices=["auto", "native", "mjx"],
-                   help="physics of our own tasks (auto: native on a CPU, mjx elsewhere; native on a GPU steps "
+                   help="physics of our own tasks (auto: the task entry's, else native on a CPU, mjx elsewhere; native on a GPU steps "
                         "MuJoCo's C engine on the host's cores, the learner on the GPU)")
     p.add_argument("--data", default=os.path.join("runs", "returns"), help="the sweeps' folders (resumable)")
     p.add_argument("--out", default=None, help="JSON path (the table and the PNG are written beside it); "

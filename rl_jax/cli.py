@@ -51,8 +51,8 @@ def _train_parser(sub) -> None:
     t.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--backend", default=None,
-                   help="physics of our own tasks: auto (native on CPU, mjx on GPU/TPU; the default), native, "
-                        "mjx; a resumed run keeps its own")
+                   help="physics of our own tasks: auto (the default: the one the task's preset entry names, "
+                        "else native on CPU, mjx on GPU/TPU), native, mjx; a resumed run keeps its own")
     t.add_argument("--devices", type=int, default=None,
                    help="local devices per process to split the env batch over (default: all)")
     t.add_argument("--coordinator-address", default=None, metavar="HOST:PORT",
@@ -94,8 +94,8 @@ def _sweep_parser(sub) -> None:
     p.add_argument("--fuse", choices=["auto", "all", "none"],
                    help="PPO: train runs that differ only in objective or num_epochs in one program "
                         "(auto: off the CPU, where it saves time; see rl_jax.sweep.fuse)")
-    p.add_argument("--backend", help="physics of our own tasks: auto (native on CPU, mjx on GPU/TPU; the default), "
-                                      "native, mjx")
+    p.add_argument("--backend", help="physics of our own tasks: auto (the default: the one the task's preset entry "
+                                      "names, else native on CPU, mjx on GPU/TPU), native, mjx")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--out", help="results folder (default runs/sweeps/<algo>-<env>)")
 

@@ -42,7 +42,8 @@ class TrainRequest:
       checkpoint_every: iterations between checkpoints (default: about 10 per run).
       keep_checkpoints: how many of the newest checkpoints to keep.
       overwrite: start over in an ``out`` that holds a run.
-      backend: physics of our own tasks: ``auto``, ``native`` or ``mjx``.
+      backend: physics of our own tasks: ``auto``, ``native`` or ``mjx``; default (and ``auto``):
+        the backend the task's preset entry names, else native on a CPU and MJX elsewhere.
       devices: local devices to split the env batch over (default: all).
       progress: show a progress bar.
     """
@@ -328,11 +329,13 @@ def _build(r: TrainRequest, config, env_updates: Dict[str, Any], resume: Optiona
     """``(env, trainer, mesh)``; the backend of a resumed run is its checkpoint's."""
     import envs
 
-    from rl_jax import distributed, ppo, sac
+    from rl_jax import distributed, ppo, presets, sac
 
     backend = r.backend
     try:
-        if resume is not None:
+        if resume is None:
+            backend = presets.physics_backend(r.algo, r.preset, r.env, backend)
+        else:
             saved = resume.meta.get("backend", "mjx")
             if backend is not None and envs.resolve_backend(backend) != saved:
                 raise UserError(
@@ -340,7 +343,7 @@ def _build(r: TrainRequest, config, env_updates: Dict[str, Any], resume: Optiona
                     f"--backend {backend} would be {envs.resolve_backend(backend)} (its env state differs); "
                     f"give --backend {saved} or leave it out")
             backend = saved
-        env = make_env(r.env, env_updates, backend or "auto")
+        env = make_env(r.env, env_updates, backend)
         trainer = {"ppo": ppo, "sac": sac}[r.algo].make_trainer(env, config)
         mesh = distributed.make_mesh(r.devices)  # the env batch is split over these devices
         distributed.check_config(config, mesh, trainer)

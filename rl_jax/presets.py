@@ -114,6 +114,9 @@ class TaskPreset:
     # where the changes come from: a sweep's report folder that chose them, a benchmarks/returns.py
     # results file whose seeds trained them as overrides, or "published: <source>"
     evidence: Optional[str] = None
+    # the physics backend the entry was measured on, which a run of it takes where none is asked
+    # for (or "auto"); None: auto (native on a CPU, MJX on an accelerator)
+    backend: Optional[str] = None
 
 
 _H200 = "NVIDIA H200, MJX"
@@ -136,6 +139,8 @@ _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
 _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfcheetah_h200.json"
 _PPO_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_ppo_parallel_humanoid_h200.json"
+_SAC_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_sac_parallel_humanoid_native_h200.json"
+_H200_NATIVE = "NVIDIA H200 learner, native MuJoCo on the host's 16 cores"
 
 
 def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
@@ -274,7 +279,16 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                          "parallel": _swept("humanoid", {**_HUMANOID_PARALLEL, "num_envs": 8192, "rollout_length": 8},
                                             12_000_000,
                                             Reached(6377, 6332, 848, 5, 11_993_088, _H200, _PPO_PARALLEL_HUMANOID),
-                                            _STANDING_STILL)}},
+                                            _STANDING_STILL)},
+                 # twice the regime's updates (one per 8 env steps) and layer norm in the critics,
+                 # which raised the seeds' peaks and final returns (IQM 3844 without it; at lr 3e-4,
+                 # 3359). MuJoCo's C engine on the host steps the 128 envs, as it steps SAC's
+                 # halfcheetah 7× faster than MJX on the GPU (benchmarks/NOTES.md)
+                 "sac": {"parallel": TaskPreset(changes={"updates_per_iteration": 16, "critic_layer_norm": True},
+                                                num_timesteps=1_500_000, backend="native",
+                                                reached=Reached(5481, 5022, 1879, 5, 1_499_904, _H200_NATIVE,
+                                                                _SAC_PARALLEL_HUMANOID),
+                                                held_to="SB3 zoo 6232 at 2M env steps", evidence=_SAC_PARALLEL_HUMANOID)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
@@ -317,6 +331,16 @@ def get(algo: str, name: str, env: Optional[str] = None):
             hp.replace(**{k: v for k, v in tuned.changes.items() if k not in fields}))
 
 
+def physics_backend(algo: str, name: str, env: Optional[str], backend: Optional[str] = None,
+                    tuned: bool = True) -> str:
+    """The physics backend a run of preset ``name`` on ``env`` steps: ``backend`` where it names
+    one, else the task's entry's (where ``tuned``), else ``"auto"``."""
+    if backend not in (None, "auto"):
+        return backend
+    entry = task_preset(algo, name, env) if tuned else None
+    return entry.backend if entry is not None and entry.backend else "auto"
+
+
 def machine_kind(platform: str) -> str:
     """``"cpu"`` or ``"accelerator"``, from a JAX platform name (``jax.default_backend()``)."""
     return "cpu" if platform == "cpu" else "accelerator"
@@ -351,7 +375,8 @@ def standing(tuned: TaskPreset) -> str:
             chosen = f"; changes trained and measured in {tuned.evidence}"
         else:
             chosen = f"; changes chosen by {tuned.evidence}"
-    return reached + held + chosen
+    physics = f"; steps {tuned.backend} physics unless --backend names another" if tuned.backend else ""
+    return reached + held + chosen + physics
 
 
 def describe(algo: str, name: str, env: str) -> str:

@@ -76,6 +76,28 @@ def test_a_run_without_preset_takes_the_tasks_and_says_which(tmp_path):
     assert any(n.startswith("preset quick (as asked)") for n in asked.notes), asked.notes
 
 
+def test_an_entry_that_names_its_physics_backend_is_run_on_it_unless_another_is_asked_for(monkeypatch):
+    """An entry measured on one physics backend (SAC's humanoid on a GPU: MuJoCo's C engine on
+    the host) is what a run of it steps by default, in ``rl-jax train``, a sweep and returns.py;
+    ``--backend`` still decides, and a sweep of the untuned regime ignores the entry."""
+    from rl_jax.sweep import SweepSpec
+
+    assert presets.task_preset("sac", "parallel", "humanoid").backend == "native"
+    entry = dataclasses.replace(presets.task_preset("ppo", "quick", "cartpole"), backend="mjx")
+    monkeypatch.setitem(presets.TASKS, "cartpole", {"ppo": {"quick": entry}})
+    assert presets.physics_backend("ppo", "quick", "cartpole") == "mjx"
+    assert presets.physics_backend("ppo", "quick", "cartpole", "auto") == "mjx"
+    assert presets.physics_backend("ppo", "quick", "cartpole", "native") == "native"
+    assert presets.physics_backend("ppo", "classic", "cartpole") == "auto"  # no entry for classic
+    assert plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096)).backend == "mjx"
+    assert plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096, backend="native")).backend == "native"
+    assert SweepSpec(env="cartpole", preset="quick").physics_backend() == "mjx"
+    assert SweepSpec(env="cartpole", preset="quick", tuned=False).physics_backend() == "native"
+    task = returns.Task("ppo", "cartpole", "quick", 4096, 5, 10, {}, {})
+    assert task.physics_backend() == "mjx" and task._replace(backend="native").physics_backend() == "native"
+    assert "steps mjx physics unless --backend names another" in presets.describe("ppo", "quick", "cartpole")
+
+
 def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
     import envs
 
@@ -99,6 +121,10 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                     assert _trains_the_entry(row, env, algo, name) and row["seeds"] >= 5, entry.evidence
                 elif entry.evidence:
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
+                if entry.reached is not None and entry.backend is not None:
+                    # an entry that names its physics was measured on it
+                    row = _returns_row(entry.reached.source, env, algo, name)
+                    assert returns.row_backend(row) == entry.backend, (env, algo, name)
 
 
 def _task_row(rows: list, env: str, algo: str, preset: str) -> dict:

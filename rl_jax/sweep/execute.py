@@ -159,7 +159,7 @@ def _check_physics(spec: SweepSpec, out: str, pending: List[Run], log) -> str:
     that a call under another physics backend saved part way (before anything compiles)."""
     if not pending:
         return ""
-    record = _physics_record(make_env(spec.env, pending[0][0].env_updates, spec.backend))
+    record = _physics_record(make_env(spec.env, pending[0][0].env_updates, spec.env_backend()))
     _check_partials(out, record, log)
     return record["physics"]
 

@@ -144,12 +144,19 @@ class SweepSpec:
             _parse_distribution(k, v)
         return self
 
+    def env_backend(self) -> str:
+        """The backend the runs' env is built with: ``backend``, or where it is ``auto`` the
+        task's entry's (``presets.physics_backend``), as for ``rl-jax train``."""
+        from rl_jax import presets
+
+        return presets.physics_backend(self.algo, self.preset, self.env, self.backend, self.tuned)
+
     def physics_backend(self) -> str:
         """What steps the runs (``envs.backend_for``): ``native`` or ``mjx`` for our own tasks."""
         import envs
 
         try:
-            return envs.backend_for(self.env, self.backend)
+            return envs.backend_for(self.env, self.env_backend())
         except ValueError as e:
             raise SweepError(f"sweep backend (--backend; auto: native on a CPU, mjx elsewhere): {e}") from None
 
