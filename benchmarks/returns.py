@@ -86,6 +86,18 @@ class Task(NamedTuple):
                 and iterations(row.get("timesteps"), theirs) == iterations(self.timesteps, mine))
 
 
+def data_folder(data: str, task: Task) -> str:
+    """The sweep folder of ``task`` under ``data``. A backend other than the machine's default
+    (whether asked for or named by the task's entry) trains in a folder of its own, so that
+    neither's finished seeds count as the other's (the sweep refuses such a mix in one folder as
+    well), and a folder's name does not change when an entry comes to name its backend."""
+    import envs
+
+    backend = task.physics_backend()
+    suffix = "" if backend == envs.backend_for(task.env, "auto") else f"-{backend}"
+    return os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}{suffix}")
+
+
 def row_backend(row: dict) -> str:
     """The physics backend a row's seeds trained on: as recorded, or for a row from before rows
     recorded it, the first word of its physics ("native (MuJoCo ... C engine)", "mjx"); "" where
@@ -173,11 +185,7 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
     from rl_jax import sweep
 
     done = {s: r for s, r in done.items() if s < task.seeds}
-    # a backend other than the machine's default trains in a folder of its own, so that neither's
-    # finished seeds count as the other's (the sweep refuses such a mix in one folder as well)
-    backend = task.physics_backend()
-    backend = "" if backend == task._replace(backend="auto").physics_backend() else f"-{backend}"
-    folder = os.path.join(data, f"{task.algo}-{task.preset}-{task.env.replace(':', '_')}{backend}")
+    folder = data_folder(data, task)
     t0 = time.perf_counter()
     row = task_row(task, done, folder, 0.0)
     while pending := [s for s in range(task.seeds) if s not in done]:

@@ -101,11 +101,25 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
 
 
 def _thinned(curve, points=100):
-    """Each series at up to ``points`` evenly spaced entries, the last one kept."""
+    """Each series in up to ``points`` bins of iterations: the bin's mean (``env_steps``: its
+    last). The training episodes' return and length count only iterations where an episode
+    ended (one where none did reports 0, which is no return): a bin without one keeps the
+    previous bin's value, None before the first."""
+    ended = np.asarray(curve.get("episodes", []), np.float64) > 0
     out = {}
     for k, v in curve.items():
-        idx = sorted(set(np.linspace(0, len(v) - 1, min(points, len(v))).round().astype(int).tolist()))
-        out[k] = [round(float(v[i]), 6) for i in idx]
+        v = np.asarray(v, np.float64)
+        episodic = k in ("episode_return", "episode_length") and len(ended) == len(v)
+        if episodic:
+            v = np.where(ended, v, np.nan)
+        ys, last = [], None
+        for idx in np.array_split(np.arange(len(v)), min(points, len(v))):
+            finite = v[idx][np.isfinite(v[idx])]
+            value = float(v[idx[-1]]) if k == "env_steps" else (float(finite.mean()) if len(finite) else None)
+            value = None if value is None else round(value, 6)
+            last = value if value is not None or not episodic else last
+            ys.append(last if episodic else value)
+        out[k] = ys
     return out
 
 

@@ -63,15 +63,18 @@ def backend_for(name: str, backend: str = "auto") -> str:
     """The physics that steps the env ``name`` under ``backend``, as its env's ``backend``
     attribute will say: our own tasks' ``"native"`` or ``"mjx"`` (:func:`resolve_backend`);
     ``"brax"`` or ``"playground"`` for their envs, which run on their own MJX pipelines and so
-    refuse ``"native"``."""
+    refuse ``"native"``. Those names are accepted for their own envs, as a run records them."""
+    own = name.split(":")[0] if name.startswith(("brax:", "playground:")) else None
+    if own is not None and backend == own:
+        return own
     resolved = resolve_backend(backend)
-    if name.startswith(("brax:", "playground:")):
+    if own is not None:
         if backend == "native":
             raise ValueError(
                 f"{name}: brax and Playground envs run on their own MJX pipelines; backend 'native' "
                 f"runs our own tasks {names()}; use backend='mjx' or 'auto'"
             )
-        return name.split(":")[0]
+        return own
     return resolved
 
 

@@ -337,10 +337,14 @@ def _build(r: TrainRequest, config, env_updates: Dict[str, Any], resume: Optiona
             backend = presets.physics_backend(r.algo, r.preset, r.env, backend)
         else:
             saved = resume.meta.get("backend", "mjx")
-            if backend is not None and envs.resolve_backend(backend) != saved:
+            # what the backend asked for would step, by the rule a new run follows (brax's and
+            # Playground's envs record their own name)
+            asked = None if backend is None else envs.backend_for(
+                r.env, presets.physics_backend(r.algo, r.preset, r.env, backend))
+            if asked is not None and asked != saved:
                 raise UserError(
                     f"--resume {r.resume}: the checkpoint was trained on the {saved} physics backend; "
-                    f"--backend {backend} would be {envs.resolve_backend(backend)} (its env state differs); "
+                    f"--backend {backend} would be {asked} (its env state differs); "
                     f"give --backend {saved} or leave it out")
             backend = saved
         env = make_env(r.env, env_updates, backend)

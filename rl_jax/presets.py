@@ -281,8 +281,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                             Reached(6377, 6332, 848, 5, 11_993_088, _H200, _PPO_PARALLEL_HUMANOID),
                                             _STANDING_STILL)},
                  # twice the regime's updates (one per 8 env steps) and layer norm in the critics,
-                 # which raised the seeds' peaks and final returns (IQM 3844 without it; at lr 3e-4,
-                 # 3359). MuJoCo's C engine on the host steps the 128 envs, as it steps SAC's
+                 # which raised every seed's peak and the IQM of the final returns (3844 without it;
+                 # at lr 3e-4, 3359). MuJoCo's C engine on the host steps the 128 envs, as it steps SAC's
                  # halfcheetah 7× faster than MJX on the GPU (benchmarks/NOTES.md)
                  "sac": {"parallel": TaskPreset(changes={"updates_per_iteration": 16, "critic_layer_norm": True},
                                                 num_timesteps=1_500_000, backend="native",

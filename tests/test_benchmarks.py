@@ -497,14 +497,25 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert trained == [0, 1, 2, 0]
 
 
-def test_returns_vs_brax_keeps_our_training_curve_short_with_its_ends(monkeypatch):
-    """Our runs record each per-iteration metric at up to 100 points, the first and last kept, so
-    a result file can tell a run that never learned from one that learned and fell."""
+def test_returns_vs_brax_keeps_our_training_curve_short_and_counts_only_ended_episodes(monkeypatch):
+    """Our runs record each per-iteration metric in up to 100 bins, so that a result file can tell
+    a run that never learned from one that learned and fell. An iteration in which no episode
+    ended reports a return of 0: it is no return, and a bin of only such keeps the last one."""
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod = _script("returns_vs_brax")
-    c = mod._thinned({"episode_return": list(range(1000)), "kl": [0.5, 0.25]})
-    assert len(c["episode_return"]) == 100 and c["episode_return"][0] == 0 and c["episode_return"][-1] == 999
-    assert c["kl"] == [0.5, 0.25]
+    n = 1000
+    episodes = [1.0 if i % 8 == 7 else 0.0 for i in range(n)]  # an episode ends every 8th iteration
+    ret = [float(i) if e else 0.0 for i, e in enumerate(episodes)]
+    c = mod._thinned({"episode_return": ret, "episodes": episodes, "env_steps": [10.0 * (i + 1) for i in range(n)],
+                      "kl": [0.5] * n})
+    assert len(c["episode_return"]) == len(c["env_steps"]) == 100
+    assert c["env_steps"][0] == 100 and c["env_steps"][-1] == 10 * n
+    assert c["episode_return"][0] == 7.0  # the ended episode of iterations 0-9, not their mean with zeros
+    assert c["episode_return"][1] == 15.0  # iterations 10-19: the episode at 15
+    assert c["episode_return"][-1] == 995.0 and 0.0 not in c["episode_return"]
+    assert c["kl"] == [0.5] * 100
+    sparse = mod._thinned({"episode_return": [0.0, 0.0, 5.0, 0.0], "episodes": [0, 0, 1, 0]}, points=4)
+    assert sparse["episode_return"] == [None, None, 5.0, 5.0]
 
 
 def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):

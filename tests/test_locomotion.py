@@ -387,6 +387,20 @@ def test_brax_env_through_make(brax_inverted_pendulum):
     assert not np.allclose(np.asarray(first.obs), np.asarray(b0.obs))
 
 
+def test_the_backend_a_brax_run_records_rebuilds_its_env(brax_inverted_pendulum):
+    """A run on a brax env records its env's backend, "brax"; resuming, evaluating or rendering
+    the run builds the env from that record, so the name must be accepted for brax's envs."""
+    from rl_jax.config import env_backend, make_env
+
+    recorded = env_backend(envs.make("brax:inverted_pendulum"))
+    assert recorded == "brax" and envs.backend_for("brax:inverted_pendulum", recorded) == "brax"
+    assert env_backend(make_env("brax:inverted_pendulum", {}, recorded)) == "brax"
+    with pytest.raises(ValueError, match="unknown backend 'playground'"):
+        envs.backend_for("brax:inverted_pendulum", "playground")
+    with pytest.raises(ValueError, match="unknown backend 'brax'"):
+        envs.backend_for("hopper", "brax")
+
+
 def test_adapter_errors():
     with pytest.raises(ValueError, match=r"unknown brax env 'no_such_env'.*'ant'"):
         envs.make("brax:no_such_env")

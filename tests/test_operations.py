@@ -329,6 +329,25 @@ def test_resume_may_change_how_the_program_computes_but_not_what(ref_run, tmp_pa
                               out=str(tmp_path)))
 
 
+def test_a_resumed_run_keeps_its_physics_backend_and_refuses_another(ref_run, tmp_path, monkeypatch):
+    """A resumed run steps the physics its checkpoint was trained on, whatever the task's entry
+    now names; a --backend that would step another (by the rule a new run follows, the entry
+    included) is refused, before anything compiles."""
+    from rl_jax import presets
+
+    more = 2 * int(TINY_STEPS)
+    saved_backend = json.loads((ref_run / "config.json").read_text())["backend"]
+    other = "mjx" if saved_backend == "native" else "native"
+    with pytest.raises(cli.UserError, match=f"trained on the {saved_backend} physics backend; --backend {other} "
+                                            f"would be {other}"):
+        plan_run(TrainRequest(resume=str(ref_run), num_timesteps=more, backend=other, out=str(tmp_path)))
+    entry = dataclasses.replace(presets.task_preset("ppo", "quick", "cartpole"), backend=other)
+    monkeypatch.setitem(presets.TASKS, "cartpole", {"ppo": {"quick": entry}})
+    assert plan_run(TrainRequest(resume=str(ref_run), num_timesteps=more, out=str(tmp_path))).backend == saved_backend
+    with pytest.raises(cli.UserError, match=f"--backend auto would be {other}"):
+        plan_run(TrainRequest(resume=str(ref_run), num_timesteps=more, backend="auto", out=str(tmp_path)))
+
+
 def _damage(step_dir):
     """Overwrites every data file of a checkpoint's train state, as a disk fault or a stray write might."""
     files = [p for p in (step_dir / "state").rglob("*") if p.is_file() and p.parent.name == "d"]

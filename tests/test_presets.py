@@ -92,9 +92,16 @@ def test_an_entry_that_names_its_physics_backend_is_run_on_it_unless_another_is_
     assert plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096)).backend == "mjx"
     assert plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096, backend="native")).backend == "native"
     assert SweepSpec(env="cartpole", preset="quick").physics_backend() == "mjx"
-    assert SweepSpec(env="cartpole", preset="quick", tuned=False).physics_backend() == "native"
+    import envs
+
+    machine = envs.resolve_backend("auto")
+    assert SweepSpec(env="cartpole", preset="quick", tuned=False).physics_backend() == machine
     task = returns.Task("ppo", "cartpole", "quick", 4096, 5, 10, {}, {})
     assert task.physics_backend() == "mjx" and task._replace(backend="native").physics_backend() == "native"
+    # returns.py's folder is named by what steps it against the machine's default, entry or not
+    assert returns.data_folder("d", task) == os.path.join("d", "ppo-quick-cartpole" + ("" if machine == "mjx" else "-mjx"))
+    native = task._replace(backend="native")
+    assert returns.data_folder("d", native) == os.path.join("d", "ppo-quick-cartpole" + ("" if machine == "native" else "-native"))
     assert "steps mjx physics unless --backend names another" in presets.describe("ppo", "quick", "cartpole")
 
 
@@ -121,6 +128,7 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
                     assert _trains_the_entry(row, env, algo, name) and row["seeds"] >= 5, entry.evidence
                 elif entry.evidence:
                     assert os.path.exists(os.path.join(ROOT, entry.evidence, "results.csv")), entry.evidence
+                assert entry.backend in (None, "native", "mjx"), (env, algo, name)
                 if entry.reached is not None and entry.backend is not None:
                     # an entry that names its physics was measured on it
                     row = _returns_row(entry.reached.source, env, algo, name)

@@ -137,6 +137,12 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
                        call.resumed_seconds, call.unfinished_seconds)
 
 
+def _entry_note(spec: SweepSpec) -> str:
+    """", the task entry's native" where ``auto`` stands for the backend the task's entry names."""
+    chosen = spec.env_backend()
+    return "" if chosen == spec.backend else f", the task entry's {chosen}"
+
+
 def _check_backend(spec: SweepSpec, out: str, finished: int) -> str:
     """The physics backend this call steps (``native`` or ``mjx``; brax's and Playground's envs
     their own name), after refusing a folder whose finished runs another one trained: their
@@ -149,7 +155,7 @@ def _check_backend(spec: SweepSpec, out: str, finished: int) -> str:
         before = None
     if finished and before and before != backend:
         raise SweepError(f"{out} holds {finished} runs finished on the {before} physics backend; this call "
-                         f"steps {backend} (sweep backend {spec.backend!r}). Give backend {before}, or another "
+                         f"steps {backend} (sweep backend {spec.backend!r}{_entry_note(spec)}). Give backend {before}, or another "
                          f"folder for the {backend} runs")
     return backend
 

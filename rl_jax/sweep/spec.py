@@ -158,7 +158,8 @@ class SweepSpec:
         try:
             return envs.backend_for(self.env, self.env_backend())
         except ValueError as e:
-            raise SweepError(f"sweep backend (--backend; auto: native on a CPU, mjx elsewhere): {e}") from None
+            raise SweepError(f"sweep backend (--backend; auto: the task entry's, else native on a CPU, mjx elsewhere): "
+                             f"{e}") from None
 
     def validate_fuse(self) -> None:
         if self.fuse not in FUSE:
