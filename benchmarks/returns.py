@@ -69,10 +69,9 @@ class Task(NamedTuple):
     def physics_backend(self) -> str:
         """What ``backend`` means on this machine for this task's entry (``native`` or ``mjx``;
         brax's and Playground's envs their own name)."""
-        import envs
         from rl_jax import presets
 
-        return envs.backend_for(self.env, presets.physics_backend(self.algo, self.preset, self.env, self.backend))
+        return presets.physics(self.algo, self.preset, self.env, self.backend)
 
     def matches(self, row: dict) -> bool:
         """Whether an earlier row trained this configuration (its seeds may count differently):

@@ -327,20 +327,17 @@ def _writable(folder: str) -> bool:
 
 def _build(r: TrainRequest, config, env_updates: Dict[str, Any], resume: Optional[ResumePoint]):
     """``(env, trainer, mesh)``; the backend of a resumed run is its checkpoint's."""
-    import envs
-
     from rl_jax import distributed, ppo, presets, sac
 
     backend = r.backend
     try:
         if resume is None:
-            backend = presets.physics_backend(r.algo, r.preset, r.env, backend)
+            backend = presets.physics(r.algo, r.preset, r.env, backend)
         else:
             saved = resume.meta.get("backend", "mjx")
             # what the backend asked for would step, by the rule a new run follows (brax's and
             # Playground's envs record their own name)
-            asked = None if backend is None else envs.backend_for(
-                r.env, presets.physics_backend(r.algo, r.preset, r.env, backend))
+            asked = None if backend is None else presets.physics(r.algo, r.preset, r.env, backend)
             if asked is not None and asked != saved:
                 raise UserError(
                     f"--resume {r.resume}: the checkpoint was trained on the {saved} physics backend; "

@@ -341,6 +341,15 @@ def physics_backend(algo: str, name: str, env: Optional[str], backend: Optional[
     return entry.backend if entry is not None and entry.backend else "auto"
 
 
+def physics(algo: str, name: str, env: str, backend: Optional[str] = None, tuned: bool = True) -> str:
+    """What steps a run of preset ``name`` on ``env`` (``envs.backend_for`` of
+    :func:`physics_backend`): ``native`` or ``mjx`` for our own tasks, brax's and Playground's
+    envs their own name; raises ValueError for a backend the env refuses."""
+    import envs
+
+    return envs.backend_for(env, physics_backend(algo, name, env, backend, tuned))
+
+
 def machine_kind(platform: str) -> str:
     """``"cpu"`` or ``"accelerator"``, from a JAX platform name (``jax.default_backend()``)."""
     return "cpu" if platform == "cpu" else "accelerator"

@@ -89,6 +89,8 @@ def test_an_entry_that_names_its_physics_backend_is_run_on_it_unless_another_is_
     assert presets.physics_backend("ppo", "quick", "cartpole", "auto") == "mjx"
     assert presets.physics_backend("ppo", "quick", "cartpole", "native") == "native"
     assert presets.physics_backend("ppo", "classic", "cartpole") == "auto"  # no entry for classic
+    assert presets.physics("ppo", "quick", "cartpole") == "mjx"
+    assert presets.physics("ppo", "quick", "brax:inverted_pendulum") == "brax"
     assert plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096)).backend == "mjx"
     assert plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096, backend="native")).backend == "native"
     assert SweepSpec(env="cartpole", preset="quick").physics_backend() == "mjx"

@@ -139,7 +139,9 @@ def run_sweep(spec: SweepSpec, out: str, log: Callable[[str], None] = print,
 
 def _entry_note(spec: SweepSpec) -> str:
     """", the task entry's native" where ``auto`` stands for the backend the task's entry names."""
-    chosen = spec.env_backend()
+    from rl_jax import presets
+
+    chosen = presets.physics_backend(spec.algo, spec.preset, spec.env, spec.backend, spec.tuned)
     return "" if chosen == spec.backend else f", the task entry's {chosen}"
 
 
@@ -165,7 +167,7 @@ def _check_physics(spec: SweepSpec, out: str, pending: List[Run], log) -> str:
     that a call under another physics backend saved part way (before anything compiles)."""
     if not pending:
         return ""
-    record = _physics_record(make_env(spec.env, pending[0][0].env_updates, spec.env_backend()))
+    record = _physics_record(make_env(spec.env, pending[0][0].env_updates, spec.physics_backend()))
     _check_partials(out, record, log)
     return record["physics"]
 

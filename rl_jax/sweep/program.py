@@ -63,7 +63,7 @@ def make_trainer(spec: SweepSpec, conf: Configuration):
     """``(env, trainer)`` of the program that trains ``conf``."""
     from rl_jax import ppo, sac
 
-    env = make_env(spec.env, conf.env_updates, spec.env_backend())
+    env = make_env(spec.env, conf.env_updates, spec.physics_backend())
     return env, {"ppo": ppo, "sac": sac}[spec.algo].make_trainer(env, conf.program_config)
 
 

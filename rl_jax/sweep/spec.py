@@ -144,19 +144,13 @@ class SweepSpec:
             _parse_distribution(k, v)
         return self
 
-    def env_backend(self) -> str:
-        """The backend the runs' env is built with: ``backend``, or where it is ``auto`` the
-        task's entry's (``presets.physics_backend``), as for ``rl-jax train``."""
+    def physics_backend(self) -> str:
+        """What steps the runs, as for ``rl-jax train`` (``presets.physics``: ``backend``, or
+        where it is ``auto`` the task entry's): ``native`` or ``mjx`` for our own tasks."""
         from rl_jax import presets
 
-        return presets.physics_backend(self.algo, self.preset, self.env, self.backend, self.tuned)
-
-    def physics_backend(self) -> str:
-        """What steps the runs (``envs.backend_for``): ``native`` or ``mjx`` for our own tasks."""
-        import envs
-
         try:
-            return envs.backend_for(self.env, self.env_backend())
+            return presets.physics(self.algo, self.preset, self.env, self.backend, self.tuned)
         except ValueError as e:
             raise SweepError(f"sweep backend (--backend; auto: the task entry's, else native on a CPU, mjx elsewhere): "
                              f"{e}") from None
