@@ -39,6 +39,7 @@ from brax.training.agents.sac import train as brax_sac
 
 import envs
 import ppo_vs_brax
+import returns
 import sac_vs_brax
 from rl_jax import evaluation, ppo, sac
 from rl_jax.utils import as_float_arrays
@@ -103,23 +104,18 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
 def _thinned(curve, points=100):
     """Each series in up to ``points`` bins of iterations: the bin's mean (``env_steps``: its
     last). The training episodes' return and length count only iterations where an episode
-    ended (one where none did reports 0, which is no return): a bin without one keeps the
-    previous bin's value, None before the first."""
+    ended (one where none did reports 0, which is no return), binned as ``returns.thin`` bins a
+    learning curve."""
     ended = np.asarray(curve.get("episodes", []), np.float64) > 0
     out = {}
     for k, v in curve.items():
         v = np.asarray(v, np.float64)
-        episodic = k in ("episode_return", "episode_length") and len(ended) == len(v)
-        if episodic:
-            v = np.where(ended, v, np.nan)
-        ys, last = [], None
-        for idx in np.array_split(np.arange(len(v)), min(points, len(v))):
-            finite = v[idx][np.isfinite(v[idx])]
-            value = float(v[idx[-1]]) if k == "env_steps" else (float(finite.mean()) if len(finite) else None)
-            value = None if value is None else round(value, 6)
-            last = value if value is not None or not episodic else last
-            ys.append(last if episodic else value)
-        out[k] = ys
+        if k in ("episode_return", "episode_length") and len(ended) == len(v):
+            out[k] = returns.thin(np.arange(len(v)), np.where(ended, v, np.nan), points)[1]
+            continue
+        bins = np.array_split(np.arange(len(v)), min(points, len(v)))
+        ys = [float(v[i[-1]] if k == "env_steps" else v[i].mean()) for i in bins]
+        out[k] = [round(y, 6) if np.isfinite(y) else None for y in ys]  # None: a NaN is no JSON
     return out
 
 
