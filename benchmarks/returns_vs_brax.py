@@ -92,13 +92,33 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
     run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0)
     curve = {}
     for n in runs:
-        state, metrics = run(state, hp, n)
-        for k, v in metrics.items():
-            v = np.asarray(v)
-            if v.ndim == 1 and np.issubdtype(v.dtype, np.number):
-                curve.setdefault(k, []).extend(v.tolist())
+        for chunk in _chunks(n):
+            state, metrics = run(state, hp, chunk)
+            for k, v in metrics.items():
+                v = np.asarray(v)
+                if v.ndim == 1 and np.issubdtype(v.dtype, np.number):
+                    curve.setdefault(k, []).extend(v.tolist())
+            _progress(seed, curve, time.perf_counter() - t)
     jax.block_until_ready(state)
     return trainer.mode, state, time.perf_counter() - t, steps, _thinned(curve)
+
+
+def _chunks(n, parts=10):
+    """``n`` iterations as calls of one length (one compiled program), about ``parts`` of them, so a
+    long run shows its progress and a run cut short has printed where it got to: the largest
+    divisor of ``n`` up to ``n / parts``, or one call where that would take over ``10 * parts``."""
+    d = max(k for k in range(1, n // parts + 1) if n % k == 0) if n >= parts else n
+    return [d] * (n // d) if n // d <= 10 * parts else [n]
+
+
+def _progress(seed, curve, seconds):
+    """One line of a run's training so far: its env steps and its latest ended episodes' return."""
+    ended = np.asarray(curve.get("episodes", []), np.float64) > 0
+    rets = np.asarray(curve.get("episode_return", []), np.float64)
+    recent = rets[ended][-10:] if len(rets) == len(ended) else rets[-10:]
+    ret = f"{recent.mean():.1f}" if len(recent) else "no episode ended yet"
+    steps = curve.get("env_steps", [0])[-1]
+    print(f"  rl_jax seed {seed}: {steps:,.0f} env steps, training return {ret} ({seconds:.0f} s)", flush=True)
 
 
 def _thinned(curve, points=100):

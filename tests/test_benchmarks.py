@@ -518,6 +518,23 @@ def test_returns_vs_brax_keeps_our_training_curve_short_and_counts_only_ended_ep
     assert sparse["episode_return"] == [None, None, 5.0, 5.0]
 
 
+def test_returns_vs_brax_trains_ours_in_calls_of_one_length_and_prints_each(monkeypatch, capsys):
+    """Our run is split into about ten calls of one length (one compiled program), so a GPU call cut
+    short has printed how far training got and what it returned there."""
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    for n in (1, 7, 12, 60, 61, 400, 15625, 1009):
+        chunks = mod._chunks(n)
+        assert sum(chunks) == n and len(set(chunks)) == 1, n
+        assert len(chunks) <= 100, n
+    assert mod._chunks(60) == [6] * 10 and mod._chunks(61) == [1] * 61 and mod._chunks(1009) == [1009]
+    mod._progress(3, {"episodes": [0, 2, 0], "episode_return": [0.0, 40.0, 0.0], "env_steps": [10, 20, 30]}, 5.2)
+    mod._progress(3, {"episodes": [0], "episode_return": [0.0], "env_steps": [10]}, 1.0)
+    out = capsys.readouterr().out.splitlines()
+    assert out == ["  rl_jax seed 3: 30 env steps, training return 40.0 (5 s)",
+                   "  rl_jax seed 3: 10 env steps, training return no episode ended yet (1 s)"]
+
+
 def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):
     """benchmarks/first_run.py runs `rl-jax train --env <task>` (its extra flags after --) in a
     child, and writes what it took, end to end, beside the run's own summary."""
