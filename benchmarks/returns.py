@@ -48,6 +48,7 @@ ZOO = {
     "ppo": {"halfcheetah": 5819, "hopper": 2410, "walker2d": 3479, "ant": 1327},
     "sac": {"halfcheetah": 9535, "hopper": 2326, "walker2d": 3863, "ant": 4616, "humanoid": 6232},
 }
+ZOO_ENV_STEPS = {"humanoid": 2_000_000}  # the env steps of a zoo figure, where not 1M
 
 
 CURVE_POINTS = 200  # a seed's learning curve as kept in the JSON
@@ -309,7 +310,8 @@ def plot(rows: list, path: str, title: str) -> None:
         ax.plot(steps, mean, label=f"rl_jax (mean of {len(curves)} seeds)")
         ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
         if row["zoo"] is not None:
-            ax.axhline(row["zoo"], color="k", ls="--", lw=1, label="SB3 zoo, 1M steps")
+            millions = ZOO_ENV_STEPS.get(row["env"], 1_000_000) // 1_000_000
+            ax.axhline(row["zoo"], color="k", ls="--", lw=1, label=f"SB3 zoo, {millions}M steps")
         ax.set_title(row["env"])
         ax.set_xlabel("env steps")
         ax.set_ylabel("training episode return")
