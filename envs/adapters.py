@@ -71,12 +71,15 @@ class BraxEnv(Env):
     def step(self, state, action):
         from brax.envs.base import State
 
-        # fresh dicts: brax envs update state.metrics in place
+        # fresh dicts: brax envs update state.metrics in place. A step starts undone: brax's envs
+        # that never end an episode themselves (halfcheetah, reacher, pusher, swimmer,
+        # humanoidstandup) return the done they are given, so the previous step's time limit
+        # would mark every later step a termination (brax's own AutoResetWrapper clears it too)
         s = State(
             pipeline_state=state.physics,
             obs=state.obs,
             reward=state.reward,
-            done=state.done,
+            done=jnp.zeros_like(state.done),
             metrics=dict(state.metrics),
             info=dict(state.info),
         )
@@ -154,11 +157,11 @@ class PlaygroundEnv(Env):
 
         info = dict(state.info)
         obs = info.pop("playground_obs") if self._obs_key is not None else state.obs
-        s = State(
+        s = State(  # a step starts undone, as for brax's envs above
             data=state.physics,
             obs=obs,
             reward=state.reward,
-            done=state.done,
+            done=jnp.zeros_like(state.done),
             metrics=dict(state.metrics),
             info=info,
         )

@@ -387,6 +387,43 @@ def test_brax_env_through_make(brax_inverted_pendulum):
     assert not np.allclose(np.asarray(first.obs), np.asarray(b0.obs))
 
 
+class _CarriesDone:
+    """A brax env in the manner of brax's halfcheetah: it never ends an episode itself, and its
+    step returns the done it was given (no physics: a counter)."""
+
+    action_size, dt = 1, 0.05
+
+    def reset(self, key):
+        from brax.envs.base import State
+
+        return State(pipeline_state=jnp.zeros(()), obs=jnp.zeros((2,)), reward=jnp.zeros(()),
+                     done=jnp.zeros(()), metrics={}, info={})
+
+    def step(self, state, action):
+        t = state.pipeline_state + 1.0
+        return state.replace(pipeline_state=t, obs=jnp.stack([t, action[0]]), reward=jnp.ones(()))
+
+
+def test_a_brax_env_that_carries_done_ends_episodes_only_at_the_time_limit():
+    """After a time limit and its reset, the next step of such an env starts undone: else every
+    later step would count as a termination (no bootstrapping, one-step episodes), as it did for
+    our trainers on brax's halfcheetah."""
+    from envs.adapters import BraxEnv
+    from envs.base import TimeLimit
+
+    benv = BatchedEnv(TimeLimit(BraxEnv(_CarriesDone(), "carries_done"), 3), 2)
+    state, step = benv.reset(jax.random.key(0)), jax.jit(benv.step)
+    done, truncation, final_length = [], [], []
+    for _ in range(8):
+        state = step(state, jnp.ones((2, 1)))
+        done.append(float(state.done[0]))
+        truncation.append(float(state.info["truncation"][0]))
+        final_length.append(int(state.info["final_length"][0]))
+    assert done == [0, 0, 1, 0, 0, 1, 0, 0]
+    assert truncation == done  # time limits, never terminations
+    assert final_length == [1, 2, 3, 1, 2, 3, 1, 2]
+
+
 def test_the_backend_a_brax_run_records_rebuilds_its_env(brax_inverted_pendulum):
     """A run on a brax env records its env's backend, "brax"; resuming, evaluating or rendering
     the run builds the env from that record, so the name must be accepted for brax's envs."""
