@@ -13,7 +13,9 @@ standard deviation, minimum and maximum across seeds.
     python benchmarks/returns_vs_brax.py --algo ppo --env ant --seeds 3 --timesteps 10000000   # a GPU
 
 Results are written to ``--out`` after every run, so a run cut short keeps what it finished; a
-later call with the same ``--out`` and comparison trains only the seeds it lacks.
+later call with the same ``--out`` and comparison trains only the seeds it lacks. With
+``--vmap-seeds K`` our trainer trains K seeds at a time in one vmapped program (brax's trainer
+has no such mode and runs its seeds one by one).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import brax_compat  # noqa: F401  (must precede brax.training)
@@ -65,11 +68,11 @@ def train_brax(algo, env_name, c, timesteps, seed):
     return apply, params, time.perf_counter() - t
 
 
-def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_actions=None):
-    """rl_jax's trainer on ``env``; returns ``(apply(state, obs) -> action, state, wall seconds, env steps,
-    training curve)``: the curve holds each per-iteration scalar metric (the training episodes'
-    return, the losses, KL, ...) at up to 100 points, to tell a run that never learned from one
-    that learned and then fell."""
+def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None):
+    """rl_jax's trainer on ``env``, the ``seeds`` vmapped in one program; returns ``(apply(state,
+    obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
+    a curve holds each per-iteration scalar metric (the training episodes' return, the losses,
+    KL, ...) at up to 100 points, to tell a run that never learned from one that learned and fell."""
     t = time.perf_counter()
     if algo == "ppo":
         config, hp = ppo_vs_brax.ours_config(c)
@@ -88,19 +91,25 @@ def train_ours(algo, env, c, timesteps, seed, target_entropy=None, warmup_action
         steps = (prefill + iterations) * config.num_envs
         runs = [prefill, iterations]
     hp = as_float_arrays(hp)
-    state = jax.jit(trainer.init)(jax.random.key(seed), hp)
-    run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0)
-    curve = {}
+    # each seed initialised on its own and stacked (jit(vmap(init)) of the PPO trainer did not
+    # finish compiling on the CPU runtime, rl_jax/sweep/program.py)
+    init = jax.jit(trainer.init)
+    state = jax.tree.map(lambda *x: jnp.stack(x), *[init(jax.random.key(s), hp) for s in seeds])
+    run = jax.jit(lambda state, hp, n: jax.vmap(lambda s: trainer.run(s, hp, n))(state), static_argnums=2,
+                  donate_argnums=0)
+    curves = [{} for _ in seeds]
     for n in runs:
         for chunk in _chunks(n):
             state, metrics = run(state, hp, chunk)
             for k, v in metrics.items():
                 v = np.asarray(v)
-                if v.ndim == 1 and np.issubdtype(v.dtype, np.number):
-                    curve.setdefault(k, []).extend(v.tolist())
-            _progress(seed, curve, time.perf_counter() - t)
+                if v.ndim == 2 and np.issubdtype(v.dtype, np.number):
+                    for curve, row in zip(curves, v):
+                        curve.setdefault(k, []).extend(row.tolist())
+            _progress(seeds, curves, time.perf_counter() - t)
     jax.block_until_ready(state)
-    return trainer.mode, state, time.perf_counter() - t, steps, _thinned(curve)
+    states = [jax.tree.map(lambda x: x[i], state) for i in range(len(seeds))]
+    return trainer.mode, states, time.perf_counter() - t, steps, [_thinned(c) for c in curves]
 
 
 def _chunks(n, parts=10):
@@ -111,14 +120,19 @@ def _chunks(n, parts=10):
     return [d] * (n // d) if n // d <= 10 * parts else [n]
 
 
-def _progress(seed, curve, seconds):
-    """One line of a run's training so far: its env steps and its latest ended episodes' return."""
-    ended = np.asarray(curve.get("episodes", []), np.float64) > 0
-    rets = np.asarray(curve.get("episode_return", []), np.float64)
-    recent = rets[ended][-10:] if len(rets) == len(ended) else rets[-10:]
-    ret = f"{recent.mean():.1f}" if len(recent) else "no episode ended yet"
-    steps = curve.get("env_steps", [0])[-1]
-    print(f"  rl_jax seed {seed}: {steps:,.0f} env steps, training return {ret} ({seconds:.0f} s)", flush=True)
+def _progress(seeds, curves, seconds):
+    """One line of the runs' training so far: their env steps and, per seed, the return of its
+    latest ended episodes."""
+    rets = []
+    for curve in curves:
+        ended = np.asarray(curve.get("episodes", []), np.float64) > 0
+        r = np.asarray(curve.get("episode_return", []), np.float64)
+        recent = r[ended][-10:] if len(r) == len(ended) else r[-10:]
+        rets.append(f"{recent.mean():.1f}" if len(recent) else "no episode ended yet")
+    steps = curves[0].get("env_steps", [0])[-1]
+    names = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {', '.join(map(str, seeds))}"
+    print(f"  rl_jax {names}: {steps:,.0f} env steps, training return {', '.join(rets)} ({seconds:.0f} s)",
+          flush=True)
 
 
 def _thinned(curve, points=100):
@@ -157,6 +171,11 @@ def _kept(out, algo, env, c, timesteps, episodes, target_entropy, warmup_actions
     return {t: list(runs.get(t, [])) for t in ("brax", "rl_jax")}
 
 
+def _write(out, summary):
+    with open(out, "w") as f:
+        json.dump(summary, f, indent=2)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
@@ -166,6 +185,9 @@ def main():
     p.add_argument("--timesteps", type=int, default=None,
                    help="env steps per run (default: PPO 1,966,080 = 12 brax training steps; SAC 59,392)")
     p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--vmap-seeds", type=int, default=1,
+                   help="our trainer's seeds trained together, vmapped in one program (a run's wall_s is "
+                        "then its group's); brax's run one by one")
     p.add_argument("--compile-cache", default=None,
                    help="a folder for JAX's persistent compilation cache: later seeds (of both trainers) load "
                         "their programs instead of compiling them again")
@@ -191,8 +213,8 @@ def main():
     else:
         c = dict(sac_vs_brax.CONFIG)
         timesteps = args.timesteps or 8192 + 128 * 400
-    if args.seeds < 1 or args.episodes < 1:
-        p.error("--seeds and --episodes must be positive")
+    if args.seeds < 1 or args.episodes < 1 or args.vmap_seeds < 1:
+        p.error("--seeds, --episodes and --vmap-seeds must be positive")
     if args.ours_target_entropy is not None and args.algo != "sac":
         p.error("--ours-target-entropy: only for --algo sac")
     if args.ours_warmup_actions is not None and args.algo != "sac":
@@ -230,25 +252,28 @@ def main():
                 "runs": results, "across_seeds": stats}
 
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    for seed in range(args.seeds):
-        line = f"seed {seed}:"
-        done = {t for t in trainers if any(r["seed"] == seed for r in results[t])}
-        if done == set(trainers):
-            continue
-        if "brax" in trainers and "brax" not in done:
+    def kept(trainer, seed):
+        return any(r["seed"] == seed for r in results[trainer])
+
+    for first in range(0, args.seeds, args.vmap_seeds):
+        group = range(first, min(first + args.vmap_seeds, args.seeds))
+        for seed in [s for s in group if "brax" in trainers and not kept("brax", s)]:
             apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
             results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
                                     "machine": brax_compat.machine()})
-            line += f" brax {results['brax'][-1]['eval_return']:8.1f}"
-        if "rl_jax" in trainers and "rl_jax" not in done:
-            apply, params, wall, steps, curve = train_ours(args.algo, env, c, timesteps, seed,
-                                                           args.ours_target_entropy, args.ours_warmup_actions)
-            results["rl_jax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
-                                      "env_steps": steps, "machine": brax_compat.machine(), "curve": curve})
-            line += f"   rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)"
-        print(line, flush=True)
-        with open(out, "w") as f:
-            json.dump(summary(), f, indent=2)
+            print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}", flush=True)
+            _write(out, summary())
+        ours = [s for s in group if "rl_jax" in trainers and not kept("rl_jax", s)]
+        if ours:
+            apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
+                                                            args.ours_target_entropy, args.ours_warmup_actions)
+            for seed, state, curve in zip(ours, states, curves):
+                results["rl_jax"].append({"seed": seed, "eval_return": score(apply, state), "wall_s": wall,
+                                          "seeds_in_program": len(ours), "env_steps": steps,
+                                          "machine": brax_compat.machine(), "curve": curve})
+                print(f"seed {seed}: rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)",
+                      flush=True)
+            _write(out, summary())
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
           + ", ".join(f"{t} {s[t]['mean']:.1f} ± {s[t]['std']:.1f}" for t in trainers) + f" (wrote {out})")

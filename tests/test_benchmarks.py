@@ -5,6 +5,8 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -487,7 +489,7 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert [r["seed"] for r in first["runs"]["brax"]] == [0]
     first["runs"]["brax"][0]["machine"] = "another box"  # as if an earlier call ran on another card
     out.write_text(json.dumps(first))
-    kept = main("--seeds", "3")
+    kept = main("--seeds", "3", "--vmap-seeds", "2")  # (groups of our seeds; brax's one by one)
     assert trained == [0, 1, 2]  # seed 0 not again
     assert [r["seed"] for r in kept["runs"]["brax"]] == [0, 1, 2]
     assert kept["across_seeds"]["brax"]["mean"] == 2.0
@@ -528,11 +530,31 @@ def test_returns_vs_brax_trains_ours_in_calls_of_one_length_and_prints_each(monk
         assert sum(chunks) == n and len(set(chunks)) == 1, n
         assert len(chunks) <= 100, n
     assert mod._chunks(60) == [6] * 10 and mod._chunks(61) == [1] * 61 and mod._chunks(1009) == [1009]
-    mod._progress(3, {"episodes": [0, 2, 0], "episode_return": [0.0, 40.0, 0.0], "env_steps": [10, 20, 30]}, 5.2)
-    mod._progress(3, {"episodes": [0], "episode_return": [0.0], "env_steps": [10]}, 1.0)
+    mod._progress([3], [{"episodes": [0, 2, 0], "episode_return": [0.0, 40.0, 0.0], "env_steps": [10, 20, 30]}], 5.2)
+    mod._progress([3, 4], [{"episodes": [0], "episode_return": [0.0], "env_steps": [10]},
+                           {"episodes": [1], "episode_return": [-2.0], "env_steps": [10]}], 1.0)
     out = capsys.readouterr().out.splitlines()
     assert out == ["  rl_jax seed 3: 30 env steps, training return 40.0 (5 s)",
-                   "  rl_jax seed 3: 10 env steps, training return no episode ended yet (1 s)"]
+                   "  rl_jax seeds 3, 4: 10 env steps, training return no episode ended yet, -2.0 (1 s)"]
+
+
+def test_returns_vs_brax_trains_our_seeds_vmapped_and_hands_each_back(monkeypatch):
+    """--vmap-seeds: our seeds train together in one program, and each comes back as its own
+    state and curve, as a run alone would."""
+    import envs
+
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    c = dict(num_envs=4, batch_size=4, num_minibatches=2, unroll_length=4, num_updates_per_batch=1,
+             learning_rate=3e-4, entropy_cost=1e-3, discounting=0.97, reward_scaling=1.0,
+             normalize_observations=True, episode_length=50, clipping_epsilon=0.3, gae_lambda=0.95)
+    env = envs.make("cartpole", episode_length=50)
+    apply, states, _, steps, curves = mod.train_ours("ppo", env, c, 64, [0, 1])
+    assert steps == 64 and len(states) == len(curves) == 2
+    assert all(curve["env_steps"][-1] == 64 for curve in curves)
+    leaf = lambda st: np.asarray(jax.tree.leaves(st.learner.params)[0])  # noqa: E731
+    assert leaf(states[0]).shape == leaf(states[1]).shape and not np.allclose(leaf(states[0]), leaf(states[1]))
+    assert apply(states[1], jnp.zeros((3, env.observation_size))).shape == (3, env.action_size)
 
 
 def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):
