@@ -17,7 +17,7 @@
 #   bash benchmarks/gpu_run.sh tune:tune_ppo_parallel_hopper  # a tuning sweep of experiments/specs/, in what the call has left; resumable
 #   bash benchmarks/gpu_run.sh returns:ppo:parallel:hopper,walker2d  # issue 33: returns over 5 seeds of one task group (STEPS env steps, default each task's preset budget; RETURNS_ARGS: more returns.py flags, e.g. --set KEY=VALUE, --backend native (MuJoCo's C engine on the host's cores, the learner on the GPU; its output is named ..._native_gpu.json) or --chunk-size 1 to keep each seed as it finishes; RESUME: an earlier call's JSON to go on from), beside the zoo
 #   bash benchmarks/gpu_run.sh first:hopper,walker2d  # issue 33: `rl-jax train --env <task>` as a newcomer types it, timed, its first_run_<task>.json back (FIRST_ARGS: more train flags, to time a candidate entry)
-#   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS (BRAX_ARGS: more returns_vs_brax.py flags, e.g. --trainers brax; RESUME: an earlier call's JSON to go on from)
+#   bash benchmarks/gpu_run.sh brax_returns:ppo:halfcheetah  # brax's trainer beside ours on brax's task, brax's published configuration, 5 seeds at STEPS (BRAX_ARGS: more returns_vs_brax.py flags, e.g. --trainers brax, or --vmap-seeds 2 to train two of our seeds in one program; RESUME: an earlier call's JSON to go on from)
 #   bash benchmarks/gpu_run.sh multi  # PPO cartpole on 1 GPU (benchmarks/multi_device.py --devices 1)
 #   bash benchmarks/gpu_run.sh scale_ppo  # several GPUs (issue 8): PPO ant on 1, 2, 4, 8 of them, returns at equal steps
 #   bash benchmarks/gpu_run.sh scale_ppo_weak  # the same with 4096 envs per GPU, throughput only
