@@ -121,13 +121,14 @@ def _chunks(n, parts=10):
 
 
 def _progress(seeds, curves, seconds):
-    """One line of the runs' training so far: their env steps and, per seed, the return of its
-    latest ended episodes."""
+    """One line of the runs' training so far: their env steps and, per seed, the mean return of
+    the episodes that ended in its latest iteration with any (a mean over more iterations would,
+    on halfcheetah's 1000-step episodes, reach back many iterations)."""
     rets = []
     for curve in curves:
         ended = np.asarray(curve.get("episodes", []), np.float64) > 0
         r = np.asarray(curve.get("episode_return", []), np.float64)
-        recent = r[ended][-10:] if len(r) == len(ended) else r[-10:]
+        recent = r[ended][-1:] if len(r) == len(ended) else r[-1:]
         rets.append(f"{recent.mean():.1f}" if len(recent) else "no episode ended yet")
     steps = curves[0].get("env_steps", [0])[-1]
     names = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {', '.join(map(str, seeds))}"

@@ -530,7 +530,7 @@ def test_returns_vs_brax_trains_ours_in_calls_of_one_length_and_prints_each(monk
         assert sum(chunks) == n and len(set(chunks)) == 1, n
         assert len(chunks) <= 100, n
     assert mod._chunks(60) == [6] * 10 and mod._chunks(61) == [1] * 61 and mod._chunks(1009) == [1009]
-    mod._progress([3], [{"episodes": [0, 2, 0], "episode_return": [0.0, 40.0, 0.0], "env_steps": [10, 20, 30]}], 5.2)
+    mod._progress([3], [{"episodes": [1, 2, 0], "episode_return": [9.0, 40.0, 0.0], "env_steps": [10, 20, 30]}], 5.2)
     mod._progress([3, 4], [{"episodes": [0], "episode_return": [0.0], "env_steps": [10]},
                            {"episodes": [1], "episode_return": [-2.0], "env_steps": [10]}], 1.0)
     out = capsys.readouterr().out.splitlines()
