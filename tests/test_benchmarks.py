@@ -538,21 +538,27 @@ def test_returns_vs_brax_trains_ours_in_calls_of_one_length_and_prints_each(monk
                    "  rl_jax seeds 3, 4: 10 env steps, training return no episode ended yet, -2.0 (1 s)"]
 
 
-def test_returns_vs_brax_trains_our_seeds_vmapped_and_hands_each_back(monkeypatch):
-    """--vmap-seeds: our seeds train together in one program, and each comes back as its own
-    state and curve, as a run alone would."""
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_returns_vs_brax_trains_our_seeds_vmapped_and_hands_each_back(monkeypatch, algo):
+    """--vmap-seeds: our seeds train together in one program (one seed alone is a group of one),
+    and each comes back as its own state and curve, as a run alone would."""
     import envs
 
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod = _script("returns_vs_brax")
-    c = dict(num_envs=4, batch_size=4, num_minibatches=2, unroll_length=4, num_updates_per_batch=1,
-             learning_rate=3e-4, entropy_cost=1e-3, discounting=0.97, reward_scaling=1.0,
-             normalize_observations=True, episode_length=50, clipping_epsilon=0.3, gae_lambda=0.95)
+    c = dict(num_envs=4, learning_rate=3e-4, discounting=0.97, reward_scaling=1.0, normalize_observations=True,
+             episode_length=50)
+    if algo == "ppo":
+        c.update(batch_size=4, num_minibatches=2, unroll_length=4, num_updates_per_batch=1, entropy_cost=1e-3,
+                 clipping_epsilon=0.3, gae_lambda=0.95)
+    else:  # a 16-step prefill (4 iterations of 4 envs), then 12 iterations of one update
+        c.update(batch_size=16, grad_updates_per_step=1, tau=0.005, min_replay_size=16)
     env = envs.make("cartpole", episode_length=50)
-    apply, states, _, steps, curves = mod.train_ours("ppo", env, c, 64, [0, 1])
+    apply, states, _, steps, curves = mod.train_ours(algo, env, c, 64, [0, 1])
     assert steps == 64 and len(states) == len(curves) == 2
     assert all(curve["env_steps"][-1] == 64 for curve in curves)
-    leaf = lambda st: np.asarray(jax.tree.leaves(st.learner.params)[0])  # noqa: E731
+    params = (lambda st: st.learner.params) if algo == "ppo" else (lambda st: st.learner.actor_params)
+    leaf = lambda st: np.asarray(jax.tree.leaves(params(st))[0])  # noqa: E731
     assert leaf(states[0]).shape == leaf(states[1]).shape and not np.allclose(leaf(states[0]), leaf(states[1]))
     assert apply(states[1], jnp.zeros((3, env.observation_size))).shape == (3, env.action_size)
 
