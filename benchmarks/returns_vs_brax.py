@@ -128,8 +128,8 @@ def _progress(seeds, curves, seconds):
     for curve in curves:
         ended = np.asarray(curve.get("episodes", []), np.float64) > 0
         r = np.asarray(curve.get("episode_return", []), np.float64)
-        recent = r[ended][-1:] if len(r) == len(ended) else r[-1:]
-        rets.append(f"{recent.mean():.1f}" if len(recent) else "no episode ended yet")
+        r = r[ended] if len(r) == len(ended) else r
+        rets.append(f"{r[-1]:.1f}" if len(r) else "no episode ended yet")
     steps = curves[0].get("env_steps", [0])[-1]
     names = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {', '.join(map(str, seeds))}"
     print(f"  rl_jax {names}: {steps:,.0f} env steps, training return {', '.join(rets)} ({seconds:.0f} s)",

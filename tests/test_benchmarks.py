@@ -561,6 +561,11 @@ def test_returns_vs_brax_trains_our_seeds_vmapped_and_hands_each_back(monkeypatc
     leaf = lambda st: np.asarray(jax.tree.leaves(params(st))[0])  # noqa: E731
     assert leaf(states[0]).shape == leaf(states[1]).shape and not np.allclose(leaf(states[0]), leaf(states[1]))
     assert apply(states[1], jnp.zeros((3, env.observation_size))).shape == (3, env.action_size)
+    if algo == "ppo":  # (stacking and unstacking do not depend on the algorithm)
+        _, alone, _, _, alone_curves = mod.train_ours(algo, env, c, 64, [1])  # seed 1 as a group of one
+        np.testing.assert_allclose(leaf(alone[0]), leaf(states[1]), rtol=1e-4, atol=1e-6)
+        ep = [np.asarray(cv["episode_return"], np.float64) for cv in (alone_curves[0], curves[1])]  # None: nan
+        np.testing.assert_allclose(*ep, rtol=1e-4)
 
 
 def test_first_run_times_the_command_a_newcomer_types_and_records_it(tmp_path):
