@@ -112,6 +112,12 @@ def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actio
     return trainer.mode, states, time.perf_counter() - t, steps, [_thinned(c) for c in curves]
 
 
+def _groups(seeds, k):
+    """The seeds still lacking, ``k`` to a program: grouped among themselves, so that a call
+    going on from a file that holds some seeds trains the rest together."""
+    return [seeds[i:i + k] for i in range(0, len(seeds), k)]
+
+
 def _chunks(n, parts=10):
     """``n`` iterations as calls of one length (one compiled program), about ``parts`` of them, so a
     long run shows its progress and a run cut short has printed where it got to: the largest
@@ -256,25 +262,27 @@ def main():
     def kept(trainer, seed):
         return any(r["seed"] == seed for r in results[trainer])
 
-    for first in range(0, args.seeds, args.vmap_seeds):
-        group = range(first, min(first + args.vmap_seeds, args.seeds))
-        for seed in [s for s in group if "brax" in trainers and not kept("brax", s)]:
+    def brax_up_to(last):
+        for seed in [s for s in range(last + 1) if "brax" in trainers and not kept("brax", s)]:
             apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
             results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
                                     "machine": brax_compat.machine()})
             print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}", flush=True)
             _write(out, summary())
-        ours = [s for s in group if "rl_jax" in trainers and not kept("rl_jax", s)]
-        if ours:
-            apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
-                                                            args.ours_target_entropy, args.ours_warmup_actions)
-            for seed, state, curve in zip(ours, states, curves):
-                results["rl_jax"].append({"seed": seed, "eval_return": score(apply, state), "wall_s": wall,
-                                          "seeds_in_program": len(ours), "env_steps": steps,
-                                          "machine": brax_compat.machine(), "curve": curve})
-                print(f"seed {seed}: rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)",
-                      flush=True)
-            _write(out, summary())
+
+    lacking = [s for s in range(args.seeds) if "rl_jax" in trainers and not kept("rl_jax", s)]
+    for ours in _groups(lacking, args.vmap_seeds):
+        brax_up_to(ours[-1])  # the trainers alternate, so that a machine's drift touches both
+        apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
+                                                        args.ours_target_entropy, args.ours_warmup_actions)
+        for seed, state, curve in zip(ours, states, curves):
+            results["rl_jax"].append({"seed": seed, "eval_return": score(apply, state), "wall_s": wall,
+                                      "seeds_in_program": len(ours), "env_steps": steps,
+                                      "machine": brax_compat.machine(), "curve": curve})
+            print(f"seed {seed}: rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)",
+                  flush=True)
+        _write(out, summary())
+    brax_up_to(args.seeds - 1)
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
           + ", ".join(f"{t} {s[t]['mean']:.1f} ± {s[t]['std']:.1f}" for t in trainers) + f" (wrote {out})")

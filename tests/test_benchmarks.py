@@ -499,6 +499,43 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert trained == [0, 1, 2, 0]
 
 
+def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, monkeypatch):
+    """A file holds our seeds 0 and 1: ``--seeds 5 --vmap-seeds 3`` trains 2, 3 and 4 in one
+    program (grouping all five seeds would train 2 alone, then 3 and 4), and brax's seeds still
+    alternate with ours."""
+    import sys
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    order = []
+
+    def fake_ours(algo, env, c, timesteps, seeds, *_):
+        order.append(list(seeds))
+        return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
+
+    def fake_brax(algo, env_name, c, timesteps, seed):
+        order.append(seed)
+        return (lambda params, obs: obs), None, 1.0
+
+    monkeypatch.setattr(mod, "train_ours", fake_ours)
+    monkeypatch.setattr(mod, "train_brax", fake_brax)
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [1.0]})
+    out = tmp_path / "r.json"
+
+    def main(*flags):
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), "--timesteps", "4096", *flags])
+        mod.main()
+        return json.loads(out.read_text())
+
+    main("--seeds", "2", "--trainers", "rl_jax", "--vmap-seeds", "2")
+    assert order == [[0, 1]]
+    order.clear()
+    done = main("--seeds", "5", "--vmap-seeds", "3")
+    assert order == [0, 1, 2, 3, 4, [2, 3, 4]]  # brax's seeds up to the group's last, then the group
+    assert sorted(r["seed"] for r in done["runs"]["rl_jax"]) == [0, 1, 2, 3, 4]
+    assert [r["seeds_in_program"] for r in done["runs"]["rl_jax"]] == [2, 2, 3, 3, 3]
+    assert mod._groups([0, 1, 2, 3, 4], 2) == [[0, 1], [2, 3], [4]] and mod._groups([], 2) == []
+
+
 def test_returns_vs_brax_keeps_our_training_curve_short_and_counts_only_ended_episodes(monkeypatch):
     """Our runs record each per-iteration metric in up to 100 bins, so that a result file can tell
     a run that never learned from one that learned and fell. An iteration in which no episode
