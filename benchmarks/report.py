@@ -60,6 +60,7 @@ HEADLINES = [
      "gpu/sac_vs_brax_halfcheetah_native_h200.json", "rl_jax_native"),
     ("PPO, `inverted_pendulum`, brax's configuration", "cpu/returns_ppo_vs_brax_inverted_pendulum_491k.json"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
+    ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
@@ -97,6 +98,15 @@ def _where(v: dict) -> str:
     return suite.short(m)
 
 
+def _iqm_mean_std(st) -> str:
+    """"IQM (mean ± std)" as the zoo rows give it, or "mean ± std" where the seeds' returns are
+    not in the file; "–" where it has no mean."""
+    if not isinstance(st, dict) or not isinstance(st.get("mean"), (int, float)):
+        return "–"
+    text = f"{st['mean']:.0f} ± {st['std']:.0f}" if isinstance(st.get("std"), (int, float)) else f"{st['mean']:.0f}"
+    return f"{st['iqm']:.0f} ({text})" if isinstance(st.get("iqm"), (int, float)) else text
+
+
 def headline_table(results: str, headlines=HEADLINES) -> str:
     """The README's results table: one row per ``(what, path)``, "–" where the JSON lacks a figure
     (or is missing)."""
@@ -109,18 +119,20 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
             for r in (r for r in v["rows"] if r["seeds"] and (shown is None or r["env"] in shown)):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
-                ref = f"{zoo} (SB3 zoo, 1 seed)" if zoo is not None else "none (no SB3 zoo figure)"
-                lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): evaluation return IQM (mean ± std) "
+                ref = f"{zoo} (SB3 zoo, 1 seed)" if zoo is not None else "no SB3 zoo figure"
+                lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): return IQM (mean ± std) "
                              f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
                              f"{ref} | {ratio} |")
         elif os.path.basename(path).startswith("returns_"):
             steps, seeds = v.get("timesteps_per_run"), suite._get(v, "runs", "rl_jax")
             seeds = f", {len(seeds)} seeds" if isinstance(seeds, list) else ""
-            cell = {t: suite._mean_std({k: suite._get(v, "across_seeds", t, k) for k in ("mean", "std")}, digits=0)
-                    for t in ("rl_jax", "brax")}
-            lines.append(f"| {link}: evaluation return at {suite._fmt(steps)} env steps{seeds} | {_where(v)} | "
-                         f"{cell['rl_jax']} | {cell['brax']} | |")
+            st = {t: suite.seed_stats(v, t) or {} for t in ("rl_jax", "brax")}
+            cell = {t: _iqm_mean_std(st[t]) for t in st}
+            ratio = (f"**{st['rl_jax']['iqm'] / st['brax']['iqm']:.2f}**"  # the IQMs' ratio, as the zoo rows'
+                     if all(isinstance(x.get("iqm"), (int, float)) and x["iqm"] > 0 for x in st.values()) else "")
+            lines.append(f"| {link}: return at {suite._fmt(steps)} env steps{seeds} | {_where(v)} | "
+                         f"{cell['rl_jax']} | {cell['brax']} | {ratio} |")
         elif side:
             runs = [r["steady_sps"] for r in suite._get(v, "runs", side[0]) or [] if isinstance(r, dict)]
             sps = statistics.median(runs) if runs else None

@@ -175,11 +175,25 @@ def _pct(x):
     return f"{100 * x:.0f} %" if isinstance(x, (int, float)) and x else "–"
 
 
+def seed_stats(v: dict, trainer: str) -> dict | None:
+    """A returns comparison's ``across_seeds`` entry for ``trainer``, with the IQM of its seeds'
+    returns added where its runs hold four or more (the files keep mean, std, min and max only;
+    with fewer seeds the IQM drops none and is the mean)."""
+    st = _get(v, "across_seeds", trainer)
+    runs = _get(v, "runs", trainer)
+    rets = [r["eval_return"] for r in runs if isinstance(r, dict) and isinstance(r.get("eval_return"), (int, float))] \
+        if isinstance(runs, list) else []
+    from rl_jax.sweep.results import iqm  # (here: the other tables need no jax)
+    return dict(st, iqm=iqm(rets)) if isinstance(st, dict) and len(rets) >= 4 else st
+
+
 def _mean_std(st, digits=1):
-    """"mean ± std (min–max)" of an ``across_seeds`` entry, "–" where absent."""
+    """"IQM x, mean ± std (min–max)" of an ``across_seeds`` entry (each part where present), "–"
+    where it has no mean."""
     if not isinstance(st, dict) or not isinstance(st.get("mean"), (int, float)):
         return "–"
-    text = f"{st['mean']:.{digits}f}"
+    text = f"IQM {st['iqm']:.{digits}f}, " if isinstance(st.get("iqm"), (int, float)) else ""
+    text += f"{st['mean']:.{digits}f}"
     if isinstance(st.get("std"), (int, float)):
         text += f" ± {st['std']:.{digits}f}"
     if isinstance(st.get("min"), (int, float)) and isinstance(st.get("max"), (int, float)):
@@ -305,10 +319,10 @@ def _returns(files: dict, st: _Style) -> list[str]:
         return ", ".join(f"{t} {n}" for t, n in counts.items())
 
     rows = [(f"| {st.name(k)} | {_fmt(v.get('timesteps_per_run'))} | {seeds(v)} | "
-             f"{_mean_std(_get(v, 'across_seeds', 'rl_jax'))} | {_mean_std(_get(v, 'across_seeds', 'brax'))} |", v)
+             f"{_mean_std(seed_stats(v, 'rl_jax'))} | {_mean_std(seed_stats(v, 'brax'))} |", v)
             for k, v in files.items()]
     return st.table(["## Evaluation return against brax's own trainers at equal env steps (seeds)", ""],
-                    "| comparison | env steps per run | seeds | rl_jax mean ± std (min–max) | brax mean ± std (min–max) |",
+                    "| comparison | env steps per run | seeds | rl_jax IQM, mean ± std (min–max) | brax IQM, mean ± std (min–max) |",
                     rows)
 
 

@@ -464,6 +464,33 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     assert "[PPO classic, `humanoid`]" in table
 
 
+def test_report_gives_the_iqm_of_a_comparison_with_brax_over_four_or_more_seeds(tmp_path):
+    """A returns comparison against brax's trainer shows each trainer's IQM beside its mean and
+    std, and the IQMs' ratio, where each has four or more seeds (with fewer, the IQM is the
+    mean and the row stays as it was)."""
+    report, suite = _script("report"), _script("suite")
+
+    def side(rets):
+        return [{"seed": i, "eval_return": r} for i, r in enumerate(rets)]
+
+    ours, brax = [2592.0, 3733.0, 3981.0, 4061.0, 4937.0], [3094.0, 3256.0, 4893.0, 5044.0, 6583.0]
+    v = {"machine": "test box", "date": "2026-12-24", "timesteps_per_run": 1000,
+         "runs": {"rl_jax": side(ours), "brax": side(brax)},
+         "across_seeds": {"rl_jax": {"mean": 3860.8, "std": 753.5, "min": 2592.0, "max": 4937.0},
+                          "brax": {"mean": 4574.0, "std": 1287.6, "min": 3094.0, "max": 6583.0}}}
+    few = dict(v, runs={"rl_jax": side(ours[:3]), "brax": side(brax[:3])})
+    (tmp_path / "gpu").mkdir()
+    for name, d in (("five", v), ("three", few)):
+        (tmp_path / "gpu" / f"returns_ppo_vs_brax_{name}.json").write_text(json.dumps(d))
+    table = report.headline_table(str(tmp_path), [("five", "gpu/returns_ppo_vs_brax_five.json"),
+                                                  ("three", "gpu/returns_ppo_vs_brax_three.json")])
+    # IQMs (the middle three of five): 3925 and 4398
+    assert "| 3925 (3861 ± 754) | 4398 (4574 ± 1288) | **0.89** |" in table
+    assert "| 3861 ± 754 | 4574 ± 1288 |  |" in table
+    lines = "\n".join(suite.tables({"returns_ppo_vs_brax_five": v}))
+    assert "| IQM 3925.0, 3860.8 ± 753.5 (2592.0–4937.0) | IQM 4397.7, 4574.0 ± 1287.6 (3094.0–6583.0) |" in lines
+
+
 def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypatch):
     """A GPU call ends before all seeds of brax's trainer finish: the next call, given the same
     ``--out``, trains only the seeds it lacks, and a file of another comparison is not mixed in."""
