@@ -25,7 +25,8 @@ GAE once over the whole rollout) rl_jax learned about half as fast early on (NOT
 return"). Differences that remain: brax's advantage is ``r + γ G^λ_{t+1} − V(s_t)`` where ours
 is GAE's (no measured effect); brax masks truncated steps out where ours bootstraps them;
 brax's auto-reset replays each env's first start state, ours resets from the start
-distribution.
+distribution; our Adam's ε is 1e-5 where brax's is optax's 1e-8, and ours clips normalised
+observations to ±10 where brax's does not clip them.
 
 With ``--backend native`` (or ``mjx``) our side trains our own ``inverted_pendulum`` task
 (brax's definition on brax's MJCF, ``envs/classic.py``) on that physics backend instead of
