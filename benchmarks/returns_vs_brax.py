@@ -6,7 +6,9 @@ number of env steps. Both final policies are then evaluated by the same code: ou
 :func:`rl_jax.evaluation.evaluate` on ``brax:<env>``, with deterministic actions (brax's
 ``deterministic=True`` policy, our ``mode``), the same episodes from the same start states, and
 at most ``episode_length`` steps. Reported per trainer: each seed's mean return, and the mean,
-standard deviation, minimum and maximum across seeds.
+standard deviation, minimum and maximum across seeds; with each run of ours, a curve of every
+per-iteration metric, and with each PPO run of brax's, the losses it reports at its logging
+default.
 
     python benchmarks/returns_vs_brax.py --algo ppo --env inverted_pendulum --seeds 3
     python benchmarks/returns_vs_brax.py --algo sac --env inverted_pendulum --seeds 3 --timesteps 59392
@@ -49,15 +51,25 @@ from rl_jax.utils import as_float_arrays
 
 
 def train_brax(algo, env_name, c, timesteps, seed):
-    """brax's trainer; returns ``(apply(params, obs) -> action, params, wall seconds)``."""
+    """brax's trainer; returns ``(apply(params, obs) -> action, params, wall seconds, curve)``.
+
+    PPO trains in ``_brax_epochs`` epochs, and the curve holds what brax reports after each at
+    its logging default: its losses (the entropy term among them), KL, policy scale and speed.
+    Episode returns are not among them: brax logs those only with ``log_training_metrics``, a
+    host callback inside its loop."""
     env = brax_envs.get_environment(env_name, backend="mjx")
     t = time.perf_counter()
+    curve = {}
     if algo == "ppo":
         factory = functools.partial(brax_ppo_networks.make_ppo_networks,
                                     policy_hidden_layer_sizes=ppo_vs_brax.POLICY_HIDDEN,
                                     value_hidden_layer_sizes=ppo_vs_brax.VALUE_HIDDEN)
-        make_policy, params, _ = brax_ppo.train(environment=env, num_timesteps=timesteps, num_evals=1,
-                                                run_evals=False, network_factory=factory, seed=seed, **c)
+        reports = []
+        make_policy, params, _ = brax_ppo.train(environment=env, num_timesteps=timesteps,
+                                                num_evals=_brax_epochs(c, timesteps) + 1, run_evals=False,
+                                                network_factory=factory, seed=seed,
+                                                progress_fn=lambda step, m: reports.append((step, m)), **c)
+        curve = _brax_curve(reports)
     else:
         factory = functools.partial(brax_sac_networks.make_sac_networks, hidden_layer_sizes=sac_vs_brax.HIDDEN)
         make_policy, params, _ = brax_sac.train(environment=env, num_timesteps=timesteps, num_evals=1,
@@ -65,7 +77,29 @@ def train_brax(algo, env_name, c, timesteps, seed):
                                                 num_eval_envs=1, **c)
     def apply(params, obs):
         return make_policy(params, deterministic=True)(obs, jax.random.key(0))[0]
-    return apply, params, time.perf_counter() - t
+    return apply, params, time.perf_counter() - t, curve
+
+
+def _brax_ppo_step(c):
+    """Env steps of one brax PPO training step (and of one iteration of ours) under ``c``."""
+    return c["batch_size"] * c["num_minibatches"] * c["unroll_length"]
+
+
+def _brax_epochs(c, timesteps):
+    """brax's PPO epochs for a run: as many as ``_chunks`` splits our run into. Their number
+    divides the training steps, as it must: brax rounds each epoch's steps up. brax draws its
+    random keys per epoch, so a seed's run depends on it (each run records it)."""
+    return len(_chunks(timesteps // _brax_ppo_step(c)))
+
+
+def _brax_curve(reports):
+    """brax's progress reports ``[(env steps, {"training/<name>": scalar})]`` as a curve:
+    ``env_steps`` and each name's values, in order."""
+    names = sorted({k for _, m in reports for k, v in m.items() if np.ndim(v) == 0})
+    curve = {"env_steps": [int(step) for step, _ in reports]}
+    for k in names:
+        curve[k.split("/")[-1]] = [float(m[k]) if k in m else None for _, m in reports]
+    return curve
 
 
 def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None):
@@ -217,6 +251,11 @@ def main():
             p.error(f"--config: no brax PPO configuration {name!r}; allowed: {sorted(ppo_vs_brax.CONFIGS)}")
         c = dict(ppo_vs_brax.CONFIGS[name])
         timesteps = args.timesteps or 1_966_080
+        per = _brax_ppo_step(c)
+        if timesteps % per:  # ours would train the steps rounded down and brax rounded up
+            lo, hi = timesteps // per * per, -(-timesteps // per) * per
+            p.error(f"--timesteps: PPO trains in whole training steps of {per:,} env steps with this configuration; "
+                    f"{timesteps:,} is not a multiple of it (the nearest: {', '.join(f'{x:,}' for x in (lo, hi) if x)})")
     else:
         c = dict(sac_vs_brax.CONFIG)
         timesteps = args.timesteps or 8192 + 128 * 400
@@ -263,10 +302,13 @@ def main():
         return any(r["seed"] == seed for r in results[trainer])
 
     def brax_up_to(last):
-        for seed in [s for s in range(last + 1) if "brax" in trainers and not kept("brax", s)]:
-            apply, params, wall = train_brax(args.algo, args.env, c, timesteps, seed)
+        if "brax" not in trainers:
+            return
+        for seed in [s for s in range(last + 1) if not kept("brax", s)]:
+            apply, params, wall, curve = train_brax(args.algo, args.env, c, timesteps, seed)
+            epochs = {"epochs": _brax_epochs(c, timesteps), "curve": curve} if args.algo == "ppo" else {}
             results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
-                                    "machine": brax_compat.machine()})
+                                    "machine": brax_compat.machine(), **epochs})
             print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}", flush=True)
             _write(out, summary())
 

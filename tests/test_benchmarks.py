@@ -501,7 +501,7 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
 
     def fake_brax(algo, env_name, c, timesteps, seed):
         trained.append(seed)
-        return (lambda params, obs: obs), None, 1.0
+        return (lambda params, obs: obs), None, 1.0, {}
 
     monkeypatch.setattr(mod, "train_brax", fake_brax)
     monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [float(len(trained))]})
@@ -522,14 +522,14 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert kept["across_seeds"]["brax"]["mean"] == 2.0
     here = kept["runs"]["brax"][1]["machine"]
     assert kept["machine"] == "; ".join(sorted({"another box", here}))  # the file names both
-    main("--seeds", "1", "--timesteps", "4096")  # another comparison: starts afresh
+    main("--seeds", "1", "--timesteps", "163840")  # another comparison: starts afresh
     assert trained == [0, 1, 2, 0]
 
 
-def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, monkeypatch):
+def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, monkeypatch, capsys):
     """A file holds our seeds 0 and 1: ``--seeds 5 --vmap-seeds 3`` trains 2, 3 and 4 in one
-    program (grouping all five seeds would train 2 alone, then 3 and 4), and brax's seeds still
-    alternate with ours."""
+    program (grouping all five seeds would train 2 alone, then 3 and 4). On a fresh file brax's
+    seeds alternate with ours' groups. A PPO run's env steps are whole training steps."""
     import sys
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod = _script("returns_vs_brax")
@@ -541,7 +541,7 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
 
     def fake_brax(algo, env_name, c, timesteps, seed):
         order.append(seed)
-        return (lambda params, obs: obs), None, 1.0
+        return (lambda params, obs: obs), None, 1.0, {}
 
     monkeypatch.setattr(mod, "train_ours", fake_ours)
     monkeypatch.setattr(mod, "train_brax", fake_brax)
@@ -549,7 +549,7 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
     out = tmp_path / "r.json"
 
     def main(*flags):
-        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), "--timesteps", "4096", *flags])
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), "--timesteps", "163840", *flags])
         mod.main()
         return json.loads(out.read_text())
 
@@ -561,6 +561,43 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
     assert sorted(r["seed"] for r in done["runs"]["rl_jax"]) == [0, 1, 2, 3, 4]
     assert [r["seeds_in_program"] for r in done["runs"]["rl_jax"]] == [2, 2, 3, 3, 3]
     assert mod._groups([0, 1, 2, 3, 4], 2) == [[0, 1], [2, 3], [4]] and mod._groups([], 2) == []
+    out.unlink()
+    order.clear()
+    main("--seeds", "4", "--vmap-seeds", "2")  # a fresh file: brax's seeds of each group, then ours
+    assert order == [0, 1, [0, 1], 2, 3, [2, 3]]
+    with pytest.raises(SystemExit):  # (inverted_pendulum's training step is 163,840 env steps)
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), "--timesteps", "200000"])
+        mod.main()
+    assert "not a multiple of it (the nearest: 163,840, 327,680)" in capsys.readouterr().err
+
+
+def test_returns_vs_brax_keeps_brax_ppo_losses_at_the_ends_of_the_parts_ours_trains_in(monkeypatch):
+    """brax's PPO trains in as many epochs as ``_chunks`` splits our run into, a number that
+    divides its training steps (brax rounds each epoch up, so any other would add steps), and
+    its progress reports become the run's curve."""
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    seen = {}
+
+    def fake_train(environment, num_timesteps, num_evals, progress_fn, **kw):
+        per_step = kw["batch_size"] * kw["num_minibatches"] * kw["unroll_length"]
+        parts = max(num_evals - 1, 1)  # as brax counts its epochs
+        per_epoch = -(-num_timesteps // (parts * per_step))
+        seen.update(steps=parts * per_epoch * per_step, num_evals=num_evals, run_evals=kw["run_evals"])
+        for e in range(parts):
+            progress_fn((e + 1) * per_epoch * per_step, {"training/entropy_loss": -0.01 * e, "training/sps": 5.0,
+                                                         "training/walltime": float(e), "eval/skipped": []})
+        return (lambda params, deterministic: None), None, {}
+
+    monkeypatch.setattr(mod.brax_envs, "get_environment", lambda name, backend: None)
+    monkeypatch.setattr(mod.brax_ppo, "train", fake_train)
+    c = dict(mod.ppo_vs_brax.CONFIGS["halfcheetah"])
+    _, _, _, curve = mod.train_brax("ppo", "halfcheetah", c, 19_988_480, 0)  # 61 training steps: 61 parts
+    assert seen == {"steps": 19_988_480, "num_evals": 62, "run_evals": False}
+    assert len(curve["env_steps"]) == 61 and curve["env_steps"][-1] == 19_988_480
+    assert curve["entropy_loss"][:2] == [0.0, -0.01] and set(curve) == {"env_steps", "entropy_loss", "sps", "walltime"}
+    mod.train_brax("ppo", "halfcheetah", c, 60 * 327_680, 0)  # 60 steps: 10 parts of 6
+    assert seen == {"steps": 60 * 327_680, "num_evals": 11, "run_evals": False}
 
 
 def test_returns_vs_brax_keeps_our_training_curve_short_and_counts_only_ended_episodes(monkeypatch):
