@@ -183,7 +183,7 @@ def seed_stats(v: dict, trainer: str) -> dict | None:
     runs = _get(v, "runs", trainer)
     rets = [r["eval_return"] for r in runs if isinstance(r, dict) and isinstance(r.get("eval_return"), (int, float))] \
         if isinstance(runs, list) else []
-    from rl_jax.sweep.results import iqm  # (here: the other tables need no jax)
+    from rl_jax.sweep.results import iqm  # imported here: rl_jax imports jax, which the other tables need not
     return dict(st, iqm=iqm(rets)) if isinstance(st, dict) and len(rets) >= 4 else st
 
 
