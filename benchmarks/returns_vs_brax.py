@@ -306,9 +306,9 @@ def main():
             return
         for seed in [s for s in range(last + 1) if not kept("brax", s)]:
             apply, params, wall, curve = train_brax(args.algo, args.env, c, timesteps, seed)
-            epochs = {"epochs": _brax_epochs(c, timesteps), "curve": curve} if args.algo == "ppo" else {}
+            trained = {"epochs": _brax_epochs(c, timesteps), "curve": curve} if args.algo == "ppo" else {}
             results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
-                                    "machine": brax_compat.machine(), **epochs})
+                                    "machine": brax_compat.machine(), **trained})
             print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}", flush=True)
             _write(out, summary())
 
