@@ -245,6 +245,8 @@ def main():
     trainers = [t.strip() for t in args.trainers.split(",") if t.strip()]
     if not trainers or any(t not in ("brax", "rl_jax") for t in trainers):
         p.error(f"--trainers: a comma-separated choice of brax, rl_jax; got {args.trainers!r}")
+    if args.timesteps is not None and args.timesteps < 1:
+        p.error(f"--timesteps must be positive; got {args.timesteps}")
     if args.algo == "ppo":
         name = args.config or args.env
         if name not in ppo_vs_brax.CONFIGS:
@@ -259,6 +261,8 @@ def main():
     else:
         c = dict(sac_vs_brax.CONFIG)
         timesteps = args.timesteps or 8192 + 128 * 400
+        if timesteps <= c["min_replay_size"]:  # brax's trainer would refuse it after building its env
+            p.error(f"--timesteps: SAC needs more than its {c['min_replay_size']:,} prefill env steps; got {timesteps:,}")
     if args.seeds < 1 or args.episodes < 1 or args.vmap_seeds < 1:
         p.error("--seeds, --episodes and --vmap-seeds must be positive")
     if args.ours_target_entropy is not None and args.algo != "sac":

@@ -569,6 +569,12 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
         monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), "--timesteps", "200000"])
         mod.main()
     assert "not a multiple of it (the nearest: 163,840, 327,680)" in capsys.readouterr().err
+    for flags, says in ((["--timesteps", "0"], "--timesteps must be positive; got 0"),
+                        (["--algo", "sac", "--timesteps", "8000"], "SAC needs more than its 8,192 prefill env steps")):
+        with pytest.raises(SystemExit):  # before anything trains
+            monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), *flags])
+            mod.main()
+        assert says in capsys.readouterr().err and order == [0, 1, [0, 1], 2, 3, [2, 3]]
 
 
 def test_returns_vs_brax_keeps_brax_ppo_losses_at_the_ends_of_the_parts_ours_trains_in(monkeypatch):
