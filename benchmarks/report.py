@@ -98,13 +98,11 @@ def _where(v: dict) -> str:
     return suite.short(m)
 
 
-def _iqm_mean_std(st) -> str:
-    """"IQM (mean ± std)" as the zoo rows give it, or "mean ± std" where the seeds' returns are
-    not in the file; "–" where it has no mean."""
-    if not isinstance(st, dict) or not isinstance(st.get("mean"), (int, float)):
-        return "–"
-    text = f"{st['mean']:.0f} ± {st['std']:.0f}" if isinstance(st.get("std"), (int, float)) else f"{st['mean']:.0f}"
-    return f"{st['iqm']:.0f} ({text})" if isinstance(st.get("iqm"), (int, float)) else text
+def _iqm_mean_std(st: dict) -> str:
+    """"IQM (mean ± std)" as the zoo rows give it, or "mean ± std" where the file has no IQM;
+    "–" where it has no mean."""
+    text = suite._mean_std({k: st.get(k) for k in ("mean", "std")}, digits=0)
+    return f"{st['iqm']:.0f} ({text})" if isinstance(st.get("iqm"), (int, float)) and text != "–" else text
 
 
 def headline_table(results: str, headlines=HEADLINES) -> str:
