@@ -61,6 +61,7 @@ HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration", "cpu/returns_ppo_vs_brax_inverted_pendulum_491k.json"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
+    ("the same, rl_jax with its own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
@@ -95,7 +96,7 @@ def _where(v: dict) -> str:
     cores = re.search(r", (\d+) cores, \w+", m)
     if v.get("backend", "cpu") == "cpu" and (v.get("device_kind") in (None, "cpu")) and cores:
         return f"{cores.group(1)}-core CPU"
-    return suite.short(m)
+    return suite.short(m).replace(" 80GB HBM3", "")  # the card; benchmarks/README.md names its model
 
 
 def _iqm_mean_std(st: dict) -> str:
@@ -118,7 +119,7 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
                 ref = f"{zoo} (SB3 zoo, 1 seed)" if zoo is not None else "no SB3 zoo figure"
-                lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): return IQM (mean ± std) "
+                lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): return "
                              f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
                              f"{ref} | {ratio} |")

@@ -18,6 +18,14 @@ Results are written to ``--out`` after every run, so a run cut short keeps what 
 later call with the same ``--out`` and comparison trains only the seeds it lacks. With
 ``--vmap-seeds K`` our trainer trains K seeds at a time in one vmapped program (brax's trainer
 has no such mode and runs its seeds one by one).
+
+With ``--ours-preset parallel``, ours trains with its own preset as tuned for the task instead of
+brax's configuration: each trainer at its own tuned settings, at equal env steps on brax's env.
+``--brax-from FILE`` takes brax's runs from a file of the same brax comparison, so such a
+comparison trains only ours:
+
+    python benchmarks/returns_vs_brax.py --env halfcheetah --seeds 5 --timesteps 19988480 --trainers rl_jax \
+        --ours-preset parallel --vmap-seeds 5 --brax-from benchmarks/results/gpu/returns_ppo_vs_brax_halfcheetah_h200.json
 """
 
 from __future__ import annotations
@@ -46,7 +54,7 @@ import envs
 import ppo_vs_brax
 import returns
 import sac_vs_brax
-from rl_jax import evaluation, ppo, sac
+from rl_jax import evaluation, ppo, presets, sac
 from rl_jax.utils import as_float_arrays
 
 
@@ -102,14 +110,16 @@ def _brax_curve(reports):
     return curve
 
 
-def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None):
+def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None, preset=None):
     """rl_jax's trainer on ``env``, the ``seeds`` vmapped in one program; returns ``(apply(state,
     obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
     a curve holds each per-iteration scalar metric (the training episodes' return, the losses,
-    KL, ...) at up to 100 points, to tell a run that never learned from one that learned and fell."""
+    KL, ...) at up to 100 points, to tell a run that never learned from one that learned and fell.
+    PPO with ``preset`` (a name and a task, ``("parallel", "halfcheetah")``): our preset as tuned
+    for the task instead of brax's configuration, for the whole iterations ``timesteps`` holds."""
     t = time.perf_counter()
     if algo == "ppo":
-        config, hp = ppo_vs_brax.ours_config(c)
+        config, hp = presets.get("ppo", *preset) if preset else ppo_vs_brax.ours_config(c)
         trainer = ppo.make_trainer(env, config)
         iterations = timesteps // config.batch_size
         steps = iterations * config.batch_size
@@ -194,22 +204,49 @@ def _thinned(curve, points=100):
     return out
 
 
-def _kept(out, algo, env, c, timesteps, episodes, target_entropy, warmup_actions):
+def _identity(algo, env, c, timesteps, episodes):
+    """What makes brax's runs of two files the same comparison."""
+    return dict(algo=algo, env=env, config=c, timesteps_per_run=timesteps, episodes_per_evaluation=episodes)
+
+
+def _ours(target_entropy, warmup_actions, preset):
+    """What, beside :func:`_identity`, makes our runs of two files the same."""
+    return dict(ours_target_entropy_per_dim=target_entropy, ours_warmup_actions=warmup_actions, ours_preset=preset)
+
+
+def _load(path):
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
+
+
+def _kept(out, identity, ours):
     """The runs an earlier call wrote to ``out`` for the same comparison (none if it differs);
     each run names its machine, since seeds of one file may come from different calls."""
-    try:
-        with open(out) as f:
-            old = json.load(f)
-    except (OSError, ValueError):
+    old = _load(out)
+    if old is None:
         return {"brax": [], "rl_jax": []}
-    same = (old.get("algo"), old.get("env"), old.get("config"), old.get("timesteps_per_run"),
-            old.get("episodes_per_evaluation"), old.get("ours_target_entropy_per_dim"),
-            old.get("ours_warmup_actions")) == (algo, env, c, timesteps, episodes, target_entropy, warmup_actions)
-    if not same:
+    # a file from before ours_preset existed trained ours with brax's configuration
+    if any(old.get(k, None) != v for k, v in {**identity, **ours}.items()):
         print(f"{out} holds another comparison: starting afresh", flush=True)
         return {"brax": [], "rl_jax": []}
     runs = old.get("runs", {})
     return {t: list(runs.get(t, [])) for t in ("brax", "rl_jax")}
+
+
+def _brax_runs_from(path, identity):
+    """brax's runs from another file of the same brax comparison (its runs of ours may differ:
+    another preset, an ablation); an error message instead where the file is not one."""
+    old = _load(path)
+    if old is None:
+        return None, f"--brax-from: {path!r} is not a readable returns_vs_brax JSON file"
+    differ = [k for k, v in identity.items() if old.get(k) != v]
+    if differ:
+        return None, (f"--brax-from: {path} compares another run of brax's trainer: its {', '.join(differ)} "
+                      f"differ ({'; '.join(f'{k}={old.get(k)!r}' for k in differ)})")
+    return list(old.get("runs", {}).get("brax", [])), None
 
 
 def _write(out, summary):
@@ -237,6 +274,12 @@ def main():
     p.add_argument("--ours-warmup-actions", choices=sac.WARMUP_ACTIONS, default=None,
                    help="SAC: what acts in our warm-up (default: ours, uniform; brax's prefill samples its "
                         "initial policy, as 'policy' does)")
+    p.add_argument("--ours-preset", choices=sorted(presets.PPO_PRESETS), default=None,
+                   help="PPO: train ours with this preset as tuned for --env (its own configuration at the same "
+                        "env steps) instead of brax's configuration mapped onto ours")
+    p.add_argument("--brax-from", default=None,
+                   help="a returns_vs_brax JSON file of the same brax comparison (task, configuration, env "
+                        "steps, episodes) whose brax runs this one takes instead of training them again")
     p.add_argument("--trainers", default="brax,rl_jax",
                    help="which to train, comma-separated: brax, rl_jax (one alone: an ablation of the other's "
                         "runs kept elsewhere)")
@@ -269,6 +312,21 @@ def main():
         p.error("--ours-target-entropy: only for --algo sac")
     if args.ours_warmup_actions is not None and args.algo != "sac":
         p.error("--ours-warmup-actions: only for --algo sac")
+    if args.ours_preset is not None and args.algo != "ppo":
+        p.error("--ours-preset: only for --algo ppo")
+    preset = (args.ours_preset, args.env) if args.ours_preset else None
+    if preset:
+        batch = presets.get("ppo", *preset)[0].batch_size
+        if timesteps % batch:  # ours would train fewer env steps than brax's
+            p.error(f"--ours-preset: {args.ours_preset} on {args.env} trains {batch:,} env steps an iteration, "
+                    f"which does not divide --timesteps {timesteps:,}")
+    identity = _identity(args.algo, args.env, c, timesteps, args.episodes)
+    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, args.ours_preset)
+    borrowed = []
+    if args.brax_from:
+        borrowed, problem = _brax_runs_from(args.brax_from, identity)
+        if problem:
+            p.error(problem)
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -282,8 +340,8 @@ def main():
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
         return float(np.mean(np.asarray(res["return"])))
 
-    results = _kept(out, args.algo, args.env, c, timesteps, args.episodes, args.ours_target_entropy,
-                    args.ours_warmup_actions)
+    results = _kept(out, identity, ours_identity)
+    results["brax"] += [r for r in borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
 
     def summary():
         stats = {}
@@ -295,9 +353,9 @@ def main():
         here = brax_compat.meta()
         machines = sorted({x["machine"] for rows in results.values() for x in rows if x.get("machine")})
         here["machine"] = "; ".join(machines) or here["machine"]
-        return {**here, "algo": args.algo, "env": args.env, "config": c, "timesteps_per_run": timesteps,
-                "episodes_per_evaluation": args.episodes, "ours_target_entropy_per_dim": args.ours_target_entropy,
-                "ours_warmup_actions": args.ours_warmup_actions,
+        ours_config = returns.preset_fields("ppo", *preset) if preset else None
+        return {**here, **identity, **ours_identity, "ours_config": ours_config,
+                "brax_runs_from": args.brax_from,
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
                 "runs": results, "across_seeds": stats}
 
@@ -320,7 +378,7 @@ def main():
     for ours in _groups(lacking, args.vmap_seeds):
         brax_up_to(ours[-1])  # the trainers alternate, so that a machine's drift touches both
         apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
-                                                        args.ours_target_entropy, args.ours_warmup_actions)
+                                                        args.ours_target_entropy, args.ours_warmup_actions, preset)
         for seed, state, curve in zip(ours, states, curves):
             results["rl_jax"].append({"seed": seed, "eval_return": score(apply, state), "wall_s": wall,
                                       "seeds_in_program": len(ours), "env_steps": steps,

@@ -318,12 +318,21 @@ def _returns(files: dict, st: _Style) -> list[str]:
             return next(iter(counts.values()))
         return ", ".join(f"{t} {n}" for t, n in counts.items())
 
+    def ours(v):
+        text = f"its `{v['ours_preset']}` preset" if v.get("ours_preset") else "brax's"
+        if v.get("ours_target_entropy_per_dim") is not None:
+            text += f", target entropy {v['ours_target_entropy_per_dim']:g} a dimension"
+        return text + (f", warm-up actions {v['ours_warmup_actions']}" if v.get("ours_warmup_actions") else "")
+
     rows = [(f"| {st.name(k)} | {_fmt(v.get('timesteps_per_run'))} | {seeds(v)} | "
-             f"{_mean_std(seed_stats(v, 'rl_jax'))} | {_mean_std(seed_stats(v, 'brax'))} |", v)
+             f"{_mean_std(seed_stats(v, 'rl_jax'))} | {_mean_std(seed_stats(v, 'brax'))} | {ours(v)} |", v)
             for k, v in files.items()]
-    return st.table(["## Evaluation return against brax's own trainers at equal env steps (seeds)", ""],
-                    "| comparison | env steps per run | seeds | rl_jax IQM, mean ± std (min–max) | brax IQM, mean ± std (min–max) |",
-                    rows)
+    return st.table(["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
+                     "Both trainers' final policies scored by the same deterministic evaluation on brax's env "
+                     "(`returns_vs_brax.py`), brax's at its published configuration for the task, ours at that "
+                     "configuration mapped onto ours or at one of its own presets as tuned for the task.", ""],
+                    "| comparison | env steps per run | seeds | rl_jax IQM, mean ± std (min–max) | brax IQM, mean ± std (min–max) "
+                    "| rl_jax's configuration |", rows)
 
 
 def short_of_seeds(row: dict) -> bool:

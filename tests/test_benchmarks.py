@@ -577,6 +577,71 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
         assert says in capsys.readouterr().err and order == [0, 1, [0, 1], 2, 3, [2, 3]]
 
 
+def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_another_file(tmp_path, monkeypatch, capsys):
+    """``--ours-preset`` trains ours with its own preset for the task, and ``--brax-from`` takes
+    brax's runs from a file of the same brax comparison instead of training them again (each
+    trainer at its own settings, brax's seeds paid for once). A file of another brax comparison,
+    a preset whose iteration does not divide the env steps, and a preset for SAC are refused
+    before anything trains; a file of ours at brax's configuration is not mixed in."""
+    import sys
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    calls = []
+
+    def fake_ours(algo, env, c, timesteps, seeds, target_entropy, warmup_actions, preset):
+        calls.append((list(seeds), preset))
+        return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
+
+    def fake_brax(*a):
+        raise AssertionError("brax's runs come from --brax-from")
+
+    monkeypatch.setattr(mod, "train_ours", fake_ours)
+    monkeypatch.setattr(mod, "train_brax", fake_brax)
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [7.0]})
+    c = dict(mod.ppo_vs_brax.CONFIGS["inverted_pendulum"])
+    ident = mod._identity("ppo", "inverted_pendulum", c, 163_840, 16)
+    theirs = tmp_path / "theirs.json"
+    theirs.write_text(json.dumps({**ident, "runs": {"brax": [{"seed": s, "eval_return": 3.0 + s} for s in range(3)],
+                                                    "rl_jax": [{"seed": 0, "eval_return": 1.0}]}}))
+    out = tmp_path / "r.json"
+
+    def main(*flags):
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--timesteps", "163840", "--out", str(out), *flags])
+        mod.main()
+        return json.loads(out.read_text())
+
+    done = main("--seeds", "3", "--trainers", "rl_jax", "--ours-preset", "quick", "--vmap-seeds", "3",
+                "--brax-from", str(theirs))
+    assert calls == [([0, 1, 2], ("quick", "inverted_pendulum"))]
+    assert [r["eval_return"] for r in done["runs"]["brax"]] == [3.0, 4.0, 5.0]  # theirs, not trained again
+    assert [r["eval_return"] for r in done["runs"]["rl_jax"]] == [7.0] * 3  # ours alone, not theirs' rl_jax run
+    assert done["ours_preset"] == "quick" and done["brax_runs_from"] == str(theirs)
+    assert done["ours_config"]["num_envs"] == "32" and done["ours_config"]["learning_rate"] == "0.001"
+    assert done["across_seeds"]["brax"]["mean"] == 4.0
+    import suite
+    assert "| 4.0 ± 0.8 (3.0–5.0) | its `quick` preset |" in "\n".join(suite.tables({"returns_ppo_parallel_vs_brax": done}))
+    main("--seeds", "3", "--trainers", "rl_jax", "--vmap-seeds", "3")  # ours at brax's configuration: afresh
+    assert calls[-1] == ([0, 1, 2], None) and "holds another comparison" in capsys.readouterr().out
+    for flags, says in ((["--brax-from", str(tmp_path / "none.json")], "is not a readable returns_vs_brax JSON"),
+                        (["--brax-from", str(theirs), "--episodes", "8"], "its episodes_per_evaluation differ"),
+                        (["--ours-preset", "parallel"], "trains 65,536 env steps an iteration, which does not divide"),
+                        (["--algo", "sac", "--timesteps", "59392", "--ours-preset", "quick"], "--ours-preset: only for --algo ppo")):
+        with pytest.raises(SystemExit):
+            main(*flags)
+        assert says in capsys.readouterr().err
+    assert len(calls) == 2
+    recorded = []
+
+    def stop(*a):
+        recorded.append(a)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mod.presets, "get", stop)  # the real train_ours takes the preset as tuned for the task
+    with pytest.raises(KeyboardInterrupt):
+        _script("returns_vs_brax").train_ours("ppo", None, c, 163_840, [0], preset=("parallel", "halfcheetah"))
+    assert recorded == [("ppo", "parallel", "halfcheetah")]
+
+
 def test_returns_vs_brax_keeps_brax_ppo_losses_at_the_ends_of_the_parts_ours_trains_in(monkeypatch):
     """brax's PPO trains in as many epochs as ``_chunks`` splits our run into, a number that
     divides its training steps (brax rounds each epoch up, so any other would add steps), and
