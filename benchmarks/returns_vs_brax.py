@@ -246,7 +246,8 @@ def _brax_runs_from(path, identity):
     if differ:
         return None, (f"--brax-from: {path} compares another run of brax's trainer: its {', '.join(differ)} "
                       f"differ ({'; '.join(f'{k}={old.get(k)!r}' for k in differ)})")
-    return list(old.get("runs", {}).get("brax", [])), None
+    # a run from before runs named their machine trained on the file's
+    return [dict(r, machine=r.get("machine") or old.get("machine")) for r in old.get("runs", {}).get("brax", [])], None
 
 
 def _write(out, summary):

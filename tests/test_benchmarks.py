@@ -601,7 +601,8 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     c = dict(mod.ppo_vs_brax.CONFIGS["inverted_pendulum"])
     ident = mod._identity("ppo", "inverted_pendulum", c, 163_840, 16)
     theirs = tmp_path / "theirs.json"
-    theirs.write_text(json.dumps({**ident, "runs": {"brax": [{"seed": s, "eval_return": 3.0 + s} for s in range(3)],
+    theirs.write_text(json.dumps({**ident, "machine": "their box",
+                                  "runs": {"brax": [{"seed": s, "eval_return": 3.0 + s} for s in range(3)],
                                                     "rl_jax": [{"seed": 0, "eval_return": 1.0}]}}))
     out = tmp_path / "r.json"
 
@@ -616,6 +617,7 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     assert [r["eval_return"] for r in done["runs"]["brax"]] == [3.0, 4.0, 5.0]  # theirs, not trained again
     assert [r["eval_return"] for r in done["runs"]["rl_jax"]] == [7.0] * 3  # ours alone, not theirs' rl_jax run
     assert done["ours_preset"] == "quick" and done["brax_runs_from"] == str(theirs)
+    assert done["runs"]["brax"][0]["machine"] == "their box" and "their box" in done["machine"]  # not only ours'
     assert done["ours_config"]["num_envs"] == "32" and done["ours_config"]["learning_rate"] == "0.001"
     assert done["across_seeds"]["brax"]["mean"] == 4.0
     import suite
