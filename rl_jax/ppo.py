@@ -174,6 +174,10 @@ class PPOHyperparams:
     # (the default): as the objective says (only kl_adaptive adapts), with no select in the
     # program. A sweep sets it to train kl_adaptive runs in one program with clip_kl ones.
     adapt_kl_beta: Any = None
+    # early stopping of the update, per run: once a minibatch's KL(π_old || π) before its step
+    # exceeds 1.5 × target_kl, that step and all later ones of the update are skipped (SB3's and
+    # CleanRL's target_kl; inf: never). None (the default): no check, with no select in the program.
+    target_kl: Any = None
 
     def validate(self) -> "PPOHyperparams":
         """Checks concrete values (scalars or arrays); raises ``ValueError`` naming the field."""
@@ -194,6 +198,10 @@ class PPOHyperparams:
         check("clip_eps", lambda v: v > 0, "> 0 (inf: no clipping)")
         if self.active_epochs is not None:
             check("active_epochs", lambda v: (v >= 1) & (v == np.round(v)), "a whole number >= 1 (or None: all epochs)")
+        if self.target_kl is not None:
+            v = np.asarray(self.target_kl, dtype=np.float64)
+            if np.any(np.isnan(v)) or not np.all(v > 0):
+                raise ValueError(f"ppo hyperparameter target_kl must be > 0 (inf: never stop; or None: no check), got {v}")
         if self.adapt_kl_beta is not None:
             check("adapt_kl_beta", lambda v: (v == 0) | (v == 1), "0 or 1 (or None: as the objective says)")
         check("value_clip_eps", lambda v: v > 0, "> 0")
@@ -275,6 +283,7 @@ class _Segments:
 class _SGDCarry:
     params: Any
     opt_state: Any
+    stopped: Any = False  # with hp.target_kl: the update has stopped early
 
 
 @struct.dataclass
@@ -501,7 +510,14 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             updates, opt_state = optimizer.update(grads, carry.opt_state, carry.params)
             params = optax.apply_updates(carry.params, updates)
             metrics["grad_norm"] = optax.global_norm(grads)
-            return _SGDCarry(params, opt_state), metrics
+            stopped = carry.stopped
+            if hp.target_kl is not None:
+                # the minibatch's KL is that of the parameters before this step, as SB3 checks it
+                stopped = stopped | (metrics["kl"] > 1.5 * hp.target_kl)
+                params, opt_state = jax.tree_util.tree_map(lambda old, new: jnp.where(stopped, old, new),
+                                                           (carry.params, carry.opt_state), (params, opt_state))
+                metrics["steps_taken"] = 1.0 - stopped.astype(jnp.float32)
+            return _SGDCarry(params, opt_state, stopped), metrics
 
         def epoch_step(carry: _EpochCarry, _):
             key, k_perm = jax.random.split(carry.key)
@@ -513,7 +529,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, (shuffled, k_ent))
             return _EpochCarry(sgd, key), metrics
 
-        carry0 = _EpochCarry(_SGDCarry(state.params, state.opt_state), key)
+        carry0 = _EpochCarry(_SGDCarry(state.params, state.opt_state, jnp.zeros((), bool)), key)
         if hp.active_epochs is None:
             final, metrics = jax.lax.scan(epoch_step, carry0, None, length=config.num_epochs)
             metrics = jax.tree_util.tree_map(jnp.mean, metrics)

@@ -522,3 +522,44 @@ def test_normalize_rewards_needs_the_batch_to_keep_its_envs(small_hp):
     learner.update(state, _walk_batch(8, 6, 3, 2), small_hp, jax.random.key(1))  # [T, num_envs]: fine
     with pytest.raises(ValueError, match="normalize_rewards: the batch has 3 envs, config.num_envs is 6"):
         learner.update(state, _walk_batch(16, 3, 3, 2, truncations=()), small_hp, jax.random.key(1))
+
+
+def test_target_kl_stops_the_update_once_a_minibatch_drifts_too_far():
+    """``target_kl``: a minibatch whose KL(π_old || π) before its step exceeds 1.5 × target_kl
+    takes no step, and nor does any after it in the update. inf is the unchecked update, bit
+    for bit; a tiny target lets only the first step run (its KL is that of the collecting
+    policy, 0); vmapped over runs, each stops as it would alone."""
+    T, B, D, A = 8, 4, 3, 2
+    config = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=3, num_minibatches=2, policy_hidden=(8,),
+                           value_hidden=(8,), normalize_observations=False)
+    hp = ppo.PPOHyperparams(learning_rate=3e-2)
+    learner = ppo.make_learner(config, D, A)
+    s0 = learner.init(jax.random.key(0), hp)
+    batch = _walk_batch(T, B, D, A)
+    # the batch as the initial policy collected it, so that the first minibatch's KL is 0
+    action, extras = learner.act(s0, batch.obs.reshape(T * B, D), jax.random.key(5))
+    batch = batch.replace(action=action.reshape(T, B, A),
+                          **{k: v.reshape(T, B, *v.shape[1:]) for k, v in extras.items()})
+    key = jax.random.key(1)
+    update = jax.jit(learner.update)
+    unchecked, m_none = update(s0, batch, hp, key)
+    never, m_inf = update(s0, batch, hp.replace(target_kl=float("inf")), key)
+    for x, y in zip(_leaves(unchecked.params), _leaves(never.params)):
+        np.testing.assert_array_equal(x, y)
+    assert "steps_taken" not in m_none and float(m_inf["steps_taken"]) == 1.0
+    tiny = hp.replace(target_kl=1e-5)
+    first, m_tiny = update(s0, batch, tiny, key)
+    assert float(m_tiny["steps_taken"]) == pytest.approx(1 / 6)  # one of 3 epochs × 2 minibatches
+    moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(_leaves(first.params), _leaves(s0.params)))
+    assert moved > 1e-4  # the first step ran
+    assert 0 < float(m_tiny["policy_kl"]) < float(m_none["policy_kl"])
+    runs = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float32) for v in x]),
+                                  hp.replace(target_kl=float("inf")), tiny)
+    both, m_both = jax.jit(jax.vmap(lambda h: learner.update(s0, batch, h, key)))(runs)
+    _params_close(jax.tree_util.tree_map(lambda x: x[0], both.params), never.params, rtol=1e-5, atol=1e-6)
+    _params_close(jax.tree_util.tree_map(lambda x: x[1], both.params), first.params, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(m_both["steps_taken"], [1.0, 1 / 6], rtol=1e-6)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"target_kl must be > 0 \(inf: never stop; or None: no check\)"):
+            ppo.PPOHyperparams(target_kl=bad).validate()
+    ppo.PPOHyperparams(target_kl=float("inf")).validate()

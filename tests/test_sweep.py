@@ -395,6 +395,20 @@ def test_a_fused_sweep_is_one_program_and_trains_each_run_as_its_own(swept, tmp_
     assert np.all(clip2_fraction == 0) and np.allclose(kls["is", 2], kls["clip", 2], rtol=1e-4)
 
 
+def test_runs_with_and_without_target_kl_share_one_program():
+    """A sweep over PPO's target_kl that includes the default (unset: no check) batches it as
+    inf, a check that never stops; an optional hyperparameter with no such stand-in must still
+    be set by all runs of a program or by none."""
+    from rl_jax import ppo
+
+    batched = sw._batched_hp("ppo", [ppo.PPOHyperparams(), ppo.PPOHyperparams(target_kl=0.02)], 1)
+    np.testing.assert_allclose(np.asarray(batched.target_kl), [np.inf, 0.02])
+    assert batched.active_epochs is None
+    assert sw._batched_hp("ppo", [ppo.PPOHyperparams()] * 2, 1).target_kl is None  # unset by all: no check
+    with pytest.raises(ValueError, match="must all set, or all leave unset"):
+        sw._batched_hp("ppo", [ppo.PPOHyperparams(), ppo.PPOHyperparams(active_epochs=2.0)], 1)
+
+
 def test_chunk_size_from_the_footprint(small_trainer):
     batched = sw._batched_hp("ppo", [sw.expand(tiny_spec())[0].hp], small_trainer.env.action_size)
     hp = jax.tree_util.tree_map(lambda x: x[0], batched)
