@@ -175,8 +175,9 @@ class PPOHyperparams:
     # program. A sweep sets it to train kl_adaptive runs in one program with clip_kl ones.
     adapt_kl_beta: Any = None
     # early stopping of the update, per run: once a minibatch's KL(π_old || π) before its step
-    # exceeds 1.5 × target_kl, that step and all later ones of the update are skipped (SB3's and
-    # CleanRL's target_kl; inf: never). None (the default): no check, with no select in the program.
+    # exceeds 1.5 × target_kl, that step and all later ones of the update are skipped (SB3's rule,
+    # with the exact KL of the two policies where SB3 estimates it from samples; inf: never). None
+    # (the default): no check, with no select in the program.
     target_kl: Any = None
 
     def validate(self) -> "PPOHyperparams":
@@ -299,6 +300,17 @@ def _lr_multiplier(config: PPOConfig) -> Callable[[jax.Array], jax.Array]:
     if config.lr_schedule == "cosine":
         return optax.cosine_decay_schedule(1.0, total)
     return optax.constant_schedule(1.0)
+
+
+def _unless(stopped, old, new):
+    """``new`` where the update has not stopped, else ``old``; except the learning-rate
+    schedule's count, which moves on at a skipped step: the schedule is laid out over every
+    minibatch slot of the run, so that it ends where it was planned to (Adam's own count, like
+    the parameters, stays)."""
+    schedule = lambda x: isinstance(x, optax.ScaleByScheduleState)
+    return jax.tree_util.tree_map(
+        lambda o, n: n if schedule(n) else jax.tree_util.tree_map(lambda a, b: jnp.where(stopped, a, b), o, n),
+        old, new, is_leaf=schedule)
 
 
 def _optimizer(config: PPOConfig, hp: PPOHyperparams) -> optax.GradientTransformation:
@@ -514,8 +526,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             if hp.target_kl is not None:
                 # the minibatch's KL is that of the parameters before this step, as SB3 checks it
                 stopped = stopped | (metrics["kl"] > 1.5 * hp.target_kl)
-                params, opt_state = jax.tree_util.tree_map(lambda old, new: jnp.where(stopped, old, new),
-                                                           (carry.params, carry.opt_state), (params, opt_state))
+                params, opt_state = _unless(stopped, (carry.params, carry.opt_state), (params, opt_state))
                 metrics["steps_taken"] = 1.0 - stopped.astype(jnp.float32)
             return _SGDCarry(params, opt_state, stopped), metrics
 

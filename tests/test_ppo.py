@@ -550,6 +550,16 @@ def test_target_kl_stops_the_update_once_a_minibatch_drifts_too_far():
     tiny = hp.replace(target_kl=1e-5)
     first, m_tiny = update(s0, batch, tiny, key)
     assert float(m_tiny["steps_taken"]) == pytest.approx(1 / 6)  # one of 3 epochs × 2 minibatches
+
+    def counts(state):  # Adam's steps taken, and the learning-rate schedule's slots passed
+        import optax
+        nodes = jax.tree_util.tree_leaves(state.opt_state, is_leaf=lambda x: isinstance(
+            x, (optax.ScaleByAdamState, optax.ScaleByScheduleState)))
+        return tuple(int(n.count) for n in nodes if isinstance(n, (optax.ScaleByAdamState, optax.ScaleByScheduleState)))
+
+    # the stopping step and those after it leave Adam as it was; the schedule moves on, so a
+    # decaying learning rate still ends where it was planned to
+    assert counts(first) == (1, 6) and counts(unchecked) == (6, 6)
     moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(_leaves(first.params), _leaves(s0.params)))
     assert moved > 1e-4  # the first step ran
     assert 0 < float(m_tiny["policy_kl"]) < float(m_none["policy_kl"])

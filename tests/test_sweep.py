@@ -396,15 +396,21 @@ def test_a_fused_sweep_is_one_program_and_trains_each_run_as_its_own(swept, tmp_
 
 
 def test_runs_with_and_without_target_kl_share_one_program():
-    """A sweep over PPO's target_kl that includes the default (unset: no check) batches it as
-    inf, a check that never stops; an optional hyperparameter with no such stand-in must still
+    """A sweep over PPO's target_kl that includes the default (unset: no check) trains the unset
+    run as inf, a check that never stops, so that all its runs share one compiled program; the
+    results still report it unset. An optional hyperparameter with no such stand-in must still
     be set by all runs of a program or by none."""
     from rl_jax import ppo
 
-    batched = sw._batched_hp("ppo", [ppo.PPOHyperparams(), ppo.PPOHyperparams(target_kl=0.02)], 1)
-    np.testing.assert_allclose(np.asarray(batched.target_kl), [np.inf, 0.02])
-    assert batched.active_epochs is None
-    assert sw._batched_hp("ppo", [ppo.PPOHyperparams()] * 2, 1).target_kl is None  # unset by all: no check
+    spec = sw.SweepSpec.from_dict(dict(algo="ppo", env="cartpole", preset="quick", num_timesteps=4096, seeds=[0],
+                                       grid={"target_kl": [None, 0.1]}))
+    unset, set_ = sw.expand(spec)
+    assert unset.static_key == set_.static_key
+    assert unset.hp.target_kl is None and unset.program_hp.target_kl == float("inf")
+    batched = sw._batched_hp("ppo", [unset.program_hp, set_.program_hp], 1)
+    np.testing.assert_allclose(np.asarray(batched.target_kl), [np.inf, 0.1])
+    alone = sw.SweepSpec.from_dict(dict(algo="ppo", env="cartpole", preset="quick", num_timesteps=4096, seeds=[0]))
+    assert sw.expand(alone)[0].program_hp.target_kl is None  # unset by all: no check in the program
     with pytest.raises(ValueError, match="must all set, or all leave unset"):
         sw._batched_hp("ppo", [ppo.PPOHyperparams(), ppo.PPOHyperparams(active_epochs=2.0)], 1)
 

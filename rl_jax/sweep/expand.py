@@ -87,7 +87,23 @@ def expand(spec: SweepSpec) -> List[Configuration]:
             continue  # a repeated point (e.g. the same random choice twice) is one configuration
         seen.add(digest)
         out.append(Configuration(digest, params, config, hp, env_updates, num_iterations))
-    return out
+    return _fill_unset(spec.algo, out)
+
+
+# Optional hyperparameters whose unset value a traced one stands for: PPO's target_kl unset (no
+# check) trains as inf (a check that never stops), bit for bit.
+_UNSET_AS = {"ppo": {"target_kl": float("inf")}}
+
+
+def _fill_unset(algo: str, configs: List[Configuration]) -> List[Configuration]:
+    """Where some configurations set such a hyperparameter and others leave it unset, the
+    unset ones' programs get its stand-in, so that they share one compiled program."""
+    for k, off in _UNSET_AS.get(algo, {}).items():
+        if len({getattr(c.program_hp, k) is None for c in configs}) > 1:
+            for c in configs:
+                if getattr(c.program_hp, k) is None:
+                    c.program_hp = c.program_hp.replace(**{k: off})
+    return configs
 
 
 # Fields added after sweeps had been written, at their defaults: left out of a configuration's
@@ -163,7 +179,7 @@ def _fuse_group(members: List[Configuration]) -> None:
     fuse_epochs = len(epochs) > 1 and all(c.config.lr_schedule == "constant" and c.hp.active_epochs is None
                                           for c in members)  # (a run's own active_epochs: left static)
     for c in members:
-        cfg, hp, fused = c.config, c.hp, []
+        cfg, hp, fused = c.config, c.program_hp, []  # (program_hp: hp, or hp with _fill_unset's stand-ins)
         if fuse_objective:
             if "kl_adaptive" in objectives and hp.adapt_kl_beta is None:  # every run carries the flag
                 hp = hp.replace(adapt_kl_beta=0.0)  # (one pytree to stack); a value the user set stays

@@ -67,11 +67,6 @@ def make_trainer(spec: SweepSpec, conf: Configuration):
     return env, {"ppo": ppo, "sac": sac}[spec.algo].make_trainer(env, conf.program_config)
 
 
-# Optional hyperparameters whose unset value a traced one can stand for: PPO's target_kl None
-# (no check) acts as inf (a check that never stops).
-_UNSET_AS = {"ppo": {"target_kl": float("inf")}}
-
-
 def _batched_hp(algo: str, hps: Sequence[Any], action_size: int):
     """Every hyperparameter as a float32 array with a leading run axis."""
     import jax.numpy as jnp
@@ -79,9 +74,6 @@ def _batched_hp(algo: str, hps: Sequence[Any], action_size: int):
     if algo == "sac":
         hps = [h.replace(target_entropy=-float(action_size)) if h.target_entropy is None else h for h in hps]
     fields = [f.name for f in dataclasses.fields(hps[0])]
-    for k, off in _UNSET_AS.get(algo, {}).items():  # runs with the check and without it in one program
-        if len({getattr(h, k) is None for h in hps}) > 1:
-            hps = [h.replace(**{k: off}) if getattr(h, k) is None else h for h in hps]
     unset = {k for k in fields if getattr(hps[0], k) is None}  # e.g. PPO's active_epochs: all runs alike
     if any((getattr(h, k) is None) != (k in unset) for h in hps for k in fields):
         raise ValueError("the runs of one program must all set, or all leave unset, each optional hyperparameter")
