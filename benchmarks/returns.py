@@ -124,11 +124,16 @@ def _spelled(value: str) -> str:
 
 
 def resolved(fields, overrides):
-    """The values a run trained with: the preset's fields on the task, then the overrides. None
-    for a row written before rows recorded the preset's fields: it matches nothing."""
+    """The values a run trained with: the preset's fields on the task, then the overrides,
+    without fields added since at their defaults (a row written before them trained those
+    defaults). None for a row written before rows recorded the preset's fields: it matches nothing."""
+    from rl_jax.sweep.expand import _LATER_DEFAULTS
+
     if fields is None:
         return None
-    return {k: _spelled(v) for k, v in {**fields, **(overrides or {})}.items()}
+    later = {k: _spelled(str(v)) for k, v in _LATER_DEFAULTS.items()}
+    values = {k: _spelled(v) for k, v in {**fields, **(overrides or {})}.items()}
+    return {k: v for k, v in values.items() if later.get(k, object()) != v}
 
 
 def preset_fields(algo: str, preset: str, env: str) -> Dict[str, str]:

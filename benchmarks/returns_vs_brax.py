@@ -15,7 +15,8 @@ default.
     python benchmarks/returns_vs_brax.py --algo ppo --env ant --seeds 3 --timesteps 10000000   # a GPU
 
 Results are written to ``--out`` after every run, so a run cut short keeps what it finished; a
-later call with the same ``--out`` and comparison trains only the seeds it lacks. With
+later call with the same ``--out`` and comparison trains only the seeds it lacks (an ``--out`` that
+holds another comparison is refused, not overwritten). With
 ``--vmap-seeds K`` our trainer trains K seeds at a time in one vmapped program (brax's trainer
 has no such mode and runs its seeds one by one).
 
@@ -210,8 +211,11 @@ def _identity(algo, env, c, timesteps, episodes):
 
 
 def _ours(target_entropy, warmup_actions, preset):
-    """What, beside :func:`_identity`, makes our runs of two files the same."""
-    return dict(ours_target_entropy_per_dim=target_entropy, ours_warmup_actions=warmup_actions, ours_preset=preset)
+    """What, beside :func:`_identity`, makes our runs of two files the same: with a preset
+    (``(name, task)``), each of its fields too, so that a preset tuned again is another comparison."""
+    fields = returns.preset_fields("ppo", *preset) if preset else None
+    return dict(ours_target_entropy_per_dim=target_entropy, ours_warmup_actions=warmup_actions,
+                ours_preset=preset[0] if preset else None, ours_config=fields)
 
 
 def _load(path):
@@ -223,17 +227,21 @@ def _load(path):
 
 
 def _kept(out, identity, ours):
-    """The runs an earlier call wrote to ``out`` for the same comparison (none if it differs);
-    each run names its machine, since seeds of one file may come from different calls."""
+    """The runs an earlier call wrote to ``out`` for the same comparison, and the fields in
+    which the file's comparison differs where it is another (then no runs: the caller must not
+    overwrite it). Each run names its machine, since seeds of one file may come from different calls."""
     old = _load(out)
     if old is None:
-        return {"brax": [], "rl_jax": []}
-    # a file from before ours_preset existed trained ours with brax's configuration
-    if any(old.get(k, None) != v for k, v in {**identity, **ours}.items()):
-        print(f"{out} holds another comparison: starting afresh", flush=True)
-        return {"brax": [], "rl_jax": []}
+        return {"brax": [], "rl_jax": []}, []
+    # (a file from before ours_preset and ours_config existed trained ours at brax's configuration)
+    def same(k, v):  # a preset's fields as a run resolves them: one added since at its default is none
+        return returns.resolved(old.get(k), {}) == returns.resolved(v, {}) if k == "ours_config" else old.get(k) == v
+
+    differ = [k for k, v in {**identity, **ours}.items() if not same(k, v)]
+    if differ:
+        return None, differ
     runs = old.get("runs", {})
-    return {t: list(runs.get(t, [])) for t in ("brax", "rl_jax")}
+    return {t: list(runs.get(t, [])) for t in ("brax", "rl_jax")}, []
 
 
 def _brax_runs_from(path, identity):
@@ -246,8 +254,9 @@ def _brax_runs_from(path, identity):
     if differ:
         return None, (f"--brax-from: {path} compares another run of brax's trainer: its {', '.join(differ)} "
                       f"differ ({'; '.join(f'{k}={old.get(k)!r}' for k in differ)})")
-    # a run from before runs named their machine trained on the file's
-    return [dict(r, machine=r.get("machine") or old.get("machine")) for r in old.get("runs", {}).get("brax", [])], None
+    # each run names the file it came from, and (a run from before runs named it) the file's machine
+    return [dict(r, machine=r.get("machine") or old.get("machine"), from_file=r.get("from_file") or path)
+            for r in old.get("runs", {}).get("brax", [])], None
 
 
 def _write(out, summary):
@@ -322,7 +331,7 @@ def main():
             p.error(f"--ours-preset: {args.ours_preset} on {args.env} trains {batch:,} env steps an iteration, "
                     f"which does not divide --timesteps {timesteps:,}")
     identity = _identity(args.algo, args.env, c, timesteps, args.episodes)
-    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, args.ours_preset)
+    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, preset)
     borrowed = []
     if args.brax_from:
         borrowed, problem = _brax_runs_from(args.brax_from, identity)
@@ -331,7 +340,12 @@ def main():
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    out = args.out or brax_compat.default_out(f"returns_{args.algo}_vs_brax", args.env, "brax")
+    named = f"_{args.ours_preset}" if args.ours_preset else ""
+    out = args.out or brax_compat.default_out(f"returns_{args.algo}{named}_vs_brax", args.env, "brax")
+    results, differ = _kept(out, identity, ours_identity)
+    if differ:  # its runs are no seeds of this comparison, and would be overwritten
+        p.error(f"--out: {out} holds another comparison (its {', '.join(differ)} differ): name another --out")
+    results["brax"] += [r for r in borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
     env = envs.make(f"brax:{args.env}", episode_length=c["episode_length"])
     def score(apply, params):
         # the parameters are an argument, not constants of the program, so that with
@@ -341,8 +355,6 @@ def main():
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
         return float(np.mean(np.asarray(res["return"])))
 
-    results = _kept(out, identity, ours_identity)
-    results["brax"] += [r for r in borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
 
     def summary():
         stats = {}
@@ -354,9 +366,8 @@ def main():
         here = brax_compat.meta()
         machines = sorted({x["machine"] for rows in results.values() for x in rows if x.get("machine")})
         here["machine"] = "; ".join(machines) or here["machine"]
-        ours_config = returns.preset_fields("ppo", *preset) if preset else None
-        return {**here, **identity, **ours_identity, "ours_config": ours_config,
-                "brax_runs_from": args.brax_from,
+        borrowed_from = sorted({x["from_file"] for x in results["brax"] if x.get("from_file")})
+        return {**here, **identity, **ours_identity, "brax_runs_from": "; ".join(borrowed_from) or None,
                 "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
                 "runs": results, "across_seeds": stats}
 

@@ -522,8 +522,10 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert kept["across_seeds"]["brax"]["mean"] == 2.0
     here = kept["runs"]["brax"][1]["machine"]
     assert kept["machine"] == "; ".join(sorted({"another box", here}))  # the file names both
-    main("--seeds", "1", "--timesteps", "163840")  # another comparison: starts afresh
-    assert trained == [0, 1, 2, 0]
+    before = out.read_text()
+    with pytest.raises(SystemExit):  # another comparison: refused, the file as it was
+        main("--seeds", "1", "--timesteps", "163840")
+    assert trained == [0, 1, 2] and out.read_text() == before
 
 
 def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, monkeypatch, capsys):
@@ -622,8 +624,17 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     assert done["across_seeds"]["brax"]["mean"] == 4.0
     import suite
     assert "| 4.0 ± 0.8 (3.0–5.0) | its `quick` preset |" in "\n".join(suite.tables({"returns_ppo_parallel_vs_brax": done}))
-    main("--seeds", "3", "--trainers", "rl_jax", "--vmap-seeds", "3")  # ours at brax's configuration: afresh
-    assert calls[-1] == ([0, 1, 2], None) and "holds another comparison" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # ours at brax's configuration into this file: refused before training
+        main("--seeds", "3", "--trainers", "rl_jax", "--vmap-seeds", "3")
+    assert len(calls) == 1 and "holds another comparison (its ours_preset, ours_config differ)" in capsys.readouterr().err
+    written = json.loads(out.read_text())
+    del written["ours_config"]["target_kl"]  # as a file from before the field existed (at its default)
+    out.write_text(json.dumps(written))
+    resumed = main("--seeds", "4", "--trainers", "rl_jax", "--ours-preset", "quick", "--vmap-seeds", "3")
+    assert calls[-1] == ([3], ("quick", "inverted_pendulum"))  # going on without --brax-from: theirs kept
+    assert [r["eval_return"] for r in resumed["runs"]["brax"]] == [3.0, 4.0, 5.0]
+    assert resumed["brax_runs_from"] == str(theirs) and resumed["runs"]["brax"][0]["from_file"] == str(theirs)
+    calls.pop()
     for flags, says in ((["--brax-from", str(tmp_path / "none.json")], "is not a readable returns_vs_brax JSON"),
                         (["--brax-from", str(theirs), "--episodes", "8"], "its episodes_per_evaluation differ"),
                         (["--ours-preset", "parallel"], "trains 65,536 env steps an iteration, which does not divide"),
@@ -631,7 +642,7 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
         with pytest.raises(SystemExit):
             main(*flags)
         assert says in capsys.readouterr().err
-    assert len(calls) == 2
+    assert len(calls) == 1
     recorded = []
 
     def stop(*a):
