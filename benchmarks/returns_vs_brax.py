@@ -348,12 +348,14 @@ def main():
     results["brax"] += [r for r in borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
     env = envs.make(f"brax:{args.env}", episode_length=c["episode_length"])
     def score(apply, params):
+        """The policy's mean return, and the seconds its evaluation took (compiling included)."""
+        t = time.perf_counter()
         # the parameters are an argument, not constants of the program, so that with
         # --compile-cache a later seed's evaluation loads the program the first one compiled
         fn = jax.jit(lambda params, k: evaluation.evaluate(env, functools.partial(apply, params), k, args.episodes,
                                                            c["episode_length"]))
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
-        return float(np.mean(np.asarray(res["return"])))
+        return float(np.mean(np.asarray(res["return"]))), time.perf_counter() - t
 
 
     def summary():
@@ -381,9 +383,10 @@ def main():
         for seed in [s for s in range(last + 1) if not kept("brax", s)]:
             apply, params, wall, curve = train_brax(args.algo, args.env, c, timesteps, seed)
             trained = {"epochs": _brax_epochs(c, timesteps), "curve": curve} if args.algo == "ppo" else {}
-            results["brax"].append({"seed": seed, "eval_return": score(apply, params), "wall_s": wall,
+            ret, eval_s = score(apply, params)
+            results["brax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
                                     "machine": brax_compat.machine(), **trained})
-            print(f"seed {seed}: brax {results['brax'][-1]['eval_return']:8.1f}", flush=True)
+            print(f"seed {seed}: brax {ret:8.1f} (evaluated in {eval_s:.0f} s)", flush=True)
             _write(out, summary())
 
     lacking = [s for s in range(args.seeds) if "rl_jax" in trainers and not kept("rl_jax", s)]
@@ -392,12 +395,12 @@ def main():
         apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
                                                         args.ours_target_entropy, args.ours_warmup_actions, preset)
         for seed, state, curve in zip(ours, states, curves):
-            results["rl_jax"].append({"seed": seed, "eval_return": score(apply, state), "wall_s": wall,
+            ret, eval_s = score(apply, state)
+            results["rl_jax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
                                       "seeds_in_program": len(ours), "env_steps": steps,
                                       "machine": brax_compat.machine(), "curve": curve})
-            print(f"seed {seed}: rl_jax {results['rl_jax'][-1]['eval_return']:8.1f} ({steps:,} env steps)",
-                  flush=True)
-        _write(out, summary())
+            print(f"seed {seed}: rl_jax {ret:8.1f} ({steps:,} env steps; evaluated in {eval_s:.0f} s)", flush=True)
+            _write(out, summary())  # each seed as it is scored: a call cut short keeps those it finished
     brax_up_to(args.seeds - 1)
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "

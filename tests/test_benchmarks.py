@@ -577,6 +577,20 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
             monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), *flags])
             mod.main()
         assert says in capsys.readouterr().err and order == [0, 1, [0, 1], 2, 3, [2, 3]]
+    out.unlink()
+    scored = []
+
+    def cut(*a, **k):  # the call's time runs out inside the second seed's evaluation
+        scored.append(1)
+        if len(scored) == 2:
+            raise KeyboardInterrupt
+        return {"return": [1.0]}
+
+    monkeypatch.setattr(mod.evaluation, "evaluate", cut)
+    with pytest.raises(KeyboardInterrupt):
+        main("--seeds", "2", "--trainers", "rl_jax", "--vmap-seeds", "2")
+    kept = json.loads(out.read_text())["runs"]["rl_jax"]  # the seed scored before the cut is kept
+    assert [r["seed"] for r in kept] == [0] and kept[0]["eval_s"] >= 0
 
 
 def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_another_file(tmp_path, monkeypatch, capsys):
