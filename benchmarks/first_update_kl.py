@@ -1,0 +1,79 @@
+"""Where the first PPO update's KL comes from: brax's configuration (scaled to the CPU) on our
+halfcheetah, its first iterations' KL from the collecting policy under both orders of the
+observation statistics' update (``obs_stats_update``) and both initialisations, and with a
+learning rate of 1e-12, at which only the statistics can move the policy.
+
+    python benchmarks/first_update_kl.py --out benchmarks/results/cpu/first_update_kl_halfcheetah.json
+
+Per run and iteration: ``kl`` (the mean over the update's minibatches of KL(π_old || π) before
+each step), ``policy_kl`` (after the update, over the batch) and ``clip_fraction``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import brax_compat  # noqa: E402
+import envs  # noqa: E402
+import ppo_vs_brax  # noqa: E402
+from rl_jax import ppo  # noqa: E402
+from rl_jax.utils import as_float_arrays  # noqa: E402
+
+VARIANTS = [  # (kernel_init, obs_stats_update, learning_rate or None: the configuration's)
+    ("lecun_uniform", "before", 1e-12), ("lecun_uniform", "before", None), ("lecun_uniform", "after", None),
+    ("orthogonal", "before", None), ("orthogonal", "after", None),
+]
+
+
+def first_iterations(env, c, kernel, order, lr, seeds, iterations):
+    config, hp = ppo_vs_brax.ours_config(c)
+    config = dataclasses.replace(config, kernel_init=kernel, obs_stats_update=order)
+    hp = as_float_arrays(hp if lr is None else hp.replace(learning_rate=lr))
+    trainer = ppo.make_trainer(env, config)
+    run = jax.jit(lambda s, h: trainer.run(s, h, iterations))
+    out = []
+    for seed in seeds:
+        _, m = run(jax.jit(trainer.init)(jax.random.key(seed), hp), hp)
+        out.append({"seed": seed, **{k: [round(float(x), 5) for x in np.asarray(m[k])]
+                                     for k in ("kl", "policy_kl", "clip_fraction")}})
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--config", default="halfcheetah_cpu", choices=sorted(ppo_vs_brax.CONFIGS))
+    p.add_argument("--env", default="halfcheetah")
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    if args.seeds < 1 or args.iterations < 1:
+        p.error("--seeds and --iterations must be positive")
+    c = ppo_vs_brax.CONFIGS[args.config]
+    env = envs.make(args.env, episode_length=c["episode_length"])
+    runs = []
+    for kernel, order, lr in VARIANTS:
+        rows = first_iterations(env, c, kernel, order, lr, range(args.seeds), args.iterations)
+        runs.append({"kernel_init": kernel, "obs_stats_update": order, "learning_rate": lr or c["learning_rate"],
+                     "seeds": rows})
+        kl = ", ".join(f"{r['kl'][0]:.3f}" for r in rows)
+        after = ", ".join(f"{r['policy_kl'][0]:.4f}" for r in rows)
+        print(f"{kernel:14s} {order:6s} lr {lr or c['learning_rate']:g}: first iteration's kl {kl}, "
+              f"policy_kl {after}", flush=True)
+    result = {**brax_compat.meta(), "config": args.config, "env": args.env, "iterations": args.iterations, "runs": runs}
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
