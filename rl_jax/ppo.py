@@ -44,7 +44,6 @@ from rl_jax.wrappers import PHYSICS_STATES, BatchedEnv, episode_metrics, episode
 
 LR_SCHEDULES = ("constant", "linear", "cosine")
 POLICY_DISTRIBUTIONS = ("normal", "tanh_normal")
-OBS_STATS_UPDATES = ("before", "after")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,11 +62,6 @@ class PPOConfig:
     init_log_std: float = 0.0
     policy_distribution: str = "normal"
     normalize_observations: bool = True
-    # when the update folds its batch into the observation statistics: "before" its gradient
-    # steps (brax's order; the batch is then normalised with statistics it was not collected
-    # under, so the first update starts from a policy other than the one that acted), or
-    # "after" them (the batch normalised as its collecting policy saw it)
-    obs_stats_update: str = "before"
     normalize_advantages: bool = True
     # divide rewards by a running estimate of the discounted return's standard deviation
     # (SB3's VecNormalize), which needs the batch's env axis to be num_envs across updates
@@ -117,9 +111,6 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length must be an integer >= 0 (0: the whole rollout), got {seg!r}")
         if seg and self.rollout_length % seg:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
-        if self.obs_stats_update not in OBS_STATS_UPDATES:
-            raise ValueError(f"ppo config: obs_stats_update must be one of {list(OBS_STATS_UPDATES)}, "
-                             f"got {self.obs_stats_update!r}")
         if self.physics_state not in PHYSICS_STATES:
             raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
         for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value",
@@ -485,9 +476,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         if t * b != n:
             raise ValueError(f"batch has {t}×{b} = {t * b} transitions, config.batch_size is {n}")
         if config.normalize_observations:
-            obs_stats = normalization.update(state.obs_stats, batch.obs)
-            if config.obs_stats_update == "before":
-                state = state.replace(obs_stats=obs_stats)
+            state = state.replace(obs_stats=normalization.update(state.obs_stats, batch.obs))
         obs = normalize(state, batch.obs)
         next_obs = normalize(state, batch.next_obs)
         values, next_values = _values_and_bootstraps(
@@ -591,8 +580,6 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         if config.normalize_rewards:
             metrics["return_std"] = state.return_stats.stats.std[0]
         new_state = state.replace(params=final.sgd.params, opt_state=final.sgd.opt_state, kl_beta=kl_beta)
-        if config.normalize_observations and config.obs_stats_update == "after":
-            new_state = new_state.replace(obs_stats=obs_stats)
         return new_state, metrics
 
     return Learner(init=init, act=act, env_action=env_action, mode=mode, update=update, config=config)

@@ -573,31 +573,3 @@ def test_target_kl_stops_the_update_once_a_minibatch_drifts_too_far():
         with pytest.raises(ValueError, match=r"target_kl must be > 0 \(inf: never stop; or None: no check\)"):
             ppo.PPOHyperparams(target_kl=bad).validate()
     ppo.PPOHyperparams(target_kl=float("inf")).validate()
-
-
-def test_obs_stats_update_after_normalises_the_batch_as_its_policy_saw_it():
-    """With the observation statistics folded in before the gradient steps (the default, brax's
-    order), the first minibatch already sees the batch through other statistics than the policy
-    that collected it, so its KL from that policy is above 0 before any step; with "after", it
-    is 0 (a tiny target_kl lets exactly that first step run). Both end with the same statistics."""
-    T, B, D, A = 8, 4, 3, 2
-    hp = ppo.PPOHyperparams(learning_rate=3e-2, target_kl=1e-5)
-    batch = _walk_batch(T, B, D, A)  # observations far from the initial statistics' mean 0, scale 1
-    ran, stats = {}, {}
-    for order in ("before", "after"):
-        # (brax's initialisation: its policy's output depends on the observation from the start,
-        # where the orthogonal one's small last layer makes it nearly constant)
-        config = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=3, num_minibatches=2, policy_hidden=(8,),
-                               value_hidden=(8,), kernel_init="lecun_uniform", obs_stats_update=order)
-        learner = ppo.make_learner(config, D, A)
-        s0 = learner.init(jax.random.key(0), hp)
-        action, extras = learner.act(s0, batch.obs.reshape(T * B, D), jax.random.key(5))
-        collected = batch.replace(action=action.reshape(T, B, A),
-                                  **{k: v.reshape(T, B, *v.shape[1:]) for k, v in extras.items()})
-        s1, m = jax.jit(learner.update)(s0, collected, hp, jax.random.key(1))
-        ran[order], stats[order] = float(m["steps_taken"]), s1.obs_stats
-    assert ran == {"before": 0.0, "after": pytest.approx(1 / 6)}
-    for x, y in zip(_leaves(stats["before"]), _leaves(stats["after"])):
-        np.testing.assert_array_equal(x, y)
-    with pytest.raises(ValueError, match=r"obs_stats_update must be one of \['before', 'after'\], got 'later'"):
-        ppo.PPOConfig(obs_stats_update="later").validate()
