@@ -1,7 +1,7 @@
 """Where the first PPO update's KL comes from: brax's configuration (scaled to the CPU) on our
-halfcheetah, its first iterations' KL from the collecting policy under both orders of the
-observation statistics' update (``obs_stats_update``) and both initialisations, and with a
-learning rate of 1e-12, at which only the statistics can move the policy.
+halfcheetah, its first iterations' KL from the collecting policy under brax's initialisation and
+ours, and with a learning rate of 1e-12, at which only the observation statistics (folded in
+before the update's steps) can move the policy.
 
     python benchmarks/first_update_kl.py --out benchmarks/results/cpu/first_update_kl_halfcheetah.json
 
@@ -27,15 +27,14 @@ import ppo_vs_brax  # noqa: E402
 from rl_jax import ppo  # noqa: E402
 from rl_jax.utils import as_float_arrays  # noqa: E402
 
-VARIANTS = [  # (kernel_init, obs_stats_update, learning_rate or None: the configuration's)
-    ("lecun_uniform", "before", 1e-12), ("lecun_uniform", "before", None), ("lecun_uniform", "after", None),
-    ("orthogonal", "before", None), ("orthogonal", "after", None),
+VARIANTS = [  # (kernel_init, learning_rate or None: the configuration's)
+    ("lecun_uniform", 1e-12), ("lecun_uniform", None), ("orthogonal", 1e-12), ("orthogonal", None),
 ]
 
 
-def first_iterations(env, c, kernel, order, lr, seeds, iterations):
+def first_iterations(env, c, kernel, lr, seeds, iterations):
     config, hp = ppo_vs_brax.ours_config(c)
-    config = dataclasses.replace(config, kernel_init=kernel, obs_stats_update=order)
+    config = dataclasses.replace(config, kernel_init=kernel)
     hp = as_float_arrays(hp if lr is None else hp.replace(learning_rate=lr))
     trainer = ppo.make_trainer(env, config)
     run = jax.jit(lambda s, h: trainer.run(s, h, iterations))
@@ -60,13 +59,12 @@ def main():
     c = ppo_vs_brax.CONFIGS[args.config]
     env = envs.make(args.env, episode_length=c["episode_length"])
     runs = []
-    for kernel, order, lr in VARIANTS:
-        rows = first_iterations(env, c, kernel, order, lr, range(args.seeds), args.iterations)
-        runs.append({"kernel_init": kernel, "obs_stats_update": order, "learning_rate": lr or c["learning_rate"],
-                     "seeds": rows})
+    for kernel, lr in VARIANTS:
+        rows = first_iterations(env, c, kernel, lr, range(args.seeds), args.iterations)
+        runs.append({"kernel_init": kernel, "learning_rate": lr or c["learning_rate"], "seeds": rows})
         kl = ", ".join(f"{r['kl'][0]:.3f}" for r in rows)
         after = ", ".join(f"{r['policy_kl'][0]:.4f}" for r in rows)
-        print(f"{kernel:14s} {order:6s} lr {lr or c['learning_rate']:g}: first iteration's kl {kl}, "
+        print(f"{kernel:14s} lr {lr or c['learning_rate']:g}: first iteration's kl {kl}, "
               f"policy_kl {after}", flush=True)
     result = {**brax_compat.meta(), "config": args.config, "env": args.env, "iterations": args.iterations, "runs": runs}
     if args.out:
