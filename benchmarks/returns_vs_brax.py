@@ -260,8 +260,11 @@ def _brax_runs_from(path, identity):
 
 
 def _write(out, summary):
-    with open(out, "w") as f:
+    """Through a temporary file, so that a kill in mid-write leaves the seeds kept before."""
+    tmp = f"{out}.tmp"
+    with open(tmp, "w") as f:
         json.dump(summary, f, indent=2)
+    os.replace(tmp, out)
 
 
 def main():
