@@ -37,10 +37,10 @@ def first_iterations(env, c, kernel, lr, seeds, iterations):
     config = dataclasses.replace(config, kernel_init=kernel)
     hp = as_float_arrays(hp if lr is None else hp.replace(learning_rate=lr))
     trainer = ppo.make_trainer(env, config)
-    run = jax.jit(lambda s, h: trainer.run(s, h, iterations))
+    init, run = jax.jit(trainer.init), jax.jit(lambda s, h: trainer.run(s, h, iterations))
     out = []
     for seed in seeds:
-        _, m = run(jax.jit(trainer.init)(jax.random.key(seed), hp), hp)
+        _, m = run(init(jax.random.key(seed), hp), hp)
         out.append({"seed": seed, **{k: [round(float(x), 5) for x in np.asarray(m[k])]
                                      for k in ("kl", "policy_kl", "clip_fraction")}})
     return out

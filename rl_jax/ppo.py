@@ -184,7 +184,7 @@ class PPOHyperparams:
         """Checks concrete values (scalars or arrays); raises ``ValueError`` naming the field."""
         import numpy as np
 
-        may_be_inf = ("max_grad_norm", "clip_eps")
+        may_be_inf = ("max_grad_norm", "clip_eps", "target_kl")
 
         def check(name, ok, allowed):
             v = np.asarray(getattr(self, name), dtype=np.float64)
@@ -200,9 +200,7 @@ class PPOHyperparams:
         if self.active_epochs is not None:
             check("active_epochs", lambda v: (v >= 1) & (v == np.round(v)), "a whole number >= 1 (or None: all epochs)")
         if self.target_kl is not None:
-            v = np.asarray(self.target_kl, dtype=np.float64)
-            if np.any(np.isnan(v)) or not np.all(v > 0):
-                raise ValueError(f"ppo hyperparameter target_kl must be > 0 (inf: never stop; or None: no check), got {v}")
+            check("target_kl", lambda v: v > 0, "> 0 (inf: never stop; or None: no check)")
         if self.adapt_kl_beta is not None:
             check("adapt_kl_beta", lambda v: (v == 0) | (v == 1), "0 or 1 (or None: as the objective says)")
         check("value_clip_eps", lambda v: v > 0, "> 0")
@@ -284,7 +282,7 @@ class _Segments:
 class _SGDCarry:
     params: Any
     opt_state: Any
-    stopped: Any = False  # with hp.target_kl: the update has stopped early
+    stopped: Any  # with hp.target_kl, whether the update has stopped early; else None
 
 
 @struct.dataclass
@@ -540,7 +538,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             sgd, metrics = jax.lax.scan(minibatch_step, carry.sgd, (shuffled, k_ent))
             return _EpochCarry(sgd, key), metrics
 
-        carry0 = _EpochCarry(_SGDCarry(state.params, state.opt_state, jnp.zeros((), bool)), key)
+        stopped0 = None if hp.target_kl is None else jnp.zeros((), bool)
+        carry0 = _EpochCarry(_SGDCarry(state.params, state.opt_state, stopped0), key)
         if hp.active_epochs is None:
             final, metrics = jax.lax.scan(epoch_step, carry0, None, length=config.num_epochs)
             metrics = jax.tree_util.tree_map(jnp.mean, metrics)
