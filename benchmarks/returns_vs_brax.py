@@ -56,6 +56,7 @@ import ppo_vs_brax
 import returns
 import sac_vs_brax
 from rl_jax import evaluation, ppo, presets, sac
+from rl_jax.config import UserError, apply_overrides, parse_set
 from rl_jax.utils import as_float_arrays
 
 
@@ -111,16 +112,17 @@ def _brax_curve(reports):
     return curve
 
 
-def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None, preset=None):
+def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None, preset=None, changes=None):
     """rl_jax's trainer on ``env``, the ``seeds`` vmapped in one program; returns ``(apply(state,
     obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
     a curve holds each per-iteration scalar metric (the training episodes' return, the losses,
     KL, ...) at up to 100 points, to tell a run that never learned from one that learned and fell.
     PPO with ``preset`` (a name and a task, ``("parallel", "halfcheetah")``): our preset as tuned
-    for the task instead of brax's configuration, for the whole iterations ``timesteps`` holds."""
+    for the task instead of brax's configuration, for the whole iterations ``timesteps`` holds;
+    ``changes`` (PPO: ``{field: value}`` of its config or hyperparameters) on top of either."""
     t = time.perf_counter()
     if algo == "ppo":
-        config, hp = presets.get("ppo", *preset) if preset else ppo_vs_brax.ours_config(c)
+        config, hp = _ppo_config(c, preset, changes)
         trainer = ppo.make_trainer(env, config)
         iterations = timesteps // config.batch_size
         steps = iterations * config.batch_size
@@ -155,6 +157,16 @@ def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actio
     jax.block_until_ready(state)
     states = [jax.tree.map(lambda x: x[i], state) for i in range(len(seeds))]
     return trainer.mode, states, time.perf_counter() - t, steps, [_thinned(c) for c in curves]
+
+
+def _ppo_config(c, preset, changes):
+    """Our PPO configuration: the preset for the task, or brax's configuration mapped onto ours,
+    then ``changes`` (a :class:`~rl_jax.config.UserError` naming a field that is none)."""
+    config, hp = presets.get("ppo", *preset) if preset else ppo_vs_brax.ours_config(c)
+    config, hp, env_updates = apply_overrides(config, hp, changes or {})
+    if env_updates:  # brax's env is brax's: only the trainers' settings may change
+        raise UserError(f"--ours-set: env fields cannot change here, got {sorted(env_updates)}")
+    return config.validate(), hp.validate()
 
 
 def _groups(seeds, k):
@@ -210,12 +222,14 @@ def _identity(algo, env, c, timesteps, episodes):
     return dict(algo=algo, env=env, config=c, timesteps_per_run=timesteps, episodes_per_evaluation=episodes)
 
 
-def _ours(target_entropy, warmup_actions, preset):
+def _ours(target_entropy, warmup_actions, preset, changes=None):
     """What, beside :func:`_identity`, makes our runs of two files the same: with a preset
-    (``(name, task)``), each of its fields too, so that a preset tuned again is another comparison."""
+    (``(name, task)``), each of its fields too, so that a preset tuned again is another comparison;
+    and the ``--ours-set`` changes, as spelled (None without any: a file from before they existed)."""
     fields = returns.preset_fields("ppo", *preset) if preset else None
+    spelled = {k: returns._spelled(str(v)) for k, v in sorted(changes.items())} if changes else None
     return dict(ours_target_entropy_per_dim=target_entropy, ours_warmup_actions=warmup_actions,
-                ours_preset=preset[0] if preset else None, ours_config=fields)
+                ours_preset=preset[0] if preset else None, ours_config=fields, ours_changes=spelled)
 
 
 def _load(path):
@@ -290,6 +304,9 @@ def main():
     p.add_argument("--ours-preset", choices=sorted(presets.PPO_PRESETS), default=None,
                    help="PPO: train ours with this preset as tuned for --env (its own configuration at the same "
                         "env steps) instead of brax's configuration mapped onto ours")
+    p.add_argument("--ours-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="PPO: a field of our configuration or hyperparameters changed from brax's mapped configuration "
+                        "(or --ours-preset's), e.g. adam_eps=1e-8: an ablation (repeatable)")
     p.add_argument("--brax-from", default=None,
                    help="a returns_vs_brax JSON file of the same brax comparison (task, configuration, env "
                         "steps, episodes) whose brax runs this one takes instead of training them again")
@@ -327,14 +344,21 @@ def main():
         p.error("--ours-warmup-actions: only for --algo sac")
     if args.ours_preset is not None and args.algo != "ppo":
         p.error("--ours-preset: only for --algo ppo")
+    if args.ours_set and args.algo != "ppo":
+        p.error("--ours-set: only for --algo ppo")
     preset = (args.ours_preset, args.env) if args.ours_preset else None
-    if preset:
-        batch = presets.get("ppo", *preset)[0].batch_size
+    try:
+        changes = parse_set(args.ours_set)
+        batch = _ppo_config(c, preset, changes)[0].batch_size if args.algo == "ppo" else None
+    except (UserError, ValueError) as e:
+        p.error(f"--ours-set: {e}")
+    if preset or changes:
         if timesteps % batch:  # ours would train fewer env steps than brax's
-            p.error(f"--ours-preset: {args.ours_preset} on {args.env} trains {batch:,} env steps an iteration, "
+            what = f"--ours-preset: {args.ours_preset} on {args.env}" if preset else "--ours-set: ours"
+            p.error(f"{what} trains {batch:,} env steps an iteration, "
                     f"which does not divide --timesteps {timesteps:,}")
     identity = _identity(args.algo, args.env, c, timesteps, args.episodes)
-    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, preset)
+    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, preset, changes)
     borrowed = []
     if args.brax_from:
         borrowed, problem = _brax_runs_from(args.brax_from, identity)
@@ -396,7 +420,8 @@ def main():
     for ours in _groups(lacking, args.vmap_seeds):
         brax_up_to(ours[-1])  # the trainers alternate, so that a machine's drift touches both
         apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
-                                                        args.ours_target_entropy, args.ours_warmup_actions, preset)
+                                                        args.ours_target_entropy, args.ours_warmup_actions, preset,
+                                                        changes=changes)
         for seed, state, curve in zip(ours, states, curves):
             ret, eval_s = score(apply, state)
             results["rl_jax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,

@@ -537,7 +537,7 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
     mod = _script("returns_vs_brax")
     order = []
 
-    def fake_ours(algo, env, c, timesteps, seeds, *_):
+    def fake_ours(algo, env, c, timesteps, seeds, *_, **__):
         order.append(list(seeds))
         return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
 
@@ -604,7 +604,7 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     mod = _script("returns_vs_brax")
     calls = []
 
-    def fake_ours(algo, env, c, timesteps, seeds, target_entropy, warmup_actions, preset):
+    def fake_ours(algo, env, c, timesteps, seeds, target_entropy, warmup_actions, preset, changes=None):
         calls.append((list(seeds), preset))
         return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
 
@@ -667,6 +667,53 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     with pytest.raises(KeyboardInterrupt):
         _script("returns_vs_brax").train_ours("ppo", None, c, 163_840, [0], preset=("parallel", "halfcheetah"))
     assert recorded == [("ppo", "parallel", "halfcheetah")]
+
+
+def test_returns_vs_brax_trains_ours_with_changes_as_another_comparison(tmp_path, monkeypatch, capsys):
+    """``--ours-set KEY=VALUE`` changes a field of our configuration from brax's mapped one (an
+    ablation): the trainer gets the changed configuration, the file records the change, a file
+    of ours without it is not mixed in, and a field that is none, an env field, a bad value or a
+    change that breaks the equal env steps is refused before anything trains."""
+    import sys
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    built = []
+    monkeypatch.setattr(mod.ppo, "make_trainer", lambda env, config: built.append(config) or (_ for _ in ()).throw(KeyboardInterrupt))
+    c = dict(mod.ppo_vs_brax.CONFIGS["inverted_pendulum"])
+    with pytest.raises(KeyboardInterrupt):  # the real train_ours builds its trainer from the changed configuration
+        mod.train_ours("ppo", None, c, 163_840, [0], changes={"adam_eps": 1e-8, "kernel_init": "orthogonal"})
+    assert built[0].adam_eps == 1e-8 and built[0].kernel_init == "orthogonal"
+    assert built[0].num_epochs == mod.ppo_vs_brax.ours_config(c)[0].num_epochs  # the rest as mapped
+    calls = []
+
+    def fake_ours(algo, env, c, timesteps, seeds, *_, changes=None):
+        calls.append(changes)
+        return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
+
+    monkeypatch.setattr(mod, "train_ours", fake_ours)
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [2.0]})
+    out = tmp_path / "r.json"
+
+    def main(*flags):
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--timesteps", "163840", "--trainers", "rl_jax",
+                                          "--out", str(out), *flags])
+        mod.main()
+        return json.loads(out.read_text())
+
+    done = main("--seeds", "1", "--ours-set", "adam_eps=1e-8")
+    assert calls == [{"adam_eps": 1e-8}] and done["ours_changes"] == {"adam_eps": "1e-08"}
+    again = main("--seeds", "2", "--ours-set", "adam_eps=0.00000001")  # another spelling of the same change
+    assert calls[-1] == {"adam_eps": 1e-8} and len(again["runs"]["rl_jax"]) == 2
+    for flags, says in ((["--seeds", "3"], "holds another comparison (its ours_changes differ)"),
+                        (["--ours-set", "adam_epsilon=1e-8"], "unknown --set key 'adam_epsilon'"),
+                        (["--ours-set", "env.ctrl_cost_weight=0.1"], "env fields cannot change here"),
+                        (["--ours-set", "learning_rate=-1"], "learning_rate"),
+                        (["--ours-set", "num_envs=1000"], "--ours-set: ours trains"),
+                        (["--algo", "sac", "--timesteps", "59392", "--ours-set", "adam_eps=1e-8"], "only for --algo ppo")):
+        with pytest.raises(SystemExit):
+            main(*flags)
+        assert says in capsys.readouterr().err, flags
+    assert len(calls) == 2
 
 
 def test_returns_vs_brax_keeps_brax_ppo_losses_at_the_ends_of_the_parts_ours_trains_in(monkeypatch):
