@@ -26,7 +26,8 @@ return"). Differences that remain: brax's advantage is ``r + γ G^λ_{t+1} − V
 is GAE's (no measured effect); brax masks truncated steps out where ours bootstraps them;
 brax's auto-reset replays each env's first start state, ours resets from the start
 distribution; our Adam's ε is 1e-5 where brax's is optax's 1e-8, and ours clips normalised
-observations to ±10 where brax's does not clip them.
+observations to ±10 where brax's does not clip them (``adam_eps`` and ``obs_clip`` change
+either: ``returns_vs_brax.py --ours-set``).
 
 With ``--backend native`` (or ``mjx``) our side trains our own ``inverted_pendulum`` task
 (brax's definition on brax's MJCF, ``envs/classic.py``) on that physics backend instead of

@@ -70,6 +70,9 @@ class PPOConfig:
     lr_schedule: str = "constant"
     schedule_iterations: int = 0
     adam_eps: float = 1e-5
+    # normalised observations are clipped to ±obs_clip (SB3's VecNormalize clips at 10; brax does
+    # not clip: inf)
+    obs_clip: float = 10.0
     # GAE over segments of this many steps, each bootstrapped from V at its end (brax's
     # unroll_length); 0: over the whole rollout.
     gae_segment_length: int = 0
@@ -111,6 +114,11 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length must be an integer >= 0 (0: the whole rollout), got {seg!r}")
         if seg and self.rollout_length % seg:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
+        for name in ("adam_eps", "obs_clip"):  # (obs_clip may be inf)
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or (name == "adam_eps" and v == float("inf")):
+                allowed = "a number > 0 (inf: no clip)" if name == "obs_clip" else "a finite number > 0"
+                raise ValueError(f"ppo config: {name} must be {allowed}, got {v!r}")
         if self.physics_state not in PHYSICS_STATES:
             raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
         for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value",
@@ -371,7 +379,7 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
     def normalize(state: LearnerState, obs):
         if not config.normalize_observations:
             return obs
-        return normalization.normalize(state.obs_stats, obs)
+        return normalization.normalize(state.obs_stats, obs, clip=config.obs_clip)
 
     def init(key: jax.Array, hp: PPOHyperparams) -> LearnerState:
         hp = as_float_arrays(hp)

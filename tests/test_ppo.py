@@ -132,6 +132,32 @@ def test_config_errors_name_the_field():
         ppo.PPOHyperparams(learning_rate=-1.0).validate()
 
 
+def test_obs_clip_bounds_what_the_policy_sees_and_the_exported_policy_agrees():
+    """Normalised observations are clipped to ±obs_clip (10 by default, SB3's); inf leaves them
+    unclipped, as brax's are. The learner's and the exported policy's actions agree either way,
+    and an eps or clip that is no positive number is refused naming the field."""
+    from rl_jax import export, normalization
+
+    obs = jnp.array([[50.0, -0.5], [-80.0, 2.0]])
+    stats = normalization.RunningStats(jnp.asarray(100.0), jnp.zeros(2), jnp.full((2,), 100.0))  # std 1
+    actions = {}
+    for clip in (10.0, float("inf")):
+        cfg = ppo.PPOConfig(num_envs=2, rollout_length=4, num_minibatches=1, obs_clip=clip, kernel_init="lecun_uniform")
+        learner = ppo.make_learner(cfg, observation_size=2, action_size=1)
+        state = learner.init(jax.random.key(0), ppo.PPOHyperparams()).replace(obs_stats=stats)
+        seen = jnp.clip(obs, -clip, clip)
+        loc, _ = ppo.networks.ppo_policy(cfg, 1).apply(state.params["policy"], seen)
+        actions[clip] = learner.mode(state, obs)
+        np.testing.assert_allclose(actions[clip], jnp.clip(loc, -1.0, 1.0), rtol=1e-6)
+        params = {"params": {"policy": state.params["policy"]},
+                  "obs_stats": {"count": stats.count, "mean": stats.mean, "m2": stats.m2}}
+        np.testing.assert_allclose(export.make_policy("ppo", cfg, 1)(params, obs), actions[clip], rtol=1e-6)
+    assert not np.allclose(actions[10.0], actions[float("inf")])  # the clip changed what the policy saw
+    for field, bad in (("obs_clip", 0.0), ("obs_clip", -1.0), ("adam_eps", 0.0), ("adam_eps", float("inf"))):
+        with pytest.raises(ValueError, match=f"ppo config: {field} must be"):
+            ppo.PPOConfig(**{field: bad}).validate()
+
+
 def test_learning_rate_schedule_anneals(small_trainer):
     cfg = dataclasses.replace(SMALL_CONFIG, lr_schedule="linear", schedule_iterations=2)
     mult = ppo._lr_multiplier(cfg)
