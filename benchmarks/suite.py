@@ -324,7 +324,8 @@ def _returns(files: dict, st: _Style) -> list[str]:
         text = f"its `{v['ours_preset']}` preset" if v.get("ours_preset") else "brax's"
         if v.get("ours_target_entropy_per_dim") is not None:
             text += f", target entropy {v['ours_target_entropy_per_dim']:g} a dimension"
-        return text + (f", warm-up actions {v['ours_warmup_actions']}" if v.get("ours_warmup_actions") else "")
+        text += f", warm-up actions {v['ours_warmup_actions']}" if v.get("ours_warmup_actions") else ""
+        return text + "".join(f", `{k}={x}`" for k, x in (v.get("ours_changes") or {}).items())
 
     rows = [(f"| {st.name(k)} | {_fmt(v.get('timesteps_per_run'))} | {seeds(v)} | "
              f"{_mean_std(seed_stats(v, 'rl_jax'))} | {_mean_std(seed_stats(v, 'brax'))} | {ours(v)} |", v)
@@ -333,7 +334,7 @@ def _returns(files: dict, st: _Style) -> list[str]:
                      "Both trainers' final policies scored by the same deterministic evaluation on brax's env "
                      "(`returns_vs_brax.py`), brax's at the published configuration for the task (brax's for PPO, "
                      "MuJoCo Playground's for SAC), ours at that configuration mapped onto ours or at one of its "
-                     "own presets as tuned for the task.", ""],
+                     "own presets as tuned for the task, with any field changed as the last column names.", ""],
                     "| comparison | env steps per run | seeds | rl_jax IQM, mean ± std (min–max) | brax IQM, mean ± std (min–max) "
                     "| rl_jax's configuration |", rows)
 
