@@ -48,7 +48,6 @@ _PPO_PARALLEL = "PPO `parallel` on a GPU (MJX)"
 _SAC_PARALLEL = "SAC `parallel` on a GPU (native MuJoCo on the host)"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
-    ("the same, rl_jax on native MuJoCo", "cpu/ppo_vs_brax_inverted_pendulum_native.json"),
     ("PPO, `halfcheetah`, brax's configuration scaled to the CPU, rl_jax on native MuJoCo, brax on MJX",
      "cpu/ppo_vs_brax_halfcheetah_native.json"),
     ("PPO, `ant`, brax's published configuration, brax at its own logging default",
@@ -58,9 +57,10 @@ HEADLINES = [
      "gpu/sac_vs_brax_halfcheetah_native_h200.json", "rl_jax_native"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
-    ("the same, rl_jax with its own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
+    ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
     ("PPO, `humanoid`, brax's published configuration", "gpu/returns_ppo_vs_brax_humanoid_h100.json"),
-    ("the same, rl_jax with its own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
+    ("the same, rl_jax with its own initialisation", "gpu/returns_ppo_vs_brax_humanoid_orthogonal_h200.json"),
+    ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
     ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
