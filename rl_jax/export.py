@@ -50,19 +50,22 @@ def policy_tree(policy_params: Any) -> Any:
     return serialization.to_state_dict(policy_params)
 
 
-def _normalizer(use: bool, clip: float):
+def _normalizer(config):
+    # (a config without obs_clip, SAC's, clips at normalize's default)
+    clip = {"clip": config.obs_clip} if hasattr(config, "obs_clip") else {}
+
     def normalize(params, obs):
-        if not use:
+        if not config.normalize_observations:
             return obs
         s = params["obs_stats"]
-        return normalization.normalize(normalization.RunningStats(s["count"], s["mean"], s["m2"]), obs, clip=clip)
+        return normalization.normalize(normalization.RunningStats(s["count"], s["mean"], s["m2"]), obs, **clip)
 
     return normalize
 
 
 def make_policy(algo: str, config, action_size: int) -> Policy:
     """The pure deterministic ``policy(params, obs) -> action`` for a run of ``algo`` with ``config``."""
-    normalize = _normalizer(config.normalize_observations, getattr(config, "obs_clip", 10.0))  # (SAC's: 10)
+    normalize = _normalizer(config)
     if algo == "ppo":
         from rl_jax import ppo
 

@@ -46,6 +46,10 @@ LR_SCHEDULES = ("constant", "linear", "cosine")
 POLICY_DISTRIBUTIONS = ("normal", "tanh_normal")
 
 
+def _positive(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """Static configuration: everything that fixes array shapes or program structure."""
@@ -114,11 +118,10 @@ class PPOConfig:
             raise ValueError(f"ppo config: gae_segment_length must be an integer >= 0 (0: the whole rollout), got {seg!r}")
         if seg and self.rollout_length % seg:
             raise ValueError(f"ppo config: gae_segment_length ({seg}) must divide rollout_length ({self.rollout_length})")
-        for name in ("adam_eps", "obs_clip"):  # (obs_clip may be inf)
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or (name == "adam_eps" and v == float("inf")):
-                allowed = "a number > 0 (inf: no clip)" if name == "obs_clip" else "a finite number > 0"
-                raise ValueError(f"ppo config: {name} must be {allowed}, got {v!r}")
+        if not _positive(self.adam_eps) or self.adam_eps == float("inf"):
+            raise ValueError(f"ppo config: adam_eps must be a finite number > 0, got {self.adam_eps!r}")
+        if not _positive(self.obs_clip):
+            raise ValueError(f"ppo config: obs_clip must be a number > 0 (inf: no clip), got {self.obs_clip!r}")
         if self.physics_state not in PHYSICS_STATES:
             raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
         for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value",
