@@ -27,6 +27,13 @@ comparison trains only ours:
 
     python benchmarks/returns_vs_brax.py --env halfcheetah --seeds 5 --timesteps 19988480 --trainers rl_jax \
         --ours-preset parallel --vmap-seeds 5 --brax-from benchmarks/results/gpu/returns_ppo_vs_brax_halfcheetah_h200.json
+
+``--ours-set KEY=VALUE`` (repeatable) changes one field of our configuration, brax's mapped
+onto ours or the preset, for an ablation of the mapping; the change is part of the comparison,
+and of the default ``--out`` name:
+
+    python benchmarks/returns_vs_brax.py --env humanoid --seeds 5 --timesteps 11796480 --trainers rl_jax \
+        --ours-set kernel_init=orthogonal --vmap-seeds 3 --brax-from benchmarks/results/gpu/returns_ppo_vs_brax_humanoid_h100.json
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 import statistics
 import sys
 import time
@@ -56,7 +64,7 @@ import ppo_vs_brax
 import returns
 import sac_vs_brax
 from rl_jax import evaluation, ppo, presets, sac
-from rl_jax.config import UserError, apply_overrides, parse_set
+from rl_jax.config import UserError, apply_overrides, parse_set, validate_before_length
 from rl_jax.utils import as_float_arrays
 
 
@@ -123,8 +131,10 @@ def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actio
     t = time.perf_counter()
     if algo == "ppo":
         config, hp = _ppo_config(c, preset, changes)
-        trainer = ppo.make_trainer(env, config)
         iterations = timesteps // config.batch_size
+        if config.lr_schedule != "constant" and not config.schedule_iterations:  # as a run sets it: the run's length
+            config = dataclasses.replace(config, schedule_iterations=iterations)
+        trainer = ppo.make_trainer(env, config)
         steps = iterations * config.batch_size
         runs = [iterations]
     else:
@@ -161,12 +171,22 @@ def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actio
 
 def _ppo_config(c, preset, changes):
     """Our PPO configuration: the preset for the task, or brax's configuration mapped onto ours,
-    then ``changes`` (a :class:`~rl_jax.config.UserError` naming a field that is none)."""
+    then ``changes`` (a :class:`~rl_jax.config.UserError` naming a field that is none; a
+    learning-rate schedule left at length 0 counts as set, as a run sets it to its length)."""
     config, hp = presets.get("ppo", *preset) if preset else ppo_vs_brax.ours_config(c)
     config, hp, env_updates = apply_overrides(config, hp, changes or {})
     if env_updates:  # brax's env is brax's: only the trainers' settings may change
-        raise UserError(f"--ours-set: env fields cannot change here, got {sorted(env_updates)}")
-    return config.validate(), hp.validate()
+        raise UserError(f"env fields cannot change here, got {sorted(env_updates)}")
+    validate_before_length(config)
+    return config, hp.validate()
+
+
+def _changed(config, hp, changes):
+    """The ``--ours-set`` fields as the run trains them (coerced, then spelled), so that 10 and
+    10.0, or 1e-8 and 0.00000001, are one comparison; None without any."""
+    if not changes:
+        return None
+    return {k: returns._spelled(str(getattr(config if hasattr(config, k) else hp, k))) for k in sorted(changes)}
 
 
 def _groups(seeds, k):
@@ -222,14 +242,13 @@ def _identity(algo, env, c, timesteps, episodes):
     return dict(algo=algo, env=env, config=c, timesteps_per_run=timesteps, episodes_per_evaluation=episodes)
 
 
-def _ours(target_entropy, warmup_actions, preset, changes=None):
+def _ours(target_entropy, warmup_actions, preset, changed=None):
     """What, beside :func:`_identity`, makes our runs of two files the same: with a preset
     (``(name, task)``), each of its fields too, so that a preset tuned again is another comparison;
-    and the ``--ours-set`` changes, as spelled (None without any: a file from before they existed)."""
+    and the ``--ours-set`` changes (:func:`_changed`; None without any, as in a file from before them)."""
     fields = returns.preset_fields("ppo", *preset) if preset else None
-    spelled = {k: returns._spelled(str(v)) for k, v in sorted(changes.items())} if changes else None
     return dict(ours_target_entropy_per_dim=target_entropy, ours_warmup_actions=warmup_actions,
-                ours_preset=preset[0] if preset else None, ours_config=fields, ours_changes=spelled)
+                ours_preset=preset[0] if preset else None, ours_config=fields, ours_changes=changed)
 
 
 def _load(path):
@@ -346,19 +365,24 @@ def main():
         p.error("--ours-preset: only for --algo ppo")
     if args.ours_set and args.algo != "ppo":
         p.error("--ours-set: only for --algo ppo")
+    if (args.ours_set or args.ours_preset) and "rl_jax" not in trainers:
+        p.error("--ours-set and --ours-preset change our trainer's runs, and --trainers trains none")
     preset = (args.ours_preset, args.env) if args.ours_preset else None
-    try:
-        changes = parse_set(args.ours_set)
-        batch = _ppo_config(c, preset, changes)[0].batch_size if args.algo == "ppo" else None
-    except (UserError, ValueError) as e:
-        p.error(f"--ours-set: {e}")
-    if preset or changes:
-        if timesteps % batch:  # ours would train fewer env steps than brax's
-            what = f"--ours-preset: {args.ours_preset} on {args.env}" if preset else "--ours-set: ours"
-            p.error(f"{what} trains {batch:,} env steps an iteration, "
+    changes, changed = {}, None
+    if args.algo == "ppo":
+        try:
+            changes = parse_set(args.ours_set)
+            config, hp = _ppo_config(c, preset, changes)
+        except (UserError, ValueError) as e:  # (parse_set's and apply_overrides' words name --set)
+            p.error(f"--ours-set: {str(e).replace('--set ', '')}")
+        changed = _changed(config, hp, changes)
+        if (preset or changes) and timesteps % config.batch_size:  # ours would train fewer env steps than brax's
+            what = " and ".join(([f"--ours-preset {args.ours_preset} on {args.env}"] if preset else [])
+                                + ([f"--ours-set {' '.join(args.ours_set)}"] if changes else []))
+            p.error(f"{what}: ours trains {config.batch_size:,} env steps an iteration, "
                     f"which does not divide --timesteps {timesteps:,}")
     identity = _identity(args.algo, args.env, c, timesteps, args.episodes)
-    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, preset, changes)
+    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, preset, changed)
     borrowed = []
     if args.brax_from:
         borrowed, problem = _brax_runs_from(args.brax_from, identity)
@@ -368,6 +392,7 @@ def main():
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     named = f"_{args.ours_preset}" if args.ours_preset else ""
+    named += "".join(f"_{k}-{re.sub(r'[^A-Za-z0-9.+-]+', '', v)}" for k, v in (changed or {}).items())
     out = args.out or brax_compat.default_out(f"returns_{args.algo}{named}_vs_brax", args.env, "brax")
     results, differ = _kept(out, identity, ours_identity)
     if differ:  # its runs are no seeds of this comparison, and would be overwritten

@@ -671,18 +671,25 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
 
 def test_returns_vs_brax_trains_ours_with_changes_as_another_comparison(tmp_path, monkeypatch, capsys):
     """``--ours-set KEY=VALUE`` changes a field of our configuration from brax's mapped one (an
-    ablation): the trainer gets the changed configuration, the file records the change, a file
-    of ours without it is not mixed in, and a field that is none, an env field, a bad value or a
-    change that breaks the equal env steps is refused before anything trains."""
+    ablation): the trainer gets the changed configuration, the file records the change as the
+    run trains it (10 and 10.0 are one change), a file of ours without it is not mixed in, and a
+    field that is none, an env field, a bad value, a change that breaks the equal env steps or
+    one with no run of ours to change is refused before anything trains."""
     import sys
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod = _script("returns_vs_brax")
     built = []
-    monkeypatch.setattr(mod.ppo, "make_trainer", lambda env, config: built.append(config) or (_ for _ in ()).throw(KeyboardInterrupt))
+
+    def build(env, config):  # the real train_ours, up to its trainer
+        built.append(config)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mod.ppo, "make_trainer", build)
     c = dict(mod.ppo_vs_brax.CONFIGS["inverted_pendulum"])
-    with pytest.raises(KeyboardInterrupt):  # the real train_ours builds its trainer from the changed configuration
-        mod.train_ours("ppo", None, c, 163_840, [0], changes={"adam_eps": 1e-8, "kernel_init": "orthogonal"})
-    assert built[0].adam_eps == 1e-8 and built[0].kernel_init == "orthogonal"
+    with pytest.raises(KeyboardInterrupt):
+        mod.train_ours("ppo", None, c, 163_840, [0], changes={"adam_eps": 1e-8, "lr_schedule": "linear"})
+    assert built[0].adam_eps == 1e-8 and built[0].lr_schedule == "linear"
+    assert built[0].schedule_iterations == 1  # the run's length, as a run sets it
     assert built[0].num_epochs == mod.ppo_vs_brax.ours_config(c)[0].num_epochs  # the rest as mapped
     calls = []
 
@@ -694,26 +701,31 @@ def test_returns_vs_brax_trains_ours_with_changes_as_another_comparison(tmp_path
     monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [2.0]})
     out = tmp_path / "r.json"
 
-    def main(*flags):
+    def main(*flags, out=out):
         monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--timesteps", "163840", "--trainers", "rl_jax",
-                                          "--out", str(out), *flags])
+                                          *(["--out", str(out)] if out else []), *flags])
         mod.main()
-        return json.loads(out.read_text())
 
-    done = main("--seeds", "1", "--ours-set", "adam_eps=1e-8")
-    assert calls == [{"adam_eps": 1e-8}] and done["ours_changes"] == {"adam_eps": "1e-08"}
-    again = main("--seeds", "2", "--ours-set", "adam_eps=0.00000001")  # another spelling of the same change
-    assert calls[-1] == {"adam_eps": 1e-8} and len(again["runs"]["rl_jax"]) == 2
+    main("--seeds", "1", "--ours-set", "adam_eps=1e-8", "--ours-set", "obs_clip=10")
+    done = json.loads(out.read_text())
+    assert calls == [{"adam_eps": 1e-8, "obs_clip": 10}] and done["ours_changes"] == {"adam_eps": "1e-08", "obs_clip": "10.0"}
+    main("--seeds", "2", "--ours-set", "adam_eps=0.00000001", "--ours-set", "obs_clip=1e1")  # the same, spelled otherwise
+    assert len(json.loads(out.read_text())["runs"]["rl_jax"]) == 2
+    monkeypatch.setattr(mod.brax_compat, "default_out", lambda prefix, env, backend: str(tmp_path / f"{prefix}_{env}.json"))
+    main("--seeds", "1", "--ours-set", "kernel_init=orthogonal", out=None)  # the default name carries the change
+    assert (tmp_path / "returns_ppo_kernel_init-orthogonal_vs_brax_inverted_pendulum.json").is_file()
     for flags, says in ((["--seeds", "3"], "holds another comparison (its ours_changes differ)"),
-                        (["--ours-set", "adam_epsilon=1e-8"], "unknown --set key 'adam_epsilon'"),
+                        (["--ours-set", "adam_epsilon=1e-8"], "--ours-set: unknown key 'adam_epsilon'"),
                         (["--ours-set", "env.ctrl_cost_weight=0.1"], "env fields cannot change here"),
-                        (["--ours-set", "learning_rate=-1"], "learning_rate"),
-                        (["--ours-set", "num_envs=1000"], "--ours-set: ours trains"),
+                        (["--ours-set", "learning_rate=-1"], "learning_rate must be > 0"),
+                        (["--ours-set", "obs_clip=0"], "obs_clip must be a number > 0 (inf: no clip), got 0"),
+                        (["--ours-set", "num_envs=1000"], "--ours-set num_envs=1000: ours trains"),
+                        (["--ours-set", "adam_eps=1e-8", "--trainers", "brax"], "--trainers trains none"),
                         (["--algo", "sac", "--timesteps", "59392", "--ours-set", "adam_eps=1e-8"], "only for --algo ppo")):
         with pytest.raises(SystemExit):
             main(*flags)
         assert says in capsys.readouterr().err, flags
-    assert len(calls) == 2
+    assert len(calls) == 3
 
 
 def test_returns_vs_brax_keeps_brax_ppo_losses_at_the_ends_of_the_parts_ours_trains_in(monkeypatch):

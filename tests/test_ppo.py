@@ -1,4 +1,5 @@
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -151,7 +152,9 @@ def test_obs_clip_bounds_what_the_policy_sees_and_the_exported_policy_agrees():
         np.testing.assert_allclose(actions[clip], jnp.clip(loc, -1.0, 1.0), rtol=1e-6)
         params = {"params": {"policy": state.params["policy"]},
                   "obs_stats": {"count": stats.count, "mean": stats.mean, "m2": stats.m2}}
-        np.testing.assert_allclose(export.make_policy("ppo", cfg, 1)(params, obs), actions[clip], rtol=1e-6)
+        saved = export.config_from_dict("ppo", json.loads(json.dumps(dataclasses.asdict(cfg))))  # as a run folder keeps it
+        assert saved.obs_clip == clip
+        np.testing.assert_allclose(export.make_policy("ppo", saved, 1)(params, obs), actions[clip], rtol=1e-6)
     assert not np.allclose(actions[10.0], actions[float("inf")])  # the clip changed what the policy saw
     for field, bad in (("obs_clip", 0.0), ("obs_clip", -1.0), ("adam_eps", 0.0), ("adam_eps", float("inf"))):
         with pytest.raises(ValueError, match=f"ppo config: {field} must be"):
