@@ -22,8 +22,11 @@ The observation normaliser's statistics are updated with a batch's observations 
 of ``update``, before GAE and the gradient steps, so the value function and the policy are
 trained on exactly the statistics they are then run with (in the next rollout, in evaluation
 and in the saved policy). The behaviour policy's log-probabilities stored in the batch came
-from the previous statistics; importance sampling accounts for that small change like any
-other difference between the behaviour and the current policy.
+from the previous statistics; importance sampling accounts for that change like any other
+difference between the behaviour and the current policy. In the first update the change is
+large where the policy's output depends on the observation from the start (LeCun-uniform
+init: a KL of several nats), and ``behaviour_stats="updated"`` takes the behaviour policy
+under the updated statistics instead.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from rl_jax.wrappers import PHYSICS_STATES, BatchedEnv, episode_metrics, episode
 
 LR_SCHEDULES = ("constant", "linear", "cosine")
 POLICY_DISTRIBUTIONS = ("normal", "tanh_normal")
+BEHAVIOUR_STATS = ("collected", "updated")
 
 
 def _positive(v) -> bool:
@@ -77,6 +81,11 @@ class PPOConfig:
     # normalised observations are clipped to ±obs_clip (SB3's VecNormalize clips at 10; brax does
     # not clip: inf)
     obs_clip: float = 10.0
+    # the observation statistics under which an update takes the collecting policy: "collected"
+    # (those it acted with, as brax) or "updated" (with this batch folded in, so the update starts
+    # at a ratio of 1: the first batch's move of the statistics is no jump of the policy that the
+    # clip must undo). "updated" assumes the batch came from the learner's current parameters.
+    behaviour_stats: str = "collected"
     # GAE over segments of this many steps, each bootstrapped from V at its end (brax's
     # unroll_length); 0: over the whole rollout.
     gae_segment_length: int = 0
@@ -122,6 +131,9 @@ class PPOConfig:
             raise ValueError(f"ppo config: adam_eps must be a finite number > 0, got {self.adam_eps!r}")
         if not _positive(self.obs_clip):
             raise ValueError(f"ppo config: obs_clip must be a number > 0 (inf: no clip), got {self.obs_clip!r}")
+        if self.behaviour_stats not in BEHAVIOUR_STATS:
+            raise ValueError(f"ppo config: behaviour_stats must be one of {list(BEHAVIOUR_STATS)}, "
+                             f"got {self.behaviour_stats!r}")
         if self.physics_state not in PHYSICS_STATES:
             raise ValueError(f"ppo config: physics_state must be one of {list(PHYSICS_STATES)}, got {self.physics_state!r}")
         for name in ("normalize_observations", "normalize_advantages", "normalize_rewards", "clip_value",
@@ -488,6 +500,11 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             state = state.replace(obs_stats=normalization.update(state.obs_stats, batch.obs))
         obs = normalize(state, batch.obs)
         next_obs = normalize(state, batch.next_obs)
+        stats_kl = None
+        if config.behaviour_stats == "updated" and config.normalize_observations:
+            loc, scale = policy_net.apply(state.params["policy"], obs)
+            stats_kl = jnp.mean(distributions.kl(batch.loc, batch.scale, loc, scale))  # what the statistics moved
+            batch = batch.replace(log_prob=distributions.log_prob(batch.action, loc, scale), loc=loc, scale=scale)
         values, next_values = _values_and_bootstraps(
             lambda o: value_net.apply(state.params["value"], o), obs, next_obs, batch.truncation
         )
@@ -589,6 +606,8 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
         )
         if config.normalize_rewards:
             metrics["return_std"] = state.return_stats.stats.std[0]
+        if stats_kl is not None:
+            metrics["stats_kl"] = stats_kl
         new_state = state.replace(params=final.sgd.params, opt_state=final.sgd.opt_state, kl_beta=kl_beta)
         return new_state, metrics
 

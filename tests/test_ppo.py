@@ -161,6 +161,35 @@ def test_obs_clip_bounds_what_the_policy_sees_and_the_exported_policy_agrees():
             ppo.PPOConfig(**{field: bad}).validate()
 
 
+def test_behaviour_under_updated_statistics_starts_the_first_update_at_a_ratio_of_one():
+    """Under LeCun-uniform init the first batch's move of the observation statistics moves the
+    policy far from the one that collected it. ``behaviour_stats="updated"`` takes the behaviour
+    policy under the updated statistics: at a learning rate of 1e-12 the update's KL is then 0
+    and its ratio 1, and ``stats_kl`` reports what the statistics moved, the KL that
+    ``"collected"`` (the default, which reports no ``stats_kl``) starts its update at."""
+    from rl_jax.types import Transition
+
+    T, B = 8, 16
+    hp = ppo.PPOHyperparams(learning_rate=1e-12)
+    metrics = {}
+    for behaviour in ("collected", "updated"):
+        cfg = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=2, num_minibatches=4,
+                            kernel_init="lecun_uniform", behaviour_stats=behaviour)
+        learner = ppo.make_learner(cfg, observation_size=3, action_size=2)
+        state = learner.init(jax.random.key(0), hp)
+        obs = 5.0 + 3.0 * jax.random.normal(jax.random.key(1), (T, B, 3))  # far from the unseen statistics' 0 and 1
+        action, extras = jax.vmap(lambda o, k: learner.act(state, o, k))(obs, jax.random.split(jax.random.key(2), T))
+        zeros = jnp.zeros((T, B))
+        batch = Transition(obs, action, zeros, obs, zeros, zeros, **extras)
+        _, metrics[behaviour] = jax.jit(learner.update)(state, batch, hp, jax.random.key(3))
+    assert float(metrics["collected"]["kl"]) > 0.05 and "stats_kl" not in metrics["collected"]
+    np.testing.assert_allclose(metrics["updated"]["kl"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(metrics["updated"]["ratio_mean"], 1.0, atol=1e-5)
+    np.testing.assert_allclose(metrics["updated"]["stats_kl"], metrics["collected"]["kl"], rtol=1e-3)
+    with pytest.raises(ValueError, match=r"behaviour_stats must be one of \['collected', 'updated'\]"):
+        ppo.PPOConfig(behaviour_stats="new").validate()
+
+
 def test_learning_rate_schedule_anneals(small_trainer):
     cfg = dataclasses.replace(SMALL_CONFIG, lr_schedule="linear", schedule_iterations=2)
     mult = ppo._lr_multiplier(cfg)

@@ -109,7 +109,7 @@ def _fill_unset(algo: str, configs: List[Configuration]) -> List[Configuration]:
 # Fields added after sweeps had been written, at their defaults: left out of a configuration's
 # id, so that those sweeps keep their ids and resume instead of starting again.
 _LATER_DEFAULTS = {"next_action": "policy", "normalize_rewards": False, "active_epochs": None, "target_kl": None,
-                   "obs_clip": 10.0}
+                   "obs_clip": 10.0, "behaviour_stats": "collected"}
 
 
 def _without_later_defaults(fields: dict) -> dict:
