@@ -93,6 +93,9 @@ CONFIGS = {
     ),
 }
 CONFIGS["halfcheetah_cpu"] = dict(CONFIGS["halfcheetah"], num_envs=256, batch_size=256, num_minibatches=8)
+# humanoid's the same way: 256 envs × 160 steps (40,960 env steps per training step, minibatches
+# of 1,280), everything else as published
+CONFIGS["humanoid_cpu"] = dict(CONFIGS["humanoid"], num_envs=256, batch_size=128)
 POLICY_HIDDEN = (32, 32, 32, 32)
 VALUE_HIDDEN = (256, 256, 256, 256, 256)
 
