@@ -220,9 +220,9 @@ def short(m: str) -> str:
 OTHER = {
     "compile_": "compile time of each part of PPO's program (`compile_time.py`)",
     "first_run_": "one `rl-jax train --env <task>` as typed (its `command` in the file), timed end to end",
-    "first_update_kl_": "the first PPO iterations' KL and entropy under brax's initialisation and ours, at a "
-                        "learning rate of 1e-12, or with the behaviour policy under the updated statistics "
-                        "(`first_update_kl.py`)",
+    "first_update_kl_": "the first PPO iterations' KL under brax's initialisation and ours: at a learning rate "
+                        "of 1e-12, or (with the entropy, where recorded) with the behaviour policy under the "
+                        "updated statistics (`first_update_kl.py`)",
     "learner_variants_": "the PPO update alone under one-change variants (`learner_variants.py`)",
     "rollout_ablation_": "the PPO rollout keeping less of each step (`ppo_stages.py --ablate`)",
     "sac_humanoid_shapes_": "SAC on humanoid at several updates per env step, one seed each (`rl-jax train`)",

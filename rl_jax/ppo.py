@@ -23,10 +23,12 @@ of ``update``, before GAE and the gradient steps, so the value function and the 
 trained on exactly the statistics they are then run with (in the next rollout, in evaluation
 and in the saved policy). The behaviour policy's log-probabilities stored in the batch came
 from the previous statistics; importance sampling accounts for that change like any other
-difference between the behaviour and the current policy. In the first update the change is
-large where the policy's output depends on the observation from the start (LeCun-uniform
-init: a KL of several nats), and ``behaviour_stats="updated"`` takes the behaviour policy
-under the updated statistics instead.
+difference between the behaviour and the current policy. In the first update the change can
+be large where the policy's output depends on the observation from the start (LeCun-uniform
+init: a KL of 2-4 nats on halfcheetah, 18-47 on humanoid). ``behaviour_stats="updated"`` takes
+the behaviour policy under the updated statistics instead: the update then starts at a ratio of
+1, and the correction for the statistics' move is dropped rather than made (the collected
+actions count as the rebased policy's).
 """
 
 from __future__ import annotations
@@ -84,7 +86,8 @@ class PPOConfig:
     # the observation statistics under which an update takes the collecting policy: "collected"
     # (those it acted with, as brax) or "updated" (with this batch folded in, so the update starts
     # at a ratio of 1: the first batch's move of the statistics is no jump of the policy that the
-    # clip must undo). "updated" assumes the batch came from the learner's current parameters.
+    # clip must undo). "updated" assumes the batch came from the learner's current parameters;
+    # without normalize_observations the two are the same.
     behaviour_stats: str = "collected"
     # GAE over segments of this many steps, each bootstrapped from V at its end (brax's
     # unroll_length); 0: over the whole rollout.

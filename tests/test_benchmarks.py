@@ -187,17 +187,19 @@ def test_report_counts_each_trainers_seeds_where_they_differ():
 def test_gpu_run_bundles_its_logs_and_refuses_an_unknown_mode(tmp_path):
     """The device tool returns at most 8 files: gpu_run.sh packs its logs and gpu.txt into one
     archive, so that they leave the results their room; a mode it does not know ends the call
-    with a message instead of doing nothing."""
+    with a message before any mode runs (a known one before it would spend the GPU's time)."""
     import subprocess
     import tarfile
 
     root = os.path.join(HERE, "..")
-    done = subprocess.run(["bash", "benchmarks/gpu_run.sh", "no_such_mode"], cwd=root, capture_output=True, text=True,
-                          env={**os.environ, "LOCAL": "1", "OUT": str(tmp_path)}, timeout=60)
+    done = subprocess.run(["bash", "benchmarks/gpu_run.sh", "full:is_collapse", "no_such_mode"], cwd=root,
+                          capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "LOCAL": "1", "OUT": str(tmp_path), "FULL_SIZE": "tiny"})
     assert done.returncode == 2 and "unknown mode no_such_mode" in done.stdout
+    assert "is_collapse" not in done.stdout + done.stderr  # full:is_collapse never started
     assert sorted(p.name for p in tmp_path.iterdir()) == ["logs.tgz"]
     with tarfile.open(tmp_path / "logs.tgz") as tar:
-        assert sorted(os.path.basename(n) for n in tar.getnames()) == ["gpu.txt", "skipped.log"]
+        assert sorted(os.path.basename(n) for n in tar.getnames() if n != ".") == ["gpu.txt", "skipped.log"]
 
 
 def test_suite_steps_are_well_formed():

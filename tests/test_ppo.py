@@ -161,12 +161,15 @@ def test_obs_clip_bounds_what_the_policy_sees_and_the_exported_policy_agrees():
             ppo.PPOConfig(**{field: bad}).validate()
 
 
-def test_behaviour_under_updated_statistics_starts_the_first_update_at_a_ratio_of_one():
+@pytest.mark.parametrize("distribution,segments", [("normal", 0), ("tanh_normal", 4)])
+def test_behaviour_under_updated_statistics_starts_the_first_update_at_a_ratio_of_one(distribution, segments):
     """Under LeCun-uniform init the first batch's move of the observation statistics moves the
     policy far from the one that collected it. ``behaviour_stats="updated"`` takes the behaviour
     policy under the updated statistics: at a learning rate of 1e-12 the update's KL is then 0
     and its ratio 1, and ``stats_kl`` reports what the statistics moved, the KL that
-    ``"collected"`` (the default, which reports no ``stats_kl``) starts its update at."""
+    ``"collected"`` (the default, which reports no ``stats_kl``) starts its update at. (With
+    tanh_normal's state-dependent scale the KL's two directions differ; with segments, GAE is
+    recomputed in every minibatch.)"""
     from rl_jax.types import Transition
 
     T, B = 8, 16
@@ -174,7 +177,8 @@ def test_behaviour_under_updated_statistics_starts_the_first_update_at_a_ratio_o
     metrics = {}
     for behaviour in ("collected", "updated"):
         cfg = ppo.PPOConfig(num_envs=B, rollout_length=T, num_epochs=2, num_minibatches=4,
-                            kernel_init="lecun_uniform", behaviour_stats=behaviour)
+                            kernel_init="lecun_uniform", behaviour_stats=behaviour, policy_distribution=distribution,
+                            gae_segment_length=segments, recompute_advantages=bool(segments))
         learner = ppo.make_learner(cfg, observation_size=3, action_size=2)
         state = learner.init(jax.random.key(0), hp)
         obs = 5.0 + 3.0 * jax.random.normal(jax.random.key(1), (T, B, 3))  # far from the unseen statistics' 0 and 1
