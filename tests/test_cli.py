@@ -101,6 +101,9 @@ def test_set_parses_inf_and_none():
     (["--set", "noequals"], "--set expects key=value"),
     (["--backend", "warp"], "unknown backend 'warp'; allowed: ['auto', 'mjx', 'native']"),
     (["--set", "max_grad_norm=-inf"], "max_grad_norm must be > 0"),
+    (["--set", "obs_clip=0"], "obs_clip must be a number > 0 (inf: no clip), got 0"),
+    (["--set", "adam_eps=inf"], "adam_eps must be a finite number > 0"),
+    (["--set", "behaviour_stats=new"], "behaviour_stats must be one of ['collected', 'updated']"),
     (["--num-timesteps", "3000000000"], "env step counters are int32"),
     (["--algo", "sac", "--set", "buffer_capacity=500"], "more than buffer_capacity (500) can hold"),
 ])
