@@ -64,7 +64,7 @@ import ppo_vs_brax
 import returns
 import sac_vs_brax
 from rl_jax import evaluation, ppo, presets, sac
-from rl_jax.config import UserError, apply_overrides, parse_set, validate_before_length
+from rl_jax.config import UserError, apply_overrides, fit_length, parse_set
 from rl_jax.utils import as_float_arrays
 
 
@@ -131,9 +131,7 @@ def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actio
     t = time.perf_counter()
     if algo == "ppo":
         config, hp = _ppo_config(c, preset, changes)
-        iterations = timesteps // config.batch_size
-        if config.lr_schedule != "constant" and not config.schedule_iterations:  # as a run sets it: the run's length
-            config = dataclasses.replace(config, schedule_iterations=iterations)
+        config, iterations = fit_length("ppo", config, hp, timesteps)  # as a training: a schedule gets the run's length
         trainer = ppo.make_trainer(env, config)
         steps = iterations * config.batch_size
         runs = [iterations]
@@ -171,14 +169,13 @@ def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actio
 
 def _ppo_config(c, preset, changes):
     """Our PPO configuration: the preset for the task, or brax's configuration mapped onto ours,
-    then ``changes`` (a :class:`~rl_jax.config.UserError` naming a field that is none; a
-    learning-rate schedule left at length 0 counts as set, as a run sets it to its length)."""
+    then ``changes`` (a :class:`~rl_jax.config.UserError` naming a field that is none), before
+    ``fit_length`` checks it and fits it to a run's length as a training does."""
     config, hp = presets.get("ppo", *preset) if preset else ppo_vs_brax.ours_config(c)
     config, hp, env_updates = apply_overrides(config, hp, changes or {})
     if env_updates:  # brax's env is brax's: only the trainers' settings may change
         raise UserError(f"env fields cannot change here, got {sorted(env_updates)}")
-    validate_before_length(config)
-    return config, hp.validate()
+    return config, hp
 
 
 def _changed(config, hp, changes):
@@ -373,6 +370,7 @@ def main():
         try:
             changes = parse_set(args.ours_set)
             config, hp = _ppo_config(c, preset, changes)
+            config, _ = fit_length("ppo", config, hp, timesteps)
         except (UserError, ValueError) as e:  # (parse_set's and apply_overrides' words name --set)
             p.error(f"--ours-set: {str(e).replace('--set ', '')}")
         changed = _changed(config, hp, changes)
