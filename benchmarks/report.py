@@ -102,7 +102,8 @@ def _iqm_mean_std(st: dict) -> str:
     """"IQM (mean ± std)" as the zoo rows give it, or "mean ± std" where the file has no IQM;
     "–" where it has no mean."""
     text = suite._mean_std({k: st.get(k) for k in ("mean", "std")}, digits=0)
-    return f"{st['iqm']:.0f} ({text})" if isinstance(st.get("iqm"), (int, float)) and text != "–" else text
+    text = f"{st['iqm']:.0f} ({text})" if isinstance(st.get("iqm"), (int, float)) and text != "–" else text
+    return text + suite._diverged(st)
 
 
 def headline_table(results: str, headlines=HEADLINES) -> str:

@@ -42,6 +42,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import math
 import os
 import re
 import statistics
@@ -289,6 +290,15 @@ def _brax_runs_from(path, identity):
             for r in old.get("runs", {}).get("brax", [])], None
 
 
+def _shown(ret):
+    return "diverged (a non-finite return)" if ret is None else f"{ret:8.1f}"
+
+
+def _across(st):
+    text = "no finite return" if st["mean"] is None else f"{st['mean']:.1f} ± {st['std']:.1f}"
+    return text + (f", {st['diverged']} diverged" if st.get("diverged") else "")
+
+
 def _write(out, summary):
     """Through a temporary file, so that a kill in mid-write leaves the seeds kept before."""
     tmp = f"{out}.tmp"
@@ -405,15 +415,19 @@ def main():
         fn = jax.jit(lambda params, k: evaluation.evaluate(env, functools.partial(apply, params), k, args.episodes,
                                                            c["episode_length"]))
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
-        return float(np.mean(np.asarray(res["return"]))), time.perf_counter() - t
+        ret = float(np.mean(np.asarray(res["return"])))
+        return (ret if math.isfinite(ret) else None), time.perf_counter() - t
 
 
     def summary():
         stats = {}
         for k, rows in results.items():
-            r = [x["eval_return"] for x in rows]
+            # a seed whose parameters went non-finite is kept as diverged (its return None), counted
+            # beside the statistics of the others rather than hidden or let to make them NaN
+            r = [x["eval_return"] for x in rows if x["eval_return"] is not None]
             stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
-                        "min": min(r) if r else None, "max": max(r) if r else None}
+                        "min": min(r) if r else None, "max": max(r) if r else None,
+                        "diverged": sum(x["eval_return"] is None for x in rows)}
         # the file's machine: every machine its kept and new runs trained on
         here = brax_compat.meta()
         machines = sorted({x["machine"] for rows in results.values() for x in rows if x.get("machine")})
@@ -436,7 +450,7 @@ def main():
             ret, eval_s = score(apply, params)
             results["brax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
                                     "machine": brax_compat.machine(), **trained})
-            print(f"seed {seed}: brax {ret:8.1f} (evaluated in {eval_s:.0f} s)", flush=True)
+            print(f"seed {seed}: brax {_shown(ret)} (evaluated in {eval_s:.0f} s)", flush=True)
             _write(out, summary())
 
     lacking = [s for s in range(args.seeds) if "rl_jax" in trainers and not kept("rl_jax", s)]
@@ -450,12 +464,12 @@ def main():
             results["rl_jax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
                                       "seeds_in_program": len(ours), "env_steps": steps,
                                       "machine": brax_compat.machine(), "curve": curve})
-            print(f"seed {seed}: rl_jax {ret:8.1f} ({steps:,} env steps; evaluated in {eval_s:.0f} s)", flush=True)
+            print(f"seed {seed}: rl_jax {_shown(ret)} ({steps:,} env steps; evaluated in {eval_s:.0f} s)", flush=True)
             _write(out, summary())  # each seed as it is scored: a call cut short keeps those it finished
     brax_up_to(args.seeds - 1)
     s = summary()["across_seeds"]
     print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
-          + ", ".join(f"{t} {s[t]['mean']:.1f} ± {s[t]['std']:.1f}" for t in trainers) + f" (wrote {out})")
+          + ", ".join(f"{t} {_across(s[t])}" for t in trainers) + f" (wrote {out})")
 
 
 if __name__ == "__main__":

@@ -198,7 +198,12 @@ def _mean_std(st, digits=1):
         text += f" ± {st['std']:.{digits}f}"
     if isinstance(st.get("min"), (int, float)) and isinstance(st.get("max"), (int, float)):
         text += f" ({st['min']:.{digits}f}–{st['max']:.{digits}f})"
-    return text
+    return text + _diverged(st)
+
+
+def _diverged(st) -> str:
+    """", n diverged" where an ``across_seeds`` entry counts seeds whose return was non-finite."""
+    return f", {st['diverged']} diverged" if isinstance(st, dict) and st.get("diverged") else ""
 
 
 def machine_of(v: dict) -> str:

@@ -611,6 +611,33 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
     assert [r["seed"] for r in kept] == [0] and kept[0]["eval_s"] >= 0
 
 
+def test_returns_vs_brax_keeps_a_diverged_seed_and_scores_the_others(tmp_path, monkeypatch, capsys):
+    """One of three vmapped seeds went NaN: the other two are still evaluated and written, the
+    diverged one is kept with no return and counted, not averaged in, and the tables say so."""
+    import sys
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod, suite, report = _script("returns_vs_brax"), _script("suite"), _script("report")
+
+    def fake_ours(algo, env, c, timesteps, seeds, *_, **__):
+        return (lambda params, obs: obs), list(seeds), 1.0, timesteps, [{} for _ in seeds]
+
+    returns = iter([float("nan"), 2000.0, 1000.0])
+    monkeypatch.setattr(mod, "train_ours", fake_ours)
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [next(returns)]})
+    out = tmp_path / "gpu" / "returns_ppo_vs_brax_d.json"
+    monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), "--timesteps", "163840",
+                                      "--seeds", "3", "--vmap-seeds", "3", "--trainers", "rl_jax"])
+    mod.main()
+    v = json.loads(out.read_text())  # strict JSON: no NaN in it
+    assert [r["eval_return"] for r in v["runs"]["rl_jax"]] == [None, 2000.0, 1000.0]
+    assert v["across_seeds"]["rl_jax"] == {"mean": 1500.0, "std": 500.0, "min": 1000.0, "max": 2000.0,
+                                           "diverged": 1}
+    printed = capsys.readouterr().out
+    assert "seed 0: rl_jax diverged (a non-finite return)" in printed and "1500.0 ± 500.0, 1 diverged" in printed
+    assert "| 1500 ± 500, 1 diverged |" in report.headline_table(str(tmp_path), [("d", "gpu/returns_ppo_vs_brax_d.json")])
+    assert "1500.0 ± 500.0 (1000.0–2000.0), 1 diverged" in "\n".join(suite.tables({"returns_ppo_vs_brax_d": v}))
+
+
 def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_another_file(tmp_path, monkeypatch, capsys):
     """``--ours-preset`` trains ours with its own preset for the task, and ``--brax-from`` takes
     brax's runs from a file of the same brax comparison instead of training them again (each
