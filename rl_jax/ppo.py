@@ -28,7 +28,8 @@ be large where the policy's output depends on the observation from the start (Le
 init: a KL of 2-4 nats on halfcheetah, 18-47 on humanoid). ``behaviour_stats="updated"`` takes
 the behaviour policy under the updated statistics instead: the update then starts at a ratio of
 1, and the correction for the statistics' move is dropped rather than made (the collected
-actions count as the rebased policy's).
+actions count as the rebased policy's). Those actions can lie many standard deviations from the
+rebased mean, with large, unclipped gradients: a diagnosis, not a fix (benchmarks/NOTES.md).
 """
 
 from __future__ import annotations
