@@ -140,6 +140,7 @@ _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
 _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfcheetah_h200.json"
 _PPO_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_ppo_parallel_humanoid_h200.json"
 _SAC_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_sac_parallel_humanoid_native_h200.json"
+_SAC_PARALLEL_WALKER2D_ANT = "benchmarks/results/gpu/returns_sac_parallel_walker2d_ant_native_h200.json"
 _H200_NATIVE = "NVIDIA H200 learner, native MuJoCo on the host's 16 cores"
 
 
@@ -158,6 +159,12 @@ def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: R
 _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
 # the same with learning rates (actor, critics, α) of 1e-3, which make up for the fewer updates
 _SAC_QUARTER_FAST = {**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3}
+
+
+# twice the regime's updates (one per 8 env steps) and layer norm in the critics, humanoid's
+# entry; MuJoCo's C engine on the host steps the 128 envs, as it steps SAC's halfcheetah 7×
+# faster than MJX on the GPU (benchmarks/NOTES.md)
+_SAC_PARALLEL_NATIVE = {"updates_per_iteration": 16, "critic_layer_norm": True}
 
 
 def _sac_parallel(reached: Reached, held_to: str) -> TaskPreset:
@@ -253,7 +260,13 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                  # ends an episode at a fall
                  "sac": {"classic": TaskPreset(changes=_SAC_QUARTER,
                                                reached=Reached(3362, 3310, 326, 5, 1_000_000, _CPU, _SAC_CLASSIC_WALKER2D),
-                                               held_to="SB3 zoo 3863 at 1M env steps", evidence=_SAC_CLASSIC_WALKER2D)}},
+                                               held_to="SB3 zoo 3863 at 1M env steps", evidence=_SAC_CLASSIC_WALKER2D),
+                         "parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE, num_timesteps=1_000_000,
+                                                backend="native",
+                                                reached=Reached(3951, 3871, 617, 5, 999_936, _H200_NATIVE,
+                                                                _SAC_PARALLEL_WALKER2D_ANT),
+                                                held_to="SB3 zoo 3863 at 1M env steps",
+                                                evidence=_SAC_PARALLEL_WALKER2D_ANT)}},
     "ant": {"ppo": {"classic": TaskPreset(changes={**TIANSHOU_PPO, "init_log_std": -1.0},
                                           reached=Reached(2111, 2108, 233, 5, 999_424, _CPU, _PPO_CLASSIC_LOGSTD1),
                                           held_to="SB3 zoo 1327 at 1M env steps", evidence=_PPO_CLASSIC_LOGSTD1),
@@ -264,7 +277,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             # still (benchmarks/NOTES.md)
             "sac": {"classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
-                                          held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT)}},
+                                          held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT),
+                    # walker2d's entry; below the zoo's figure, above ant's `classic`
+                    "parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE, num_timesteps=1_000_000, backend="native",
+                                           reached=Reached(2990, 3028, 397, 5, 999_936, _H200_NATIVE,
+                                                           _SAC_PARALLEL_WALKER2D_ANT),
+                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_PARALLEL_WALKER2D_ANT)}},
     # `classic`: humanoid's `parallel` values in 256 envs × 32 steps, a value network of 2 × 256
     # and 10M env steps, which one seed trained in 14 minutes on a CPU. Tianshou's shape, as the
     # other locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the
@@ -280,11 +298,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                             12_000_000,
                                             Reached(6377, 6332, 848, 5, 11_993_088, _H200, _PPO_PARALLEL_HUMANOID),
                                             _STANDING_STILL)},
-                 # twice the regime's updates (one per 8 env steps) and layer norm in the critics,
-                 # which raised every seed's peak and the IQM of the final returns (3844 without it;
-                 # at lr 3e-4, 3359). MuJoCo's C engine on the host steps the 128 envs, as it steps SAC's
-                 # halfcheetah 7× faster than MJX on the GPU (benchmarks/NOTES.md)
-                 "sac": {"parallel": TaskPreset(changes={"updates_per_iteration": 16, "critic_layer_norm": True},
+                 # layer norm in the critics raised every seed's peak and the IQM of the final
+                 # returns (3844 without it; at lr 3e-4, 3359)
+                 "sac": {"parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE,
                                                 num_timesteps=1_500_000, backend="native",
                                                 reached=Reached(5481, 5022, 1879, 5, 1_499_904, _H200_NATIVE,
                                                                 _SAC_PARALLEL_HUMANOID),
