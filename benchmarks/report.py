@@ -42,10 +42,10 @@ END = "<!-- End of the generated results table. -->"
 # same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file: against brax's trainer,
 # or (returns.py's files, a row per task; a third item names the tasks to show) against the SB3
 # zoo's figure.
-_PPO_CLASSIC = "PPO `classic` on a CPU (native MuJoCo)"
-_SAC_CLASSIC = "SAC `classic` on a CPU (native MuJoCo)"
-_PPO_PARALLEL = "PPO `parallel` on a GPU (MJX)"
-_SAC_PARALLEL = "SAC `parallel` on a GPU (native MuJoCo on the host)"
+_PPO_CLASSIC = "PPO `classic`, native MuJoCo"
+_SAC_CLASSIC = "SAC `classic`, native MuJoCo"
+_PPO_PARALLEL = "PPO `parallel`, MJX"
+_SAC_PARALLEL = "SAC `parallel`, native MuJoCo on the host"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("PPO, `halfcheetah`, brax's configuration scaled to the CPU, rl_jax on native MuJoCo, brax on MJX",
@@ -61,7 +61,6 @@ HEADLINES = [
     ("PPO, `humanoid`, brax's published configuration", "gpu/returns_ppo_vs_brax_humanoid_h100.json"),
     ("the same, rl_jax with its own initialisation", "gpu/returns_ppo_vs_brax_humanoid_orthogonal_h200.json"),
     ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
-    ("SAC, `halfcheetah`, Playground's configuration", "gpu/returns_sac_vs_brax_halfcheetah_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
@@ -77,6 +76,7 @@ HEADLINES = [
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_halfcheetah_h200.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_humanoid_h200.json"),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_walker2d_ant_native_h200.json"),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_humanoid_native_h200.json"),
 ]
 
@@ -95,7 +95,8 @@ def _where(v: dict) -> str:
     cores = re.search(r", (\d+) cores, \w+", m)
     if v.get("backend", "cpu") == "cpu" and (v.get("device_kind") in (None, "cpu")) and cores:
         return f"{cores.group(1)}-core CPU"
-    return suite.short(m).replace(" 80GB HBM3", "")  # the card; benchmarks/README.md names its model
+    # the card ("H100"); benchmarks/README.md names its model
+    return suite.short(m).replace(" 80GB HBM3", "").replace("NVIDIA ", "")
 
 
 def _iqm_mean_std(st: dict) -> str:
@@ -118,7 +119,7 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
             for r in (r for r in v["rows"] if r["seeds"] and (shown is None or r["env"] in shown)):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
-                ref = f"{zoo} (SB3 zoo, 1 seed)" if zoo is not None else "no SB3 zoo figure"
+                ref = f"{zoo} (SB3 zoo)" if zoo is not None else "no SB3 zoo figure"
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): return "
                              f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "

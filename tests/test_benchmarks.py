@@ -476,9 +476,9 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     (tmp_path / "cpu" / "returns_ppo_classic.json").write_text(json.dumps(v))
     (tmp_path / "cpu" / "partial.json").write_text(json.dumps(dict(v, **partial)))
     short = report.headline_table(str(tmp_path), [("PPO classic", "cpu/partial.json")])
-    assert "2 of 5 seeds" in short and "| 2410 (SB3 zoo, 1 seed) |  |" in short  # no ratio on part of the seeds
+    assert "2 of 5 seeds" in short and "| 2410 (SB3 zoo) |  |" in short  # no ratio on part of the seeds
     table = report.headline_table(str(tmp_path), [("PPO classic", "cpu/returns_ppo_classic.json")])
-    assert "| 2600 (2500 ± 300) | 2410 (SB3 zoo, 1 seed) | **1.08** |" in table
+    assert "| 2600 (2500 ± 300) | 2410 (SB3 zoo) | **1.08** |" in table
     assert "[PPO classic, `humanoid`]" in table
 
 
