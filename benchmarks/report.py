@@ -45,7 +45,7 @@ END = "<!-- End of the generated results table. -->"
 _PPO_CLASSIC = "PPO `classic`, native MuJoCo"
 _SAC_CLASSIC = "SAC `classic`, native MuJoCo"
 _PPO_PARALLEL = "PPO `parallel`, MJX"
-_SAC_PARALLEL = "SAC `parallel`, native MuJoCo on the host"
+_SAC_PARALLEL = "SAC `parallel`, native MuJoCo"
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("PPO, `halfcheetah`, brax's configuration scaled to the CPU, rl_jax on native MuJoCo, brax on MJX",
@@ -59,7 +59,6 @@ HEADLINES = [
     ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
     ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
     ("PPO, `humanoid`, brax's published configuration", "gpu/returns_ppo_vs_brax_humanoid_h100.json"),
-    ("the same, rl_jax with its own initialisation", "gpu/returns_ppo_vs_brax_humanoid_orthogonal_h200.json"),
     ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
@@ -76,6 +75,7 @@ HEADLINES = [
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_halfcheetah_h200.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_humanoid_h200.json"),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_native_1M_h200.json", ("hopper", "halfcheetah")),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_walker2d_ant_native_h200.json"),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_humanoid_native_h200.json"),
 ]

@@ -132,8 +132,7 @@ _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _SAC_CLASSIC_WALKER2D = "benchmarks/results/cpu/returns_sac_classic_walker2d.json"
 _SAC_CLASSIC_ANT = "benchmarks/results/cpu/returns_sac_classic_ant.json"
-_SAC_PARALLEL_HOPPER = "benchmarks/results/cpu/returns_sac_parallel_hopper.json"
-_SAC_PARALLEL_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_parallel_halfcheetah.json"
+_SAC_PARALLEL_1M = "benchmarks/results/gpu/returns_sac_parallel_native_1M_h200.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
@@ -168,8 +167,9 @@ _SAC_PARALLEL_NATIVE = {"updates_per_iteration": 16, "critic_layer_norm": True}
 
 
 def _sac_parallel(reached: Reached, held_to: str) -> TaskPreset:
-    """A SAC ``parallel`` entry: the regime as it is, at the lecture report's 500k env steps."""
-    return TaskPreset(num_timesteps=500_000, reached=reached, held_to=held_to)
+    """A SAC ``parallel`` entry: the regime as it is for the zoo's 1M env steps, on the native
+    physics it was measured on (humanoid's shape lowered these tasks' returns)."""
+    return TaskPreset(num_timesteps=1_000_000, reached=reached, held_to=held_to, backend="native")
 
 
 # humanoid's `parallel` values: γ and the reward scale from tune_ppo_parallel_humanoid, at brax's
@@ -207,7 +207,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
-            "parallel": _sac_parallel(Reached(1714, 1646, 569, 5, 499_968, _CPU, _SAC_PARALLEL_HOPPER),
+            "parallel": _sac_parallel(Reached(1855, 1971, 1033, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_1M),
                                       "SB3 zoo 2326 at 1M env steps"),
         },
     },
@@ -240,7 +240,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                   reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
-            "parallel": _sac_parallel(Reached(6398, 6317, 682, 5, 499_968, _CPU, _SAC_PARALLEL_HALFCHEETAH),
+            "parallel": _sac_parallel(Reached(9183, 8821, 804, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_1M),
                                       "SB3 zoo 9535 at 1M env steps"),
         },
     },
@@ -261,6 +261,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                  "sac": {"classic": TaskPreset(changes=_SAC_QUARTER,
                                                reached=Reached(3362, 3310, 326, 5, 1_000_000, _CPU, _SAC_CLASSIC_WALKER2D),
                                                held_to="SB3 zoo 3863 at 1M env steps", evidence=_SAC_CLASSIC_WALKER2D),
+                         # humanoid's shape: the regime as it is reached 2646 (benchmarks/NOTES.md)
                          "parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE, num_timesteps=1_000_000,
                                                 backend="native",
                                                 reached=Reached(3951, 3871, 617, 5, 999_936, _H200_NATIVE,
@@ -278,7 +279,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "sac": {"classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT),
-                    # walker2d's entry; below the zoo's figure, above ant's `classic`
+                    # walker2d's entry; below the zoo's figure, above ant's `classic`. (The regime
+                    # as it is on ant is not measured)
                     "parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE, num_timesteps=1_000_000, backend="native",
                                            reached=Reached(2990, 3028, 397, 5, 999_936, _H200_NATIVE,
                                                            _SAC_PARALLEL_WALKER2D_ANT),
