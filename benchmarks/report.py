@@ -53,7 +53,7 @@ HEADLINES = [
     ("PPO, `ant`, brax's published configuration, brax at its own logging default",
      "gpu/ppo_vs_brax_ant_h200.json"),
     ("SAC, `halfcheetah`, Playground's configuration, both on MJX", "gpu/sac_vs_brax_halfcheetah_native_h200.json"),
-    ("the same, rl_jax on native MuJoCo (the host's 16 cores) with the learner on the GPU",
+    ("the same, rl_jax on native MuJoCo (16 host cores), the learner on the GPU",
      "gpu/sac_vs_brax_halfcheetah_native_h200.json", "rl_jax_native"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
