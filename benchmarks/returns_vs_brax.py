@@ -117,7 +117,8 @@ def _brax_curve(reports):
     names = sorted({k for _, m in reports for k, v in m.items() if np.ndim(v) == 0})
     curve = {"env_steps": [int(step) for step, _ in reports]}
     for k in names:
-        curve[k.split("/")[-1]] = [float(m[k]) if k in m else None for _, m in reports]
+        # a diverged run's NaN as None: the file is strict JSON
+        curve[k.split("/")[-1]] = [float(m[k]) if k in m and np.isfinite(m[k]) else None for _, m in reports]
     return curve
 
 
@@ -303,7 +304,7 @@ def _write(out, summary):
     """Through a temporary file, so that a kill in mid-write leaves the seeds kept before."""
     tmp = f"{out}.tmp"
     with open(tmp, "w") as f:
-        json.dump(summary, f, indent=2)
+        json.dump(summary, f, indent=2, allow_nan=False)
     os.replace(tmp, out)
 
 
@@ -438,6 +439,8 @@ def main():
                 "runs": results, "across_seeds": stats}
 
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    code = returns.commit()  # per run: a file's seeds may come from calls at different commits
+
     def kept(trainer, seed):
         return any(r["seed"] == seed for r in results[trainer])
 
@@ -449,7 +452,7 @@ def main():
             trained = {"epochs": _brax_epochs(c, timesteps), "curve": curve} if args.algo == "ppo" else {}
             ret, eval_s = score(apply, params)
             results["brax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
-                                    "machine": brax_compat.machine(), **trained})
+                                    "machine": brax_compat.machine(), "code": code, **trained})
             print(f"seed {seed}: brax {_shown(ret)} (evaluated in {eval_s:.0f} s)", flush=True)
             _write(out, summary())
 
@@ -463,7 +466,7 @@ def main():
             ret, eval_s = score(apply, state)
             results["rl_jax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
                                       "seeds_in_program": len(ours), "env_steps": steps,
-                                      "machine": brax_compat.machine(), "curve": curve})
+                                      "machine": brax_compat.machine(), "code": code, "curve": curve})
             print(f"seed {seed}: rl_jax {_shown(ret)} ({steps:,} env steps; evaluated in {eval_s:.0f} s)", flush=True)
             _write(out, summary())  # each seed as it is scored: a call cut short keeps those it finished
     brax_up_to(args.seeds - 1)

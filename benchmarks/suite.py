@@ -24,6 +24,7 @@ import argparse
 import functools
 import glob
 import json
+import math
 import os
 import re
 import statistics
@@ -178,20 +179,23 @@ def _pct(x):
 def seed_stats(v: dict, trainer: str) -> dict | None:
     """A returns comparison's ``across_seeds`` entry for ``trainer``, with the IQM of its seeds'
     returns added where its runs hold four or more (the files keep mean, std, min and max only;
-    with fewer seeds the IQM drops none and is the mean)."""
+    with fewer seeds the IQM drops none and is the mean). No IQM where a seed diverged: over the
+    finite seeds it would trim the wrong ones, and a ratio of IQMs would flatter the trainer."""
     st = _get(v, "across_seeds", trainer)
     runs = _get(v, "runs", trainer)
-    rets = [r["eval_return"] for r in runs if isinstance(r, dict) and isinstance(r.get("eval_return"), (int, float))] \
-        if isinstance(runs, list) else []
+    rets = [r["eval_return"] for r in runs if isinstance(r, dict) and isinstance(r.get("eval_return"), (int, float))
+            and math.isfinite(r["eval_return"])] if isinstance(runs, list) else []
+    if not isinstance(st, dict) or len(rets) < 4 or st.get("diverged"):
+        return st
     from rl_jax.sweep.results import iqm  # imported here: rl_jax imports jax, which the other tables need not
-    return dict(st, iqm=iqm(rets)) if isinstance(st, dict) and len(rets) >= 4 else st
+    return dict(st, iqm=iqm(rets))
 
 
 def _mean_std(st, digits=1):
     """"IQM x, mean ± std (min–max)" of an ``across_seeds`` entry (each part where present), "–"
     where it has no mean."""
     if not isinstance(st, dict) or not isinstance(st.get("mean"), (int, float)):
-        return "–"
+        return "–" + _diverged(st)
     text = f"IQM {st['iqm']:.{digits}f}, " if isinstance(st.get("iqm"), (int, float)) else ""
     text += f"{st['mean']:.{digits}f}"
     if isinstance(st.get("std"), (int, float)):

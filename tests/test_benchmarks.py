@@ -635,7 +635,18 @@ def test_returns_vs_brax_keeps_a_diverged_seed_and_scores_the_others(tmp_path, m
     printed = capsys.readouterr().out
     assert "seed 0: rl_jax diverged (a non-finite return)" in printed and "1500.0 ± 500.0, 1 diverged" in printed
     assert "| 1500 ± 500, 1 diverged |" in report.headline_table(str(tmp_path), [("d", "gpu/returns_ppo_vs_brax_d.json")])
-    assert "1500.0 ± 500.0 (1000.0–2000.0), 1 diverged" in "\n".join(suite.tables({"returns_ppo_vs_brax_d": v}))
+    lines = "\n".join(suite.tables({"returns_ppo_vs_brax_d": v}))
+    assert "1500.0 ± 500.0 (1000.0–2000.0), 1 diverged" in lines
+    five = dict(v, runs={"rl_jax": [{"seed": i, "eval_return": r} for i, r in enumerate([None, 1.0, 2.0, 3.0, 4.0])]})
+    five["across_seeds"] = {"rl_jax": dict(v["across_seeds"]["rl_jax"])}
+    assert "iqm" not in suite.seed_stats(five, "rl_jax")  # an IQM over the survivors would trim the wrong seeds
+    five["across_seeds"]["rl_jax"]["diverged"] = 0
+    assert "iqm" in suite.seed_stats(five, "rl_jax")
+    assert all("code" in r for r in v["runs"]["rl_jax"])  # each run names the commit it trained at
+    every = dict(v, across_seeds={"rl_jax": {"mean": None, "std": None, "min": None, "max": None, "diverged": 3}})
+    assert "| –, 3 diverged |" in "\n".join(suite.tables({"returns_ppo_vs_brax_d": every}))
+    # a brax run that went NaN writes None in its curve, so the file stays strict JSON
+    assert mod._brax_curve([(10, {"training/loss": float("nan")}), (20, {"training/loss": 1.5})])["loss"] == [None, 1.5]
 
 
 def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_another_file(tmp_path, monkeypatch, capsys):
