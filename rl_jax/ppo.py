@@ -29,7 +29,7 @@ init: a KL of 2-4 nats on halfcheetah, 18-47 on humanoid). ``behaviour_stats="up
 the behaviour policy under the updated statistics instead: the update then starts at a ratio of
 1, and the correction for the statistics' move is dropped rather than made (the collected
 actions count as the rebased policy's). Those actions can lie many standard deviations from the
-rebased mean, with large, unclipped gradients: a diagnosis, not a fix (benchmarks/NOTES.md).
+rebased mean, where the ratio starts unclipped: a diagnosis, not a fix (benchmarks/NOTES.md).
 """
 
 from __future__ import annotations
