@@ -201,3 +201,26 @@ def test_list_shows_each_tuned_preset_with_what_it_reached(capsys):
                     assert f"IQM {entry.reached.iqm:.0f}" in line and entry.reached.source in line, line
                 else:
                     assert "not measured" in line, line
+
+
+def test_each_entry_runs_the_physics_its_figure_was_measured_on():
+    """An entry whose figure came from native physics on an accelerator names ``native`` (a run
+    there would otherwise take MJX and train another program); one measured on a machine's
+    default physics (native on a CPU, MJX on a GPU) names none."""
+    checked = 0
+    for env, algos in presets.TASKS.items():
+        for algo, entries in algos.items():
+            for name, entry in entries.items():
+                source = entry.reached.source if entry.reached else ""
+                if not source.endswith(".json"):
+                    continue
+                with open(os.path.join(ROOT, source)) as f:
+                    data = json.load(f)
+                physics = _task_row(data["rows"], env, algo, name).get("physics")
+                if not physics:  # a row from before rows named their physics
+                    continue
+                measured = "native" if physics.startswith("native") else "mjx"
+                default = "native" if data.get("backend", "cpu") == "cpu" else "mjx"
+                assert (entry.backend or default) == measured, (env, algo, name, source)
+                checked += 1
+    assert checked >= 10
