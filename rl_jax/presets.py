@@ -160,16 +160,19 @@ _SAC_QUARTER = {"num_envs": 8, "updates_per_iteration": 2}
 _SAC_QUARTER_FAST = {**_SAC_QUARTER, "learning_rate": 1e-3, "alpha_learning_rate": 1e-3}
 
 
-# twice the regime's updates (one per 8 env steps) and layer norm in the critics, humanoid's
-# entry; MuJoCo's C engine on the host steps the 128 envs, as it steps SAC's halfcheetah 7×
-# faster than MJX on the GPU (benchmarks/NOTES.md)
-_SAC_PARALLEL_NATIVE = {"updates_per_iteration": 16, "critic_layer_norm": True}
+# humanoid's SAC `parallel` changes: twice the regime's updates (one per 8 env steps) and layer
+# norm in the critics
+_SAC_HUMANOID_SHAPE = {"updates_per_iteration": 16, "critic_layer_norm": True}
 
 
-def _sac_parallel(reached: Reached, held_to: str) -> TaskPreset:
-    """A SAC ``parallel`` entry: the regime as it is for the zoo's 1M env steps, on the native
-    physics it was measured on (humanoid's shape lowered these tasks' returns)."""
-    return TaskPreset(num_timesteps=1_000_000, reached=reached, held_to=held_to, backend="native")
+def _sac_parallel(reached: Reached, held_to: str, changes: Optional[Mapping[str, Any]] = None,
+                  num_timesteps: int = 1_000_000) -> TaskPreset:
+    """A SAC ``parallel`` entry, on the native physics it was measured on (MuJoCo's C engine on
+    the host steps the 128 envs, as it steps SAC's halfcheetah 7× faster than MJX on the GPU;
+    benchmarks/NOTES.md): the regime as it is, or with ``changes``, which the results file of
+    ``reached`` trained."""
+    return TaskPreset(changes=changes or {}, num_timesteps=num_timesteps, reached=reached, held_to=held_to,
+                      evidence=reached.source if changes else None, backend="native")
 
 
 # humanoid's `parallel` values: γ and the reward scale from tune_ppo_parallel_humanoid, at brax's
@@ -207,6 +210,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
+            # the regime as it is: humanoid's shape returned half as much at 500k env steps
             "parallel": _sac_parallel(Reached(1855, 1971, 1033, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_1M),
                                       "SB3 zoo 2326 at 1M env steps"),
         },
@@ -240,6 +244,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                   reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
+            # the regime as it is: humanoid's shape returned 7 % less at 500k env steps
             "parallel": _sac_parallel(Reached(9183, 8821, 804, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_1M),
                                       "SB3 zoo 9535 at 1M env steps"),
         },
@@ -262,12 +267,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                                reached=Reached(3362, 3310, 326, 5, 1_000_000, _CPU, _SAC_CLASSIC_WALKER2D),
                                                held_to="SB3 zoo 3863 at 1M env steps", evidence=_SAC_CLASSIC_WALKER2D),
                          # humanoid's shape: the regime as it is reached 2646 (benchmarks/NOTES.md)
-                         "parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE, num_timesteps=1_000_000,
-                                                backend="native",
-                                                reached=Reached(3951, 3871, 617, 5, 999_936, _H200_NATIVE,
-                                                                _SAC_PARALLEL_WALKER2D_ANT),
-                                                held_to="SB3 zoo 3863 at 1M env steps",
-                                                evidence=_SAC_PARALLEL_WALKER2D_ANT)}},
+                         "parallel": _sac_parallel(Reached(3951, 3871, 617, 5, 999_936, _H200_NATIVE,
+                                                           _SAC_PARALLEL_WALKER2D_ANT),
+                                                   "SB3 zoo 3863 at 1M env steps", _SAC_HUMANOID_SHAPE)}},
     "ant": {"ppo": {"classic": TaskPreset(changes={**TIANSHOU_PPO, "init_log_std": -1.0},
                                           reached=Reached(2111, 2108, 233, 5, 999_424, _CPU, _PPO_CLASSIC_LOGSTD1),
                                           held_to="SB3 zoo 1327 at 1M env steps", evidence=_PPO_CLASSIC_LOGSTD1),
@@ -281,10 +283,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT),
                     # walker2d's entry; below the zoo's figure, above ant's `classic`. (The regime
                     # as it is on ant is not measured)
-                    "parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE, num_timesteps=1_000_000, backend="native",
-                                           reached=Reached(2990, 3028, 397, 5, 999_936, _H200_NATIVE,
-                                                           _SAC_PARALLEL_WALKER2D_ANT),
-                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_PARALLEL_WALKER2D_ANT)}},
+                    "parallel": _sac_parallel(Reached(2990, 3028, 397, 5, 999_936, _H200_NATIVE,
+                                                      _SAC_PARALLEL_WALKER2D_ANT),
+                                              "SB3 zoo 4616 at 1M env steps", _SAC_HUMANOID_SHAPE)}},
     # `classic`: humanoid's `parallel` values in 256 envs × 32 steps, a value network of 2 × 256
     # and 10M env steps, which one seed trained in 14 minutes on a CPU. Tianshou's shape, as the
     # other locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the
@@ -302,11 +303,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                             _STANDING_STILL)},
                  # layer norm in the critics raised every seed's peak and the IQM of the final
                  # returns (3844 without it; at lr 3e-4, 3359)
-                 "sac": {"parallel": TaskPreset(changes=_SAC_PARALLEL_NATIVE,
-                                                num_timesteps=1_500_000, backend="native",
-                                                reached=Reached(5481, 5022, 1879, 5, 1_499_904, _H200_NATIVE,
-                                                                _SAC_PARALLEL_HUMANOID),
-                                                held_to="SB3 zoo 6232 at 2M env steps", evidence=_SAC_PARALLEL_HUMANOID)}},
+                 "sac": {"parallel": _sac_parallel(Reached(5481, 5022, 1879, 5, 1_499_904, _H200_NATIVE,
+                                                           _SAC_PARALLEL_HUMANOID),
+                                                   "SB3 zoo 6232 at 2M env steps", _SAC_HUMANOID_SHAPE, 1_500_000)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")}},
     "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
