@@ -318,6 +318,47 @@ class _EpochCarry:
     key: jax.Array
 
 
+class _Observed(NamedTuple):
+    """A batch's observations normalised under the statistics with it folded in."""
+
+    obs: jax.Array
+    next_obs: jax.Array
+    stats_kl: Optional[jax.Array]  # with behaviour_stats="updated": how far the statistics moved the policy
+
+
+class _Targets(NamedTuple):
+    """What an update computes before its first gradient step: V, the rewards it trains on and
+    their GAE, leaves ``[T, B]``."""
+
+    values: jax.Array
+    next_values: jax.Array  # V(s'_t), bootstrapped at truncated steps from their own next_obs
+    reward: jax.Array  # scaled by reward_scale, normalised with normalize_rewards
+    done: jax.Array  # with the segment cuts of gae_segment_length
+    advantages: jax.Array
+    returns: jax.Array
+
+
+def _scan_epochs(epoch_step, carry0: _EpochCarry, num_epochs: int, active_epochs):
+    """``num_epochs`` epochs, the metrics averaged over them; with a traced ``active_epochs``,
+    the epochs from it on keep the carry as it is and are left out of the average."""
+    if active_epochs is None:
+        final, metrics = jax.lax.scan(epoch_step, carry0, None, length=num_epochs)
+        return final, jax.tree_util.tree_map(jnp.mean, metrics)
+    # an epoch's keys do not depend on how many follow, so the result is that of
+    # num_epochs = active_epochs; a skipped epoch's metrics are zeros (weighted out below)
+    zeros = jax.tree_util.tree_map(lambda m: jnp.zeros(m.shape, m.dtype),
+                                   jax.eval_shape(epoch_step, carry0, None)[1])
+
+    def maybe_epoch(carry, i):
+        active = i < active_epochs
+        new, ms = jax.lax.cond(active, lambda c: epoch_step(c, None), lambda c: (c, zeros), carry)
+        return new, (ms, active)
+
+    final, (metrics, active) = jax.lax.scan(maybe_epoch, carry0, jnp.arange(num_epochs))
+    w = active.astype(jnp.float32) / jnp.maximum(jnp.sum(active), 1)  # [E]: mean over the epochs run
+    return final, jax.tree_util.tree_map(lambda x: jnp.sum(jnp.mean(x.reshape(x.shape[0], -1), axis=1) * w), metrics)
+
+
 def _lr_multiplier(config: PPOConfig) -> Callable[[jax.Array], jax.Array]:
     total = max(1, config.schedule_iterations * config.num_epochs * config.num_minibatches)
     if config.lr_schedule == "linear":
@@ -479,27 +520,10 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
                     flat(tm(advantages)), flat(tm(returns)), flat(mb.values))
         return loss_from(params, fb, flat(values), hp, kl_beta, key)
 
-    def update(state: LearnerState, batch: Transition, hp: PPOHyperparams, key: jax.Array):
-        """One PPO update on a time-major batch ``[T, B, ...]`` with ``T × B == batch_size``.
-
-        GAE is computed once from the value function before any gradient step; then
-        ``num_epochs`` passes of ``num_minibatches`` shuffled minibatches each. With
-        ``config.gae_segment_length`` the λ-trace is cut every that many steps and bootstrapped
-        from V there; with ``config.recompute_advantages`` the minibatches are whole segments and
-        V and GAE are recomputed in each from the current value network (brax's scheme; the
-        batch-level GAE above then only feeds the metrics), except V(s'_t) at truncated steps,
-        which keeps its value from before the update.
-
-        The batch must be contiguous in time per env: row ``t + 1`` follows row ``t`` unless
-        step ``t`` ended the episode (``termination`` or ``truncation`` set), as a rollout gives
-        it. ``V(s'_t)`` is then read from the value of row ``t + 1``; only truncated steps are
-        bootstrapped from their own ``next_obs``. An env whose time limit is not flagged as a
-        truncation would be bootstrapped from the next episode's first state.
-        """
-        hp = as_float_arrays(hp)
-        t, b = batch.reward.shape
-        if t * b != n:
-            raise ValueError(f"batch has {t}×{b} = {t * b} transitions, config.batch_size is {n}")
+    def observe(state: LearnerState, batch: Transition):
+        """Folds the batch into the observation statistics and normalises its observations under
+        them; with ``behaviour_stats="updated"`` also rebases the batch's behaviour policy onto
+        them (and measures how far the statistics moved it)."""
         if config.normalize_observations:
             state = state.replace(obs_stats=normalization.update(state.obs_stats, batch.obs))
         obs = normalize(state, batch.obs)
@@ -509,8 +533,14 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             loc, scale = policy_net.apply(state.params["policy"], obs)
             stats_kl = jnp.mean(distributions.kl(batch.loc, batch.scale, loc, scale))  # what the statistics moved
             batch = batch.replace(log_prob=distributions.log_prob(batch.action, loc, scale), loc=loc, scale=scale)
+        return state, batch, _Observed(obs, next_obs, stats_kl)
+
+    def targets(state: LearnerState, batch: Transition, seen: _Observed, hp: PPOHyperparams):
+        """V before the update, the scaled (and normalised) rewards and their GAE; with
+        ``normalize_rewards`` the state comes back with the batch folded into the return statistics."""
+        t, b = batch.reward.shape
         values, next_values = _values_and_bootstraps(
-            lambda o: value_net.apply(state.params["value"], o), obs, next_obs, batch.truncation
+            lambda o: value_net.apply(state.params["value"], o), seen.obs, seen.next_obs, batch.truncation
         )
         reward = batch.reward * hp.reward_scale
         if config.normalize_rewards:
@@ -525,25 +555,36 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
             raise ValueError(f"batch has {t} time steps, not a multiple of gae_segment_length ({L})")
         done = segment_cuts(batch.done, L) if config.gae_segment_length else batch.done
         advantages, returns = gae(reward, values, next_values, batch.termination, done, hp.gamma, hp.gae_lambda)
-        if config.recompute_advantages:
-            if (t // L * b) % m:
-                raise ValueError(f"recompute_advantages: num_minibatches ({m}) must divide the batch's "
-                                 f"{t // L * b} segments of {L} steps")
+        return state, _Targets(values, next_values, reward, done, advantages, returns)
 
-            def to_segments(x):  # [T, B, ...] -> [T/L × B, L, ...]: each row one env's L steps
-                x = x.reshape((t // L, L, b) + x.shape[2:])
-                return jnp.swapaxes(x, 1, 2).reshape((t // L * b, L) + x.shape[3:])
-
-            data = jax.tree_util.tree_map(to_segments, _Segments(
-                obs, next_obs, batch.action, batch.log_prob, batch.loc, batch.scale, reward,
-                batch.termination, batch.truncation, done, values, next_values))
-            rows, grad_fn = t // L * b, segment_loss_fn
-        else:
+    def learner_data(batch: Transition, seen: _Observed, tg: _Targets):
+        """The rows the minibatches are drawn from, how many, and the loss they train: flat
+        transitions, or with ``recompute_advantages`` whole GAE segments ``[S, L, ...]``."""
+        t, b = batch.reward.shape
+        if not config.recompute_advantages:
             data = jax.tree_util.tree_map(
                 lambda x: x.reshape((n,) + x.shape[2:]),
-                _Batch(obs, batch.action, batch.log_prob, batch.loc, batch.scale, advantages, returns, values),
+                _Batch(seen.obs, batch.action, batch.log_prob, batch.loc, batch.scale, tg.advantages, tg.returns,
+                       tg.values),
             )
-            rows, grad_fn = n, loss_fn
+            return data, n, loss_fn
+        L = config.gae_segment_length or t  # as targets cut GAE
+        if (t // L * b) % m:
+            raise ValueError(f"recompute_advantages: num_minibatches ({m}) must divide the batch's "
+                             f"{t // L * b} segments of {L} steps")
+
+        def to_segments(x):  # [T, B, ...] -> [T/L × B, L, ...]: each row one env's L steps
+            x = x.reshape((t // L, L, b) + x.shape[2:])
+            return jnp.swapaxes(x, 1, 2).reshape((t // L * b, L) + x.shape[3:])
+
+        data = jax.tree_util.tree_map(to_segments, _Segments(
+            seen.obs, seen.next_obs, batch.action, batch.log_prob, batch.loc, batch.scale, tg.reward,
+            batch.termination, batch.truncation, tg.done, tg.values, tg.next_values))
+        return data, t // L * b, segment_loss_fn
+
+    def epochs(state: LearnerState, data, rows: int, grad_fn, hp: PPOHyperparams, key: jax.Array):
+        """``num_epochs`` passes of ``num_minibatches`` shuffled minibatches of ``data``: the
+        final parameters and optimiser state, and the minibatches' metrics averaged."""
         optimizer = _optimizer(config, hp)
 
         def minibatch_step(carry: _SGDCarry, inputs):
@@ -572,48 +613,61 @@ def make_learner(config: PPOConfig, observation_size: int, action_size: int) -> 
 
         stopped0 = None if hp.target_kl is None else jnp.zeros((), bool)
         carry0 = _EpochCarry(_SGDCarry(state.params, state.opt_state, stopped0), key)
-        if hp.active_epochs is None:
-            final, metrics = jax.lax.scan(epoch_step, carry0, None, length=config.num_epochs)
-            metrics = jax.tree_util.tree_map(jnp.mean, metrics)
-        else:
-            # epochs from active_epochs on keep the carry as it is; an epoch's keys do not depend
-            # on how many follow, so the result is that of num_epochs = active_epochs
-            # a skipped epoch's metrics: zeros (weighted out below)
-            zeros = jax.tree_util.tree_map(lambda m: jnp.zeros(m.shape, m.dtype),
-                                           jax.eval_shape(epoch_step, carry0, None)[1])
+        final, metrics = _scan_epochs(epoch_step, carry0, config.num_epochs, hp.active_epochs)
+        return final.sgd, metrics
 
-            def maybe_epoch(carry, i):
-                active = i < hp.active_epochs
-                new, ms = jax.lax.cond(active, lambda c: epoch_step(c, None), lambda c: (c, zeros), carry)
-                return new, (ms, active)
-
-            final, (metrics, active) = jax.lax.scan(maybe_epoch, carry0, jnp.arange(config.num_epochs))
-            w = active.astype(jnp.float32) / jnp.maximum(jnp.sum(active), 1)  # [E]: mean over the epochs run
-            metrics = jax.tree_util.tree_map(
-                lambda x: jnp.sum(jnp.mean(x.reshape(x.shape[0], -1), axis=1) * w), metrics)
+    def finish(state: LearnerState, batch: Transition, seen: _Observed, tg: _Targets, sgd: _SGDCarry, metrics,
+               hp: PPOHyperparams):
+        """The new state (parameters, optimiser state, β of the KL penalty) and the update's metrics."""
         # KL between the policy before and after this update, over the whole batch.
-        new_loc, new_scale = policy_net.apply(final.sgd.params["policy"], obs)
+        new_loc, new_scale = policy_net.apply(sgd.params["policy"], seen.obs)
         policy_kl = jnp.mean(distributions.kl(batch.loc, batch.scale, new_loc, new_scale))
         kl_beta = state.kl_beta
         if hp.adapt_kl_beta is not None:  # per run (a fused sweep's kl_adaptive runs among others)
             kl_beta = jnp.where(hp.adapt_kl_beta > 0, losses.adapt_kl_beta(kl_beta, policy_kl, hp.kl_target), kl_beta)
         elif config.objective == "kl_adaptive":
             kl_beta = losses.adapt_kl_beta(kl_beta, policy_kl, hp.kl_target)
-        residual_var = jnp.var(returns - values)
+        residual_var = jnp.var(tg.returns - tg.values)
         metrics.update(
             policy_kl=policy_kl,
             kl_beta=kl_beta,
-            advantage_mean=jnp.mean(advantages),
-            advantage_std=jnp.std(advantages),
-            explained_variance=1.0 - residual_var / (jnp.var(returns) + 1e-8),
-            value_mean=jnp.mean(values),
+            advantage_mean=jnp.mean(tg.advantages),
+            advantage_std=jnp.std(tg.advantages),
+            explained_variance=1.0 - residual_var / (jnp.var(tg.returns) + 1e-8),
+            value_mean=jnp.mean(tg.values),
         )
         if config.normalize_rewards:
             metrics["return_std"] = state.return_stats.stats.std[0]
-        if stats_kl is not None:
-            metrics["stats_kl"] = stats_kl
-        new_state = state.replace(params=final.sgd.params, opt_state=final.sgd.opt_state, kl_beta=kl_beta)
-        return new_state, metrics
+        if seen.stats_kl is not None:
+            metrics["stats_kl"] = seen.stats_kl
+        return state.replace(params=sgd.params, opt_state=sgd.opt_state, kl_beta=kl_beta), metrics
+
+    def update(state: LearnerState, batch: Transition, hp: PPOHyperparams, key: jax.Array):
+        """One PPO update on a time-major batch ``[T, B, ...]`` with ``T × B == batch_size``.
+
+        GAE is computed once from the value function before any gradient step; then
+        ``num_epochs`` passes of ``num_minibatches`` shuffled minibatches each. With
+        ``config.gae_segment_length`` the λ-trace is cut every that many steps and bootstrapped
+        from V there; with ``config.recompute_advantages`` the minibatches are whole segments and
+        V and GAE are recomputed in each from the current value network (brax's scheme; the
+        batch-level GAE above then only feeds the metrics), except V(s'_t) at truncated steps,
+        which keeps its value from before the update.
+
+        The batch must be contiguous in time per env: row ``t + 1`` follows row ``t`` unless
+        step ``t`` ended the episode (``termination`` or ``truncation`` set), as a rollout gives
+        it. ``V(s'_t)`` is then read from the value of row ``t + 1``; only truncated steps are
+        bootstrapped from their own ``next_obs``. An env whose time limit is not flagged as a
+        truncation would be bootstrapped from the next episode's first state.
+        """
+        hp = as_float_arrays(hp)
+        t, b = batch.reward.shape
+        if t * b != n:
+            raise ValueError(f"batch has {t}×{b} = {t * b} transitions, config.batch_size is {n}")
+        state, batch, seen = observe(state, batch)
+        state, tg = targets(state, batch, seen, hp)
+        data, rows, grad_fn = learner_data(batch, seen, tg)
+        sgd, metrics = epochs(state, data, rows, grad_fn, hp, key)
+        return finish(state, batch, seen, tg, sgd, metrics, hp)
 
     return Learner(init=init, act=act, env_action=env_action, mode=mode, update=update, config=config)
 
