@@ -140,6 +140,7 @@ _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfche
 _PPO_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_ppo_parallel_humanoid_h200.json"
 _SAC_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_sac_parallel_humanoid_native_h200.json"
 _SAC_PARALLEL_WALKER2D_ANT = "benchmarks/results/gpu/returns_sac_parallel_walker2d_ant_native_h200.json"
+_SAC_PARALLEL_HOPPER = "benchmarks/results/gpu/returns_sac_parallel_hopper_native_upi32_h200.json"
 _H200_NATIVE = "NVIDIA H200 learner, native MuJoCo on the host's 16 cores"
 
 
@@ -210,9 +211,11 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER,
                                   reached=Reached(2958, 2652, 899, 5, 1_000_000, _CPU, _SAC_CLASSIC),
                                   held_to="SB3 zoo 2326 at 1M env steps", evidence=_SAC_CLASSIC),
-            # the regime as it is: humanoid's shape returned half as much at 500k env steps
-            "parallel": _sac_parallel(Reached(1855, 1971, 1033, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_1M),
-                                      "SB3 zoo 2326 at 1M env steps"),
+            # one update per 4 env steps (the regime's is one per 16), as hopper's `classic`
+            # takes: the regime as it is reached 1855 at the same budget, humanoid's shape (one
+            # per 8, critic layer norm) half of the regime at 500k (benchmarks/NOTES.md)
+            "parallel": _sac_parallel(Reached(3299, 2972, 681, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_HOPPER),
+                                      "SB3 zoo 2326 at 1M env steps", {"updates_per_iteration": 32}),
         },
     },
     "halfcheetah": {
@@ -281,8 +284,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "sac": {"classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT),
-                    # walker2d's entry; below the zoo's figure, above ant's `classic`. (The regime
-                    # as it is on ant is not measured)
+                    # walker2d's entry; below the zoo's figure, above ant's `classic` and the
+                    # regime as it is (2220 at the same budget, on an H100; benchmarks/NOTES.md)
                     "parallel": _sac_parallel(Reached(2990, 3028, 397, 5, 999_936, _H200_NATIVE,
                                                       _SAC_PARALLEL_WALKER2D_ANT),
                                               "SB3 zoo 4616 at 1M env steps", _SAC_HUMANOID_SHAPE)}},
@@ -405,11 +408,24 @@ def standing(tuned: TaskPreset) -> str:
     return reached + held + chosen + physics
 
 
+def _measured_instead(algo: str, name: str, env: str) -> str:
+    """Where ``env`` has no ``algo`` entry for ``name``: the other algorithm's measured entry of
+    the same machine's regime (``quick`` and ``classic`` are a CPU's), as a hint; else ""."""
+    regimes = (name,) if name == "parallel" else ("classic", "quick")
+    for other in (a for a in PRESETS if a != algo):
+        for regime in regimes:
+            entry = task_preset(other, regime, env)
+            if entry is not None and entry.reached is not None:
+                return (f"; {other} {regime} is measured on {env} (IQM {entry.reached.iqm}): "
+                        f"rl-jax train --algo {other} --env {env} --preset {regime}")
+    return ""
+
+
 def describe(algo: str, name: str, env: str) -> str:
     """One line on what preset ``name`` is on ``env``: tuned or not, what it reached."""
     tuned = task_preset(algo, name, env)
     if tuned is None:
         return (f"{algo} {name}: the regime as it is; it has no {env} entry, so what it reaches on {env} "
-                f"has not been measured (rl-jax list shows what has)")
+                f"has not been measured (rl-jax list shows what has){_measured_instead(algo, name, env)}")
     changes = ", ".join(f"{k}={v}" for k, v in tuned.changes.items()) or "the regime unchanged"
     return f"{algo} {name} for {env} ({changes}): {standing(tuned)}"

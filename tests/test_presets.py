@@ -107,6 +107,16 @@ def test_an_entry_that_names_its_physics_backend_is_run_on_it_unless_another_is_
     assert "steps mjx physics unless --backend names another" in presets.describe("ppo", "quick", "cartpole")
 
 
+def test_a_task_without_an_entry_for_the_algorithm_points_to_the_measured_one():
+    """SAC has no CPU entry for humanoid; PPO's `classic` is measured there, and the line on the
+    unmeasured preset says so. Where neither algorithm has one, no hint."""
+    line = presets.describe("sac", "quick", "humanoid")
+    assert "has not been measured" in line
+    assert "; ppo classic is measured on humanoid (IQM 5189)" in line
+    assert line.endswith("rl-jax train --algo ppo --env humanoid --preset classic")
+    assert "is measured on" not in presets.describe("sac", "quick", "inverted_pendulum")
+
+
 def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
     import envs
 
