@@ -46,20 +46,24 @@ _PPO_CLASSIC = "PPO `classic`, native MuJoCo"
 _SAC_CLASSIC = "SAC `classic`, native MuJoCo"
 _PPO_PARALLEL = "PPO `parallel`, MJX"
 _SAC_PARALLEL = "SAC `parallel`, native MuJoCo"
+_OURS_INIT = "the same, rl_jax's orthogonal init"
+SEEDS = 5  # the seeds of a return row that names none (the README's intro says so)
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
     ("PPO, `halfcheetah`, brax's configuration scaled to the CPU, rl_jax on native MuJoCo, brax on MJX",
      "cpu/ppo_vs_brax_halfcheetah_native.json"),
-    ("PPO, `ant`, brax's published configuration, brax at its own logging default",
+    ("PPO, `ant`, brax's published configuration, brax's logging default",
      "gpu/ppo_vs_brax_ant_h200.json"),
     ("SAC, `halfcheetah`, Playground's configuration, both on MJX", "gpu/sac_vs_brax_halfcheetah_native_h200.json"),
-    ("the same, rl_jax on native MuJoCo (16 host cores), the learner on the GPU",
+    ("the same, rl_jax on native MuJoCo (16 host cores)",
      "gpu/sac_vs_brax_halfcheetah_native_h200.json", "rl_jax_native"),
     ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
     ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
-    ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
+    (_OURS_INIT, "gpu/returns_ppo_vs_brax_halfcheetah_orthogonal_h200.json"),
+    ("the same, rl_jax's `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
     ("PPO, `humanoid`, brax's published configuration", "gpu/returns_ppo_vs_brax_humanoid_h100.json"),
-    ("the same, rl_jax's own `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
+    (_OURS_INIT, "gpu/returns_ppo_vs_brax_humanoid_orthogonal_h200.json"),
+    ("the same, rl_jax's `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
@@ -75,7 +79,8 @@ HEADLINES = [
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_halfcheetah_h200.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_humanoid_h200.json"),
-    (_SAC_PARALLEL, "gpu/returns_sac_parallel_native_1M_h200.json", ("hopper", "halfcheetah")),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_hopper_native_upi32_h200.json"),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_native_1M_h200.json", ("halfcheetah",)),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_walker2d_ant_native_h200.json"),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_humanoid_native_h200.json"),
 ]
@@ -107,6 +112,11 @@ def _iqm_mean_std(st: dict) -> str:
     return text + suite._diverged(st)
 
 
+def _seeds(done: str) -> str:
+    """A row's seeds as the README names them: nothing at the :data:`SEEDS` its intro states."""
+    return "" if done == str(SEEDS) else f", {done} seeds"
+
+
 def headline_table(results: str, headlines=HEADLINES) -> str:
     """The README's results table: one row per ``(what, path)``, "–" where the JSON lacks a figure
     (or is missing)."""
@@ -119,14 +129,17 @@ def headline_table(results: str, headlines=HEADLINES) -> str:
             for r in (r for r in v["rows"] if r["seeds"] and (shown is None or r["env"] in shown)):
                 zoo = r.get("zoo")
                 ratio = f"**{r['iqm'] / zoo:.2f}**" if zoo and not suite.short_of_seeds(r) else ""
-                ref = f"{zoo} (SB3 zoo)" if zoo is not None else "no SB3 zoo figure"
+                ref = f"{zoo} (zoo)" if zoo is not None else "no zoo figure"
                 lines.append(f"| [{what}, `{r['env']}`](benchmarks/results/{path}): return "
-                             f"at {suite._fmt(r['env_steps'])} env steps, {suite.seeds_done(r)} seeds | {_where(v)} | "
+                             f"at {suite._fmt(r['env_steps'])} env steps{_seeds(suite.seeds_done(r))} | {_where(v)} | "
                              f"{r['iqm']:.0f} ({r['mean']:.0f} ± {r['std']:.0f}) | "
                              f"{ref} | {ratio} |")
         elif os.path.basename(path).startswith("returns_"):
-            steps, seeds = v.get("timesteps_per_run"), suite._get(v, "runs", "rl_jax")
-            seeds = f", {len(seeds)} seeds" if isinstance(seeds, list) else ""
+            steps = v.get("timesteps_per_run")
+            ours, theirs = (suite._get(v, "runs", t) for t in ("rl_jax", "brax"))
+            seeds = _seeds(str(len(ours))) if isinstance(ours, list) else ""
+            if isinstance(ours, list) and isinstance(theirs, list) and len(theirs) != len(ours):
+                seeds = f", {len(ours)} seeds (brax's: {len(theirs)})"
             st = {t: suite.seed_stats(v, t) or {} for t in ("rl_jax", "brax")}
             cell = {t: _iqm_mean_std(st[t]) for t in st}
             ratio = (f"**{st['rl_jax']['iqm'] / st['brax']['iqm']:.2f}**"  # the IQMs' ratio, as the zoo rows'

@@ -93,8 +93,13 @@ def test_report_shows_a_dash_for_what_a_json_lacks(tmp_path):
 def test_committed_benchmark_tables_match_the_results():
     """benchmarks/README.md, each results folder's SUMMARY.md and the README's results table are
     what benchmarks/report.py builds from the committed JSON (it only reads files: fast)."""
-    stale = _script("report").stale()
+    report = _script("report")
+    stale = report.stale()
     assert not stale, f"stale: {stale}; run python benchmarks/report.py"
+    # the rows leave out the seed count that the README's intro states, so it must state it
+    with open(os.path.join(HERE, "..", "README.md")) as f:
+        intro = f.read().split(report.BEGIN)[0].split("## Results")[-1]
+    assert f"over {report.SEEDS} seeds" in " ".join(intro.split())
 
 
 def test_report_check_names_a_stale_table(tmp_path, capsys):
@@ -476,9 +481,14 @@ def test_report_tables_returns_beside_the_zoo_a_row_per_task(tmp_path):
     (tmp_path / "cpu" / "returns_ppo_classic.json").write_text(json.dumps(v))
     (tmp_path / "cpu" / "partial.json").write_text(json.dumps(dict(v, **partial)))
     short = report.headline_table(str(tmp_path), [("PPO classic", "cpu/partial.json")])
-    assert "2 of 5 seeds" in short and "| 2410 (SB3 zoo) |  |" in short  # no ratio on part of the seeds
+    assert "2 of 5 seeds" in short and "| 2410 (zoo) |  |" in short  # no ratio on part of the seeds
     table = report.headline_table(str(tmp_path), [("PPO classic", "cpu/returns_ppo_classic.json")])
-    assert "| 2600 (2500 ± 300) | 2410 (SB3 zoo) | **1.08** |" in table
+    assert "| 2600 (2500 ± 300) | 2410 (zoo) | **1.08** |" in table
+    # at the seeds the README's intro states a row names none; another count it names
+    assert "return at 999,424 env steps | 2-core CPU |" in table
+    (tmp_path / "cpu" / "three.json").write_text(json.dumps(dict(v, rows=[dict(row, seeds=3)])))
+    three = report.headline_table(str(tmp_path), [("PPO classic", "cpu/three.json")])
+    assert "return at 999,424 env steps, 3 seeds | 2-core CPU |" in three
     assert "[PPO classic, `humanoid`]" in table
 
 
@@ -504,6 +514,12 @@ def test_report_gives_the_iqm_of_a_comparison_with_brax_over_four_or_more_seeds(
                                                   ("three", "gpu/returns_ppo_vs_brax_three.json")])
     # IQMs (the middle three of five): 3925 and 4398
     assert "| 3925 (3861 ± 754) | 4398 (4574 ± 1288) | **0.89** |" in table
+    # five seeds a side, as the README's intro states, are not named; three, or unequal sides, are
+    assert "env steps | test box |" in table and "env steps, 3 seeds | test box |" in table
+    (tmp_path / "gpu" / "returns_ppo_vs_brax_uneven.json").write_text(
+        json.dumps(dict(v, runs={"rl_jax": side(ours), "brax": side(brax[:3])})))
+    uneven = report.headline_table(str(tmp_path), [("uneven", "gpu/returns_ppo_vs_brax_uneven.json")])
+    assert "env steps, 5 seeds (brax's: 3) | test box |" in uneven
     assert "| 3861 ± 754 | 4574 ± 1288 |  |" in table
     lines = "\n".join(suite.tables({"returns_ppo_vs_brax_five": v}))
     assert "| IQM 3925.0, 3860.8 ± 753.5 (2592.0–4937.0) | IQM 4397.7, 4574.0 ± 1287.6 (3094.0–6583.0) |" in lines
