@@ -48,6 +48,7 @@ import re
 import statistics
 import sys
 import time
+from typing import Any, Dict, NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -122,27 +123,36 @@ def _brax_curve(reports):
     return curve
 
 
-def train_ours(algo, env, c, timesteps, seeds, target_entropy=None, warmup_actions=None, preset=None, changes=None):
+class Ours(NamedTuple):
+    """Where our side departs from brax's configuration mapped onto ours; all of it is part of
+    the comparison (:func:`_ours`)."""
+
+    target_entropy: Optional[float] = None  # SAC: per action dimension (ours -1, brax's -0.5)
+    warmup_actions: Optional[str] = None  # SAC: what acts in the warm-up (ours uniform)
+    preset: Optional[Tuple[str, str]] = None  # PPO: (name, task), our preset as tuned instead
+    changes: Dict[str, Any] = {}  # PPO: --ours-set, on top (never changed in place)
+
+
+def train_ours(algo, env, c, timesteps, seeds, ours: Ours = Ours()):
     """rl_jax's trainer on ``env``, the ``seeds`` vmapped in one program; returns ``(apply(state,
     obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
     a curve holds each per-iteration scalar metric (the training episodes' return, the losses,
     KL, ...) at up to 100 points, to tell a run that never learned from one that learned and fell.
-    PPO with ``preset`` (a name and a task, ``("parallel", "halfcheetah")``): our preset as tuned
-    for the task instead of brax's configuration, for the whole iterations ``timesteps`` holds;
-    ``changes`` (PPO: ``{field: value}`` of its config or hyperparameters) on top of either."""
+    PPO with a preset: that preset as tuned for the task, for the whole iterations
+    ``timesteps`` holds."""
     t = time.perf_counter()
     if algo == "ppo":
-        config, hp = _ppo_config(c, preset, changes)
+        config, hp = _ppo_config(c, ours.preset, ours.changes)
         config, iterations = fit_length("ppo", config, hp, timesteps)  # as a training: a schedule gets the run's length
         trainer = ppo.make_trainer(env, config)
         steps = iterations * config.batch_size
         runs = [iterations]
     else:
         config, hp = sac_vs_brax.ours_config(c, timesteps)
-        if target_entropy is not None:
-            hp = hp.replace(target_entropy=target_entropy * env.action_size)
-        if warmup_actions is not None:
-            config = dataclasses.replace(config, warmup_actions=warmup_actions)
+        if ours.target_entropy is not None:
+            hp = hp.replace(target_entropy=ours.target_entropy * env.action_size)
+        if ours.warmup_actions is not None:
+            config = dataclasses.replace(config, warmup_actions=ours.warmup_actions)
         trainer = sac.make_trainer(env, config)
         prefill, iterations = sac_vs_brax.iterations_for(c, timesteps)
         steps = (prefill + iterations) * config.num_envs
@@ -241,13 +251,13 @@ def _identity(algo, env, c, timesteps, episodes):
     return dict(algo=algo, env=env, config=c, timesteps_per_run=timesteps, episodes_per_evaluation=episodes)
 
 
-def _ours(target_entropy, warmup_actions, preset, changed=None):
-    """What, beside :func:`_identity`, makes our runs of two files the same: with a preset
-    (``(name, task)``), each of its fields too, so that a preset tuned again is another comparison;
-    and the ``--ours-set`` changes (:func:`_changed`; None without any, as in a file from before them)."""
-    fields = returns.preset_fields("ppo", *preset) if preset else None
-    return dict(ours_target_entropy_per_dim=target_entropy, ours_warmup_actions=warmup_actions,
-                ours_preset=preset[0] if preset else None, ours_config=fields, ours_changes=changed)
+def _ours(ours: Ours, changed=None):
+    """What, beside :func:`_identity`, makes our runs of two files the same: with a preset, each
+    of its fields too, so that a preset tuned again is another comparison; and the ``--ours-set``
+    changes as the run trains them (:func:`_changed`; None without any, as in a file from before them)."""
+    fields = returns.preset_fields("ppo", *ours.preset) if ours.preset else None
+    return dict(ours_target_entropy_per_dim=ours.target_entropy, ours_warmup_actions=ours.warmup_actions,
+                ours_preset=ours.preset[0] if ours.preset else None, ours_config=fields, ours_changes=changed)
 
 
 def _load(path):
@@ -308,7 +318,7 @@ def _write(out, summary):
     os.replace(tmp, out)
 
 
-def main():
+def _parser():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
     p.add_argument("--env", default="inverted_pendulum")
@@ -341,138 +351,180 @@ def main():
                    help="which to train, comma-separated: brax, rl_jax (one alone: an ablation of the other's "
                         "runs kept elsewhere)")
     p.add_argument("--out", default=None)
-    args = p.parse_args()
-    trainers = [t.strip() for t in args.trainers.split(",") if t.strip()]
-    if not trainers or any(t not in ("brax", "rl_jax") for t in trainers):
-        p.error(f"--trainers: a comma-separated choice of brax, rl_jax; got {args.trainers!r}")
-    if args.timesteps is not None and args.timesteps < 1:
-        p.error(f"--timesteps must be positive; got {args.timesteps}")
-    if args.algo == "ppo":
-        name = args.config or args.env
-        if name not in ppo_vs_brax.CONFIGS:
-            p.error(f"--config: no brax PPO configuration {name!r}; allowed: {sorted(ppo_vs_brax.CONFIGS)}")
-        c = dict(ppo_vs_brax.CONFIGS[name])
-        timesteps = args.timesteps or 1_966_080
-        per = _brax_ppo_step(c)
-        if timesteps % per:  # ours would train the steps rounded down and brax rounded up
-            lo, hi = timesteps // per * per, -(-timesteps // per) * per
-            p.error(f"--timesteps: PPO trains in whole training steps of {per:,} env steps with this configuration; "
-                    f"{timesteps:,} is not a multiple of it (the nearest: {', '.join(f'{x:,}' for x in (lo, hi) if x)})")
-    else:
+    return p
+
+
+class Comparison(NamedTuple):
+    """One comparison as asked for, checked: what makes its runs of two files the same, where
+    it is written, and brax's runs it takes from another file."""
+
+    algo: str
+    env: str
+    c: Dict[str, Any]  # brax's configuration
+    timesteps: int
+    trainers: Tuple[str, ...]
+    ours: Ours
+    identity: Dict[str, Any]  # :func:`_identity`
+    ours_identity: Dict[str, Any]  # :func:`_ours`
+    out: str
+    borrowed: Tuple[dict, ...]
+
+
+def _brax_side(p, args):
+    """brax's configuration and the run's env steps, refused (``p.error``) where brax's trainer
+    would train other steps than ours or refuse them itself."""
+    if args.algo == "sac":
         c = dict(sac_vs_brax.CONFIG)
         timesteps = args.timesteps or 8192 + 128 * 400
         if timesteps <= c["min_replay_size"]:  # brax's trainer would refuse it after building its env
             p.error(f"--timesteps: SAC needs more than its {c['min_replay_size']:,} prefill env steps; got {timesteps:,}")
-    if args.seeds < 1 or args.episodes < 1 or args.vmap_seeds < 1:
-        p.error("--seeds, --episodes and --vmap-seeds must be positive")
-    if args.ours_target_entropy is not None and args.algo != "sac":
-        p.error("--ours-target-entropy: only for --algo sac")
-    if args.ours_warmup_actions is not None and args.algo != "sac":
-        p.error("--ours-warmup-actions: only for --algo sac")
-    if args.ours_preset is not None and args.algo != "ppo":
-        p.error("--ours-preset: only for --algo ppo")
-    if args.ours_set and args.algo != "ppo":
-        p.error("--ours-set: only for --algo ppo")
+        return c, timesteps
+    name = args.config or args.env
+    if name not in ppo_vs_brax.CONFIGS:
+        p.error(f"--config: no brax PPO configuration {name!r}; allowed: {sorted(ppo_vs_brax.CONFIGS)}")
+    c = dict(ppo_vs_brax.CONFIGS[name])
+    timesteps = args.timesteps or 1_966_080
+    per = _brax_ppo_step(c)
+    if timesteps % per:  # ours would train the steps rounded down and brax rounded up
+        lo, hi = timesteps // per * per, -(-timesteps // per) * per
+        p.error(f"--timesteps: PPO trains in whole training steps of {per:,} env steps with this configuration; "
+                f"{timesteps:,} is not a multiple of it (the nearest: {', '.join(f'{x:,}' for x in (lo, hi) if x)})")
+    return c, timesteps
+
+
+def _ours_side(p, args, c, timesteps, trainers):
+    """Our side's departures and, for PPO, its changes as it trains them (:func:`_changed`),
+    refused where one does not apply or would break the equal env steps."""
+    sac_only = {"--ours-target-entropy": args.ours_target_entropy, "--ours-warmup-actions": args.ours_warmup_actions}
+    ppo_only = {"--ours-preset": args.ours_preset, "--ours-set": args.ours_set}
+    for flag, only in [*((f, "sac") for f, v in sac_only.items() if v is not None),
+                       *((f, "ppo") for f, v in ppo_only.items() if v)]:
+        if args.algo != only:
+            p.error(f"{flag}: only for --algo {only}")
     if (args.ours_set or args.ours_preset) and "rl_jax" not in trainers:
         p.error("--ours-set and --ours-preset change our trainer's runs, and --trainers trains none")
     preset = (args.ours_preset, args.env) if args.ours_preset else None
-    changes, changed = {}, None
-    if args.algo == "ppo":
-        try:
-            changes = parse_set(args.ours_set)
-            config, hp = _ppo_config(c, preset, changes)
-            config, _ = fit_length("ppo", config, hp, timesteps)
-        except (UserError, ValueError) as e:  # (parse_set's and apply_overrides' words name --set)
-            p.error(f"--ours-set: {str(e).replace('--set ', '')}")
-        changed = _changed(config, hp, changes)
-        if (preset or changes) and timesteps % config.batch_size:  # ours would train fewer env steps than brax's
-            what = " and ".join(([f"--ours-preset {args.ours_preset} on {args.env}"] if preset else [])
-                                + ([f"--ours-set {' '.join(args.ours_set)}"] if changes else []))
-            p.error(f"{what}: ours trains {config.batch_size:,} env steps an iteration, "
-                    f"which does not divide --timesteps {timesteps:,}")
+    if args.algo != "ppo":
+        return Ours(args.ours_target_entropy, args.ours_warmup_actions), None
+    try:
+        changes = parse_set(args.ours_set)
+        config, hp = _ppo_config(c, preset, changes)
+        config, _ = fit_length("ppo", config, hp, timesteps)
+    except (UserError, ValueError) as e:  # (parse_set's and apply_overrides' words name --set)
+        p.error(f"--ours-set: {str(e).replace('--set ', '')}")
+    if (preset or changes) and timesteps % config.batch_size:  # ours would train fewer env steps than brax's
+        what = " and ".join(([f"--ours-preset {args.ours_preset} on {args.env}"] if preset else [])
+                            + ([f"--ours-set {' '.join(args.ours_set)}"] if changes else []))
+        p.error(f"{what}: ours trains {config.batch_size:,} env steps an iteration, "
+                f"which does not divide --timesteps {timesteps:,}")
+    return Ours(preset=preset, changes=changes), _changed(config, hp, changes)
+
+
+def _checked(p, args) -> Comparison:
+    """The command line as a :class:`Comparison`, or ``p.error`` before anything trains."""
+    trainers = tuple(t.strip() for t in args.trainers.split(",") if t.strip())
+    if not trainers or any(t not in ("brax", "rl_jax") for t in trainers):
+        p.error(f"--trainers: a comma-separated choice of brax, rl_jax; got {args.trainers!r}")
+    if args.timesteps is not None and args.timesteps < 1:
+        p.error(f"--timesteps must be positive; got {args.timesteps}")
+    c, timesteps = _brax_side(p, args)
+    if args.seeds < 1 or args.episodes < 1 or args.vmap_seeds < 1:
+        p.error("--seeds, --episodes and --vmap-seeds must be positive")
+    ours, changed = _ours_side(p, args, c, timesteps, trainers)
     identity = _identity(args.algo, args.env, c, timesteps, args.episodes)
-    ours_identity = _ours(args.ours_target_entropy, args.ours_warmup_actions, preset, changed)
     borrowed = []
     if args.brax_from:
         borrowed, problem = _brax_runs_from(args.brax_from, identity)
         if problem:
             p.error(problem)
-    if args.compile_cache:
-        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     named = f"_{args.ours_preset}" if args.ours_preset else ""
     named += "".join(f"_{k}-{re.sub(r'[^A-Za-z0-9.+-]+', '', v)}" for k, v in (changed or {}).items())
     out = args.out or brax_compat.default_out(f"returns_{args.algo}{named}_vs_brax", args.env, "brax")
-    results, differ = _kept(out, identity, ours_identity)
-    if differ:  # its runs are no seeds of this comparison, and would be overwritten
-        p.error(f"--out: {out} holds another comparison (its {', '.join(differ)} differ): name another --out")
-    results["brax"] += [r for r in borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
-    env = envs.make(f"brax:{args.env}", episode_length=c["episode_length"])
+    return Comparison(args.algo, args.env, c, timesteps, trainers, ours, identity, _ours(ours, changed), out,
+                      tuple(borrowed))
+
+
+def _scorer(env, c, episodes):
+    """``score(apply, params)``: the policy's mean return (None where it is not finite) and the
+    seconds its evaluation took, compiling included."""
     def score(apply, params):
-        """The policy's mean return, and the seconds its evaluation took (compiling included)."""
         t = time.perf_counter()
         # the parameters are an argument, not constants of the program, so that with
         # --compile-cache a later seed's evaluation loads the program the first one compiled
-        fn = jax.jit(lambda params, k: evaluation.evaluate(env, functools.partial(apply, params), k, args.episodes,
+        fn = jax.jit(lambda params, k: evaluation.evaluate(env, functools.partial(apply, params), k, episodes,
                                                            c["episode_length"]))
         res = fn(params, jax.random.key(12345))  # the same start states for every policy
         ret = float(np.mean(np.asarray(res["return"])))
         return (ret if math.isfinite(ret) else None), time.perf_counter() - t
+    return score
 
 
-    def summary():
-        stats = {}
-        for k, rows in results.items():
-            # a seed whose parameters went non-finite is kept as diverged (its return None), counted
-            # beside the statistics of the others rather than hidden or let to make them NaN
-            r = [x["eval_return"] for x in rows if x["eval_return"] is not None]
-            stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
-                        "min": min(r) if r else None, "max": max(r) if r else None,
-                        "diverged": sum(x["eval_return"] is None for x in rows)}
-        # the file's machine: every machine its kept and new runs trained on
-        here = brax_compat.meta()
-        machines = sorted({x["machine"] for rows in results.values() for x in rows if x.get("machine")})
-        here["machine"] = "; ".join(machines) or here["machine"]
-        borrowed_from = sorted({x["from_file"] for x in results["brax"] if x.get("from_file")})
-        return {**here, **identity, **ours_identity, "brax_runs_from": "; ".join(borrowed_from) or None,
-                "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
-                "runs": results, "across_seeds": stats}
+def _summary(cmp: Comparison, results):
+    """The file's contents: the comparison, every run and the statistics across seeds."""
+    stats = {}
+    for k, rows in results.items():
+        # a seed whose parameters went non-finite is kept as diverged (its return None), counted
+        # beside the statistics of the others rather than hidden or let to make them NaN
+        r = [x["eval_return"] for x in rows if x["eval_return"] is not None]
+        stats[k] = {"mean": statistics.mean(r) if r else None, "std": statistics.pstdev(r) if r else None,
+                    "min": min(r) if r else None, "max": max(r) if r else None,
+                    "diverged": sum(x["eval_return"] is None for x in rows)}
+    # the file's machine: every machine its kept and new runs trained on
+    here = brax_compat.meta()
+    machines = sorted({x["machine"] for rows in results.values() for x in rows if x.get("machine")})
+    here["machine"] = "; ".join(machines) or here["machine"]
+    borrowed_from = sorted({x["from_file"] for x in results["brax"] if x.get("from_file")})
+    return {**here, **cmp.identity, **cmp.ours_identity, "brax_runs_from": "; ".join(borrowed_from) or None,
+            "evaluation": "rl_jax.evaluation.evaluate on brax:<env>, deterministic actions, same start states",
+            "runs": results, "across_seeds": stats}
 
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+
+def main():
+    p = _parser()
+    args = p.parse_args()
+    cmp = _checked(p, args)
+    if args.compile_cache:
+        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    results, differ = _kept(cmp.out, cmp.identity, cmp.ours_identity)
+    if differ:  # its runs are no seeds of this comparison, and would be overwritten
+        p.error(f"--out: {cmp.out} holds another comparison (its {', '.join(differ)} differ): name another --out")
+    results["brax"] += [r for r in cmp.borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
+    env = envs.make(f"brax:{cmp.env}", episode_length=cmp.c["episode_length"])
+    score = _scorer(env, cmp.c, args.episodes)
+    os.makedirs(os.path.dirname(os.path.abspath(cmp.out)), exist_ok=True)
     code = returns.commit()  # per run: a file's seeds may come from calls at different commits
 
     def kept(trainer, seed):
         return any(r["seed"] == seed for r in results[trainer])
 
     def brax_up_to(last):
-        if "brax" not in trainers:
+        if "brax" not in cmp.trainers:
             return
         for seed in [s for s in range(last + 1) if not kept("brax", s)]:
-            apply, params, wall, curve = train_brax(args.algo, args.env, c, timesteps, seed)
-            trained = {"epochs": _brax_epochs(c, timesteps), "curve": curve} if args.algo == "ppo" else {}
+            apply, params, wall, curve = train_brax(cmp.algo, cmp.env, cmp.c, cmp.timesteps, seed)
+            trained = {"epochs": _brax_epochs(cmp.c, cmp.timesteps), "curve": curve} if cmp.algo == "ppo" else {}
             ret, eval_s = score(apply, params)
             results["brax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
                                     "machine": brax_compat.machine(), "code": code, **trained})
             print(f"seed {seed}: brax {_shown(ret)} (evaluated in {eval_s:.0f} s)", flush=True)
-            _write(out, summary())
+            _write(cmp.out, _summary(cmp, results))
 
-    lacking = [s for s in range(args.seeds) if "rl_jax" in trainers and not kept("rl_jax", s)]
-    for ours in _groups(lacking, args.vmap_seeds):
-        brax_up_to(ours[-1])  # the trainers alternate, so that a machine's drift touches both
-        apply, states, wall, steps, curves = train_ours(args.algo, env, c, timesteps, ours,
-                                                        args.ours_target_entropy, args.ours_warmup_actions, preset,
-                                                        changes=changes)
-        for seed, state, curve in zip(ours, states, curves):
+    lacking = [s for s in range(args.seeds) if "rl_jax" in cmp.trainers and not kept("rl_jax", s)]
+    for group in _groups(lacking, args.vmap_seeds):
+        brax_up_to(group[-1])  # the trainers alternate, so that a machine's drift touches both
+        apply, states, wall, steps, curves = train_ours(cmp.algo, env, cmp.c, cmp.timesteps, group, cmp.ours)
+        for seed, state, curve in zip(group, states, curves):
             ret, eval_s = score(apply, state)
             results["rl_jax"].append({"seed": seed, "eval_return": ret, "wall_s": wall, "eval_s": eval_s,
-                                      "seeds_in_program": len(ours), "env_steps": steps,
+                                      "seeds_in_program": len(group), "env_steps": steps,
                                       "machine": brax_compat.machine(), "code": code, "curve": curve})
             print(f"seed {seed}: rl_jax {_shown(ret)} ({steps:,} env steps; evaluated in {eval_s:.0f} s)", flush=True)
-            _write(out, summary())  # each seed as it is scored: a call cut short keeps those it finished
+            _write(cmp.out, _summary(cmp, results))  # each seed as it is scored: a call cut short keeps those it finished
     brax_up_to(args.seeds - 1)
-    s = summary()["across_seeds"]
-    print(f"\n{args.algo.upper()} on {args.env}, {args.seeds} seeds, {timesteps:,} env steps each: "
-          + ", ".join(f"{t} {_across(s[t])}" for t in trainers) + f" (wrote {out})")
+    s = _summary(cmp, results)["across_seeds"]
+    print(f"\n{cmp.algo.upper()} on {cmp.env}, {args.seeds} seeds, {cmp.timesteps:,} env steps each: "
+          + ", ".join(f"{t} {_across(s[t])}" for t in cmp.trainers) + f" (wrote {cmp.out})")
 
 
 if __name__ == "__main__":

@@ -571,7 +571,7 @@ def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, mo
     mod = _script("returns_vs_brax")
     order = []
 
-    def fake_ours(algo, env, c, timesteps, seeds, *_, **__):
+    def fake_ours(algo, env, c, timesteps, seeds, ours):
         order.append(list(seeds))
         return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
 
@@ -634,7 +634,7 @@ def test_returns_vs_brax_keeps_a_diverged_seed_and_scores_the_others(tmp_path, m
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod, suite, report = _script("returns_vs_brax"), _script("suite"), _script("report")
 
-    def fake_ours(algo, env, c, timesteps, seeds, *_, **__):
+    def fake_ours(algo, env, c, timesteps, seeds, ours):
         return (lambda params, obs: obs), list(seeds), 1.0, timesteps, [{} for _ in seeds]
 
     returns = iter([float("nan"), 2000.0, 1000.0])
@@ -676,8 +676,8 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     mod = _script("returns_vs_brax")
     calls = []
 
-    def fake_ours(algo, env, c, timesteps, seeds, target_entropy, warmup_actions, preset, changes=None):
-        calls.append((list(seeds), preset))
+    def fake_ours(algo, env, c, timesteps, seeds, ours):
+        calls.append((list(seeds), ours.preset))
         return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
 
     def fake_brax(*a):
@@ -737,7 +737,8 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
 
     monkeypatch.setattr(mod.presets, "get", stop)  # the real train_ours takes the preset as tuned for the task
     with pytest.raises(KeyboardInterrupt):
-        _script("returns_vs_brax").train_ours("ppo", None, c, 163_840, [0], preset=("parallel", "halfcheetah"))
+        real = _script("returns_vs_brax")  # (this test's module trains a fake)
+        real.train_ours("ppo", None, c, 163_840, [0], real.Ours(preset=("parallel", "halfcheetah")))
     assert recorded == [("ppo", "parallel", "halfcheetah")]
 
 
@@ -759,14 +760,14 @@ def test_returns_vs_brax_trains_ours_with_changes_as_another_comparison(tmp_path
     monkeypatch.setattr(mod.ppo, "make_trainer", build)
     c = dict(mod.ppo_vs_brax.CONFIGS["inverted_pendulum"])
     with pytest.raises(KeyboardInterrupt):
-        mod.train_ours("ppo", None, c, 163_840, [0], changes={"adam_eps": 1e-8, "lr_schedule": "linear"})
+        mod.train_ours("ppo", None, c, 163_840, [0], mod.Ours(changes={"adam_eps": 1e-8, "lr_schedule": "linear"}))
     assert built[0].adam_eps == 1e-8 and built[0].lr_schedule == "linear"
     assert built[0].schedule_iterations == 1  # the run's length, as a run sets it
     assert built[0].num_epochs == mod.ppo_vs_brax.ours_config(c)[0].num_epochs  # the rest as mapped
     calls = []
 
-    def fake_ours(algo, env, c, timesteps, seeds, *_, changes=None):
-        calls.append(changes)
+    def fake_ours(algo, env, c, timesteps, seeds, ours):
+        calls.append(ours.changes)
         return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
 
     monkeypatch.setattr(mod, "train_ours", fake_ours)
