@@ -11,8 +11,9 @@ Writes, from the same tables as ``suite.py --report`` (:func:`suite.tables`):
   and kept as it is;
 - ``benchmarks/results/<folder>/SUMMARY.md`` for each folder (``scaling.png`` is left to
   ``suite.py --report``, which draws it);
-- the results table of the top-level ``README.md``, between its two marker lines: the
-  :data:`HEADLINES` rows, each read from the JSON it links.
+- the results table of the top-level ``README.md``, between its two marker lines: the line of
+  first commands (:data:`FIRST_RUNS`), then the :data:`HEADLINES` rows, each read from the JSON
+  it links.
 
 The output depends only on the JSON and the hand-written parts, so ``--check`` (run by
 ``tests/test_benchmarks.py``) fails exactly when a committed table is stale.
@@ -42,8 +43,8 @@ END = "<!-- End of the generated results table. -->"
 # same run, e.g. ``rl_jax_native``), a return row a ``returns_*`` file: against brax's trainer,
 # or (returns.py's files, a row per task; a third item names the tasks to show) against the SB3
 # zoo's figure.
-_PPO_CLASSIC = "PPO `classic`, native MuJoCo"
-_SAC_CLASSIC = "SAC `classic`, native MuJoCo"
+_PPO_CLASSIC = "PPO `classic`"  # on a CPU, native MuJoCo (each JSON names its physics)
+_SAC_CLASSIC = "SAC `classic`"
 _PPO_PARALLEL = "PPO `parallel`, MJX"
 _SAC_PARALLEL = "SAC `parallel`, native MuJoCo"
 _OURS_INIT = "the same, rl_jax's orthogonal init"
@@ -92,6 +93,29 @@ def _read(path: str) -> str | None:
             return f.read()
     except FileNotFoundError:
         return None
+
+
+# The README's line of first commands: `rl-jax train --env <task>` as typed (benchmarks/first_run.py)
+FIRST_RUNS = ["cpu/first_run_hopper.json", "cpu/first_run_walker2d.json", "cpu/first_run_ant.json",
+              "cpu/first_run_halfcheetah.json", "cpu/first_run_humanoid.json", "gpu/first_run_hopper_h100.json",
+              "gpu/first_run_ant_h100.json", "gpu/first_run_humanoid_h100.json", "gpu/first_run_walker2d_h200.json",
+              "gpu/first_run_halfcheetah_8192x8_logstd1_h200.json"]
+_FIRST = "`rl-jax train --env <task>` timed whole (PPO, one seed; `first_run_*.json`): time (return)"
+
+
+def first_runs(results: str, files=FIRST_RUNS) -> str:
+    """One line: each machine's first commands, "task seconds (return)", in ``files``' order
+    ("–" for a figure a file lacks or a file that is missing)."""
+    by_machine: dict[str, list[str]] = {}
+    for path in files:
+        v = suite.load_file(os.path.join(results, path)) or {}
+        s = v.get("summary") or {}
+        wall, ret = v.get("wall_s_whole_command"), s.get("eval_return_mean")
+        env = s.get("env") or os.path.basename(path).split("_")[2].split(".")[0]
+        cell = (f"{wall:.0f} s" if isinstance(wall, (int, float)) else "–") + \
+            (f" ({ret:.0f})" if isinstance(ret, (int, float)) else "")
+        by_machine.setdefault(_where(v) if v else "–", []).append(f"{env} {cell}")
+    return _FIRST + ": " + "; ".join(f"{m}: {', '.join(c)}" for m, c in by_machine.items()) + ".\n"
 
 
 def _where(v: dict) -> str:
@@ -206,7 +230,8 @@ def generated(root: str = ROOT, headlines=HEADLINES) -> dict[str, str]:
         if suite.load(os.path.join(results, folder)):
             out[f"benchmarks/results/{folder}/SUMMARY.md"] = suite.summary(folder, os.path.join(results, folder))
     for rel, fill in (("benchmarks/README.md", lambda t, p: _after(t, p, body(results))),
-                      ("README.md", lambda t, p: _between(t, p, headline_table(results, headlines)))):
+                      ("README.md", lambda t, p: _between(t, p, first_runs(results) + "\n"
+                                                          + headline_table(results, headlines)))):
         out[rel] = fill(_read(os.path.join(root, rel)), rel)
     return out
 

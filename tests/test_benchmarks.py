@@ -102,6 +102,26 @@ def test_committed_benchmark_tables_match_the_results():
     assert f"over {report.SEEDS} seeds" in " ".join(intro.split())
 
 
+def test_report_lists_the_first_commands_per_machine_from_their_files(tmp_path):
+    """The README's line of first commands is read from each first_run JSON: the whole
+    command's seconds and the evaluation's return, grouped by machine in the list's order; a
+    missing file shows a dash instead of a figure."""
+    report = _script("report")
+
+    def first(folder, name, machine, wall, ret, **more):
+        (tmp_path / folder).mkdir(exist_ok=True)
+        (tmp_path / folder / name).write_text(json.dumps(dict(
+            machine=machine, wall_s_whole_command=wall, summary={"env": name.split("_")[2].split(".")[0],
+                                                                 "eval_return_mean": ret}, **more)))
+
+    first("cpu", "first_run_hopper.json", "AMD EPYC (family 26 model 2), 2 cores, Linux", 85.7, 3656.4, backend="cpu")
+    first("gpu", "first_run_ant_h100.json", "NVIDIA H100 80GB HBM3 (gpu), host 16 cores", 253, 2514.2, backend="gpu")
+    line = report.first_runs(str(tmp_path), ["cpu/first_run_hopper.json", "gpu/first_run_ant_h100.json",
+                                             "cpu/first_run_walker2d.json"])
+    assert line.startswith(report._FIRST + ": ")
+    assert "2-core CPU: hopper 86 s (3656); H100: ant 253 s (2514); –: walker2d –." in line
+
+
 def test_report_check_names_a_stale_table(tmp_path, capsys):
     report = _script("report")
     (tmp_path / "benchmarks" / "results" / "cpu").mkdir(parents=True)
