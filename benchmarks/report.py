@@ -95,7 +95,8 @@ def _read(path: str) -> str | None:
         return None
 
 
-# The README's line of first commands: `rl-jax train --env <task>` as typed (benchmarks/first_run.py)
+# The README's line of first commands: `rl-jax train --env <task>` timed whole (benchmarks/first_run.py;
+# a file whose run gave the entry's values by --set before they were committed says so)
 FIRST_RUNS = ["cpu/first_run_hopper.json", "cpu/first_run_walker2d.json", "cpu/first_run_ant.json",
               "cpu/first_run_halfcheetah.json", "cpu/first_run_humanoid.json", "gpu/first_run_hopper_h100.json",
               "gpu/first_run_ant_h100.json", "gpu/first_run_humanoid_h100.json", "gpu/first_run_walker2d_h200.json",
@@ -113,7 +114,7 @@ def first_runs(results: str, files=FIRST_RUNS) -> str:
         wall, ret = v.get("wall_s_whole_command"), s.get("eval_return_mean")
         env = s.get("env") or os.path.basename(path).split("_")[2].split(".")[0]
         cell = (f"{wall:.0f} s" if isinstance(wall, (int, float)) else "–") + \
-            (f" ({ret:.0f})" if isinstance(ret, (int, float)) else "")
+            (f" ({ret:.0f})" if isinstance(ret, (int, float)) else " (–)")
         by_machine.setdefault(_where(v) if v else "–", []).append(f"{env} {cell}")
     return _FIRST + ": " + "; ".join(f"{m}: {', '.join(c)}" for m, c in by_machine.items()) + ".\n"
 

@@ -119,7 +119,7 @@ def test_report_lists_the_first_commands_per_machine_from_their_files(tmp_path):
     line = report.first_runs(str(tmp_path), ["cpu/first_run_hopper.json", "gpu/first_run_ant_h100.json",
                                              "cpu/first_run_walker2d.json"])
     assert line.startswith(report._FIRST + ": ")
-    assert "2-core CPU: hopper 86 s (3656); H100: ant 253 s (2514); –: walker2d –." in line
+    assert "2-core CPU: hopper 86 s (3656); H100: ant 253 s (2514); –: walker2d – (–)." in line
 
 
 def test_report_check_names_a_stale_table(tmp_path, capsys):
