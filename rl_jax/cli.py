@@ -232,11 +232,12 @@ def _list(args) -> None:
     print(f"without --preset: a task's classic where it has one below, else quick, on a CPU; parallel on an "
           f"accelerator (this machine: {presets.machine_kind(jax.default_backend())})")
     print("per task (what the preset reached, and the figure it is held to):")
+    width = max(map(len, presets.TASKS))
     for env, algos in presets.TASKS.items():
         for algo, table in algos.items():
             for name, entry in sorted(table.items()):
                 steps = presets.budget(algo, name, env)
-                print(f"  {env:<16} {algo:<4} {name:<9} {steps:>11,} env steps  {presets.standing(entry)}")
+                print(f"  {env:<{width}} {algo:<4} {name:<9} {steps:>11,} env steps  {presets.standing(entry)}")
 
 
 COMMANDS = {"train": _train, "sweep": _sweep, "eval": _eval, "render": _render, "list": _list}

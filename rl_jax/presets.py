@@ -123,6 +123,10 @@ _H200 = "NVIDIA H200, MJX"
 _H100 = "NVIDIA H100, MJX"
 _CPU = "2-core CPU, native MuJoCo"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
+_PPO_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_ppo_quick_inverted_pendulum.json"
+_SAC_QUICK_20K = "benchmarks/results/cpu/returns_sac_quick_20k.json"
+_PPO_QUICK_CARTPOLE_SWINGUP = "benchmarks/results/cpu/returns_ppo_quick_cartpole_swingup_1M.json"
+_SAC_QUICK_CARTPOLES = "benchmarks/results/cpu/returns_sac_quick_cartpoles.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _PPO_CLASSIC_TIANSHOU = "benchmarks/results/cpu/returns_ppo_classic_tianshou.json"
 _PPO_CLASSIC_LOGSTD1 = "benchmarks/results/cpu/returns_ppo_classic_tianshou_logstd1.json"
@@ -310,8 +314,27 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                                            _SAC_PARALLEL_HUMANOID),
                                                    "SB3 zoo 6232 at 2M env steps", _SAC_HUMANOID_SHAPE, 1_500_000)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
+                                             held_to="500, the episode's length")},
+                 # every seed balanced by 48k env steps (at 20k: IQM 181, _SAC_QUICK_20K)
+                 "sac": {"quick": TaskPreset(num_timesteps=60_000,
+                                             reached=Reached(500, 500, 0, 5, 60_000, _CPU, _SAC_QUICK_CARTPOLES),
                                              held_to="500, the episode's length")}},
-    "cartpole_swingup": {"ppo": {"quick": TaskPreset(reached=Reached(475, 455, 61, 5, 198_656, _CPU, _PPO_QUICK))}},
+    # the regime's values, for 1M env steps: at its 200k, IQM 475; at 600k 601, at 2M 662 (seeds
+    # that had reached about 940 fell back: benchmarks/NOTES.md)
+    "cartpole_swingup": {"ppo": {"quick": TaskPreset(num_timesteps=1_000_000,
+                                                     reached=Reached(944, 874, 141, 5, 999_424, _CPU,
+                                                                     _PPO_QUICK_CARTPOLE_SWINGUP),
+                                                     evidence="experiments/reports/tune/"
+                                                              "tune_ppo_quick_cartpole_swingup_round2")},
+                         "sac": {"quick": TaskPreset(num_timesteps=60_000,
+                                                     reached=Reached(936, 935, 12, 5, 60_000, _CPU,
+                                                                     _SAC_QUICK_CARTPOLES))}},
+    "inverted_pendulum": {
+        "ppo": {"quick": TaskPreset(reached=Reached(1000, 1000, 0, 5, 198_656, _CPU, _PPO_QUICK_INVERTED_PENDULUM),
+                                    held_to="1000, the episode's length")},
+        "sac": {"quick": TaskPreset(num_timesteps=20_000, reached=Reached(1000, 1000, 0, 5, 20_000, _CPU, _SAC_QUICK_20K),
+                                    held_to="1000, the episode's length")},
+    },
     "pendulum": {
         # quick's cartpole settings leave pendulum near a random policy; a dense reward over a
         # short horizon wants γ 0.9, and more epochs per batch

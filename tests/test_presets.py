@@ -67,9 +67,9 @@ def test_a_run_without_preset_takes_the_tasks_and_says_which(tmp_path):
     assert plan.config == presets.get("ppo", "classic", "hopper")[0]
     assert any(n.startswith("preset classic (hopper's default on a CPU)") for n in plan.notes), plan.notes
     # a task without an entry for the regime says that nothing has measured it there
-    untuned = plan_run(TrainRequest(env="inverted_pendulum", out=None))
+    untuned = plan_run(TrainRequest(algo="sac", env="humanoid", out=None))
     assert untuned.request.preset == "quick"
-    assert any("no inverted_pendulum entry, so what it reaches on inverted_pendulum has not been measured" in n
+    assert any("no humanoid entry, so what it reaches on humanoid has not been measured" in n
                for n in untuned.notes), untuned.notes
     asked = plan_run(TrainRequest(env="cartpole", preset="quick", num_timesteps=4096))
     assert asked.request.num_timesteps == 4096
@@ -114,7 +114,7 @@ def test_a_task_without_an_entry_for_the_algorithm_points_to_the_measured_one():
     assert "has not been measured" in line
     assert "; ppo classic is measured on humanoid (IQM 5189)" in line
     assert line.endswith("rl-jax train --algo ppo --env humanoid --preset classic")
-    assert "is measured on" not in presets.describe("sac", "quick", "inverted_pendulum")
+    assert "is measured on" not in presets.describe("sac", "quick", "brax:hopper")  # no entry of either
 
 
 def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
