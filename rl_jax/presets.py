@@ -125,6 +125,7 @@ _CPU = "2-core CPU, native MuJoCo"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_ppo_quick_inverted_pendulum.json"
 _SAC_QUICK_20K = "benchmarks/results/cpu/returns_sac_quick_20k.json"
+_SAC_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_sac_quick_inverted_pendulum_30k.json"
 _PPO_QUICK_CARTPOLE_SWINGUP = "benchmarks/results/cpu/returns_ppo_quick_cartpole_swingup_1M.json"
 _SAC_QUICK_CARTPOLES = "benchmarks/results/cpu/returns_sac_quick_cartpoles.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
@@ -332,7 +333,9 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "inverted_pendulum": {
         "ppo": {"quick": TaskPreset(reached=Reached(1000, 1000, 0, 5, 198_656, _CPU, _PPO_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},
-        "sac": {"quick": TaskPreset(num_timesteps=20_000, reached=Reached(1000, 1000, 0, 5, 20_000, _CPU, _SAC_QUICK_20K),
+        # every seed at 1000 from 16.6k env steps on (_SAC_QUICK_20K); 30k for the margin
+        "sac": {"quick": TaskPreset(num_timesteps=30_000,
+                                    reached=Reached(1000, 1000, 0, 5, 30_000, _CPU, _SAC_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},
     },
     "pendulum": {
