@@ -124,7 +124,6 @@ _H100 = "NVIDIA H100, MJX"
 _CPU = "2-core CPU, native MuJoCo"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_ppo_quick_inverted_pendulum.json"
-_SAC_QUICK_20K = "benchmarks/results/cpu/returns_sac_quick_20k.json"
 _SAC_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_sac_quick_inverted_pendulum_30k.json"
 _PPO_QUICK_CARTPOLE_SWINGUP = "benchmarks/results/cpu/returns_ppo_quick_cartpole_swingup_1M.json"
 _SAC_QUICK_CARTPOLES = "benchmarks/results/cpu/returns_sac_quick_cartpoles.json"
@@ -316,7 +315,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                                    "SB3 zoo 6232 at 2M env steps", _SAC_HUMANOID_SHAPE, 1_500_000)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")},
-                 # every seed balanced by 48k env steps (at 20k: IQM 181, _SAC_QUICK_20K)
+                 # every seed balanced by 48k env steps (at 20k: IQM 181, results/cpu/returns_sac_quick_20k.json)
                  "sac": {"quick": TaskPreset(num_timesteps=60_000,
                                              reached=Reached(500, 500, 0, 5, 60_000, _CPU, _SAC_QUICK_CARTPOLES),
                                              held_to="500, the episode's length")}},
@@ -333,7 +332,7 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "inverted_pendulum": {
         "ppo": {"quick": TaskPreset(reached=Reached(1000, 1000, 0, 5, 198_656, _CPU, _PPO_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},
-        # every seed at 1000 from 16.6k env steps on (_SAC_QUICK_20K); 30k for the margin
+        # every seed at 1000 from 16.6k env steps on (results/cpu/returns_sac_quick_20k.json); 30k for the margin
         "sac": {"quick": TaskPreset(num_timesteps=30_000,
                                     reached=Reached(1000, 1000, 0, 5, 30_000, _CPU, _SAC_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},
