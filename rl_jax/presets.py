@@ -315,7 +315,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                                                    "SB3 zoo 6232 at 2M env steps", _SAC_HUMANOID_SHAPE, 1_500_000)}},
     "cartpole": {"ppo": {"quick": TaskPreset(reached=Reached(500, 500, 0, 5, 198_656, _CPU, _PPO_QUICK),
                                              held_to="500, the episode's length")},
-                 # every seed balanced by 48k env steps (at 20k: IQM 181, results/cpu/returns_sac_quick_20k.json)
+                 # every seed balanced by 38.4k env steps (at 20k: IQM 181,
+                 # benchmarks/results/cpu/returns_sac_quick_20k.json)
                  "sac": {"quick": TaskPreset(num_timesteps=60_000,
                                              reached=Reached(500, 500, 0, 5, 60_000, _CPU, _SAC_QUICK_CARTPOLES),
                                              held_to="500, the episode's length")}},
@@ -332,7 +333,8 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
     "inverted_pendulum": {
         "ppo": {"quick": TaskPreset(reached=Reached(1000, 1000, 0, 5, 198_656, _CPU, _PPO_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},
-        # every seed at 1000 from 16.6k env steps on (results/cpu/returns_sac_quick_20k.json); 30k for the margin
+        # every seed at 1000 from 16.6k env steps on (benchmarks/results/cpu/returns_sac_quick_20k.json);
+        # 30k for margin
         "sac": {"quick": TaskPreset(num_timesteps=30_000,
                                     reached=Reached(1000, 1000, 0, 5, 30_000, _CPU, _SAC_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},
@@ -427,8 +429,8 @@ def standing(tuned: TaskPreset) -> str:
             chosen = f"; values {tuned.evidence}"
         elif tuned.evidence.endswith(".json"):
             chosen = f"; changes trained and measured in {tuned.evidence}"
-        else:
-            chosen = f"; changes chosen by {tuned.evidence}"
+        else:  # a sweep's report; an entry without changes took its budget from it
+            chosen = f"; {'changes' if tuned.changes else 'budget'} chosen by {tuned.evidence}"
     physics = f"; steps {tuned.backend} physics unless --backend names another" if tuned.backend else ""
     return reached + held + chosen + physics
 

@@ -234,3 +234,12 @@ def test_each_entry_runs_the_physics_its_figure_was_measured_on():
                 assert (entry.backend or default) == measured, (env, algo, name, source)
                 checked += 1
     assert checked >= 10
+
+
+def test_an_entry_names_what_its_sweep_chose():
+    """A sweep's report behind an entry that changes fields chose the changes; behind one that
+    keeps the regime's values (cartpole_swingup's PPO entry), its budget."""
+    swept = presets.TaskPreset(changes={"gamma": 0.995}, evidence="experiments/reports/tune/x")
+    assert presets.standing(swept).endswith("; changes chosen by experiments/reports/tune/x")
+    budget = presets.task_preset("ppo", "quick", "cartpole_swingup")
+    assert not budget.changes and "; budget chosen by experiments/reports/tune/" in presets.standing(budget)
