@@ -409,25 +409,25 @@ def _multi_device(files: dict, st: _Style) -> list[str]:
 
 
 def _physics(files: dict, st: _Style) -> list[str]:
-    rows = [(f"| {r.get('env', '–')} | {r.get('physics', 'mjx')} | {_n(r.get('num_envs'))} | "
-             f"{_fmt(r.get('raw_sps'))} | {_fmt(r.get('batched_sps'))} |", v) for v in files.values() for r in v.get("rows", [])]
+    rows = [(f"| {st.name(k)} | {r.get('env', '–')} | {r.get('physics', 'mjx')} | {_n(r.get('num_envs'))} | "
+             f"{_fmt(r.get('raw_sps'))} | {_fmt(r.get('batched_sps'))} |", v) for k, v in files.items() for r in v.get("rows", [])]
     if not rows:
         return []
     return st.table(["## Physics ceiling (random actions in a compiled scan)", "",
                      "`raw` steps every env on past the end of its episode (a fallen pole keeps falling, a cart stays "
                      "at its rail), states a trainer never visits; where random actions end episodes early it can run "
                      "slower than with auto-reset, which is then the ceiling to read (benchmarks/NOTES.md).", ""],
-                    "| task | physics | num_envs | raw env steps/s | with auto-reset |", rows)
+                    "| file | task | physics | num_envs | raw env steps/s | with auto-reset |", rows)
 
 
 def _native(files: dict, st: _Style) -> list[str]:
-    rows = [(f"| {r.get('env', '–')} | {_n(r.get('num_envs'))} | {_n(r.get('threads'))} | "
+    rows = [(f"| {st.name(k)} | {r.get('env', '–')} | {_n(r.get('num_envs'))} | {_n(r.get('threads'))} | "
              f"{_fmt(r.get('rollout_sps'))} | {_fmt(r.get('native_sps'))} | {_pct(r.get('native_over_rollout'))} | "
-             f"{_fmt(r.get('mjx_sps'))} |", v) for v in files.values() for r in v.get("rows", [])]
+             f"{_fmt(r.get('mjx_sps'))} |", v) for k, v in files.items() for r in v.get("rows", [])]
     if not rows:
         return []
     return st.table(["## Native MuJoCo backend against raw `mujoco.rollout` (same states, controls, threads)", ""],
-                    "| task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |",
+                    "| file | task | num_envs | threads | raw rollout env steps/s | native in compiled scan | kept | MJX in scan |",
                     rows, st.per_row)
 
 

@@ -122,6 +122,18 @@ def test_report_lists_the_first_commands_per_machine_from_their_files(tmp_path):
     assert "2-core CPU: hopper 86 s (3656); H100: ant 253 s (2514); –: walker2d – (–)." in line
 
 
+def test_the_physics_tables_name_each_rows_file():
+    """A physics ceiling's or native backend's row names the JSON it comes from, as the other
+    tables' rows do, so a doc that cites "the native rows" can be followed to a file."""
+    suite = _script("suite")
+    data = {"physics_x": {"rows": [{"env": "ant", "physics": "native", "num_envs": 4096, "raw_sps": 1.0,
+                                    "batched_sps": 2.0}]},
+            "native_ceiling_y": {"rows": [{"env": "hopper", "num_envs": 8, "threads": 2}]}}
+    lines = "\n".join(suite.tables(data, link=lambda k: f"[{k}](results/{k}.json)"))
+    assert "| [physics_x](results/physics_x.json) | ant | native | 4096 |" in lines
+    assert "| [native_ceiling_y](results/native_ceiling_y.json) | hopper | 8 | 2 |" in lines
+
+
 def test_report_check_names_a_stale_table(tmp_path, capsys):
     report = _script("report")
     (tmp_path / "benchmarks" / "results" / "cpu").mkdir(parents=True)
