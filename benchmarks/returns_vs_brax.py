@@ -130,7 +130,7 @@ class Ours(NamedTuple):
     target_entropy: Optional[float] = None  # SAC: per action dimension (ours -1, brax's -0.5)
     warmup_actions: Optional[str] = None  # SAC: what acts in the warm-up (ours uniform)
     preset: Optional[Tuple[str, str]] = None  # PPO: (name, task), our preset as tuned instead
-    changes: Dict[str, Any] = {}  # PPO: --ours-set, on top (never changed in place)
+    changes: Optional[Dict[str, Any]] = None  # PPO: --ours-set, on top
 
 
 def train_ours(algo, env, c, timesteps, seeds, ours: Ours = Ours()):
