@@ -257,20 +257,9 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
             return state
         return state.replace(obs_stats=normalization.update(state.obs_stats, obs))
 
-    def update(state: LearnerState, batch: Experience, hp: SACHyperparams, key: jax.Array, next_action=None):
-        """One SAC gradient step on ``batch`` (leaves ``[N, ...]``, raw observations).
-
-        ``next_action`` (``config.next_action="buffer"``): ``(actions [N, A], use [N])``, the
-        stored next actions at which the target critics value s' where ``use`` is true, in place
-        of the current policy's sample; the entropy term keeps the policy's own sample at s'."""
-        hp = _resolve(hp, action_size)
-        k_target, k_actor = jax.random.split(key)
-        obs = normalize(state, batch.obs)
-        next_obs = normalize(state, batch.next_obs)
-        alpha = jnp.exp(state.log_alpha)
-
-        # Critics, toward targets from the target critics at a' ~ π(.|s').
-        next_a, next_logp = sample_action(state.actor_params, next_obs, k_target)
+    def critic_step(state: LearnerState, batch: Experience, obs, next_obs, hp, alpha, key, next_action):
+        """The twin critics' gradient step toward targets from the target critics at a' ~ π(.|s')."""
+        next_a, next_logp = sample_action(state.actor_params, next_obs, key)
         if next_action is not None:
             stored, use = next_action
             next_a = jnp.where(use[:, None], stored, next_a)
@@ -283,44 +272,58 @@ def make_learner(config: SACConfig, observation_size: int, action_size: int) -> 
             return losses.sac_critic_loss(q, target), q
 
         (critic_loss, q), g = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
-        critic_grad_norm = optax.global_norm(g)
+        grad_norm = optax.global_norm(g)
         upd, critic_opt = opt(hp.learning_rate).update(g, state.critic_opt)
         critic_params = optax.apply_updates(state.critic_params, upd)
+        metrics = {"critic_loss": critic_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target),
+                   "critic_grad_norm": grad_norm}
+        return critic_params, critic_opt, metrics
 
-        # Actor, through the reparameterised action and the updated critics.
+    def actor_step(state: LearnerState, critic_params, obs, hp, alpha, key):
+        """The actor's step through the reparameterised action and the updated critics; also
+        returns the sampled actions' log-probabilities, which the temperature's step reuses."""
         def actor_loss_fn(params):
-            a, logp = sample_action(params, obs, k_actor)
+            a, logp = sample_action(params, obs, key)
             q_pi = critic.apply(critic_params, obs, a)
             return losses.sac_actor_loss(q_pi, logp, alpha), logp
 
         (actor_loss, logp), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
-        actor_grad_norm = optax.global_norm(g)
+        grad_norm = optax.global_norm(g)
         upd, actor_opt = opt(hp.learning_rate).update(g, state.actor_opt)
         actor_params = optax.apply_updates(state.actor_params, upd)
+        metrics = {"actor_loss": actor_loss, "entropy": -jnp.mean(logp), "actor_grad_norm": grad_norm}
+        return actor_params, actor_opt, logp, metrics
 
-        # Temperature, from the log-probabilities of the same sampled actions (as SB3 does):
-        # one actor pass serves both losses. α in this step's targets is the one before it.
-        log_alpha, alpha_opt, alpha_loss = state.log_alpha, state.alpha_opt, jnp.zeros(())
-        if config.learn_alpha:
-            alpha_loss, g = jax.value_and_grad(losses.sac_alpha_loss)(state.log_alpha, logp, hp.target_entropy)
-            upd, alpha_opt = opt(hp.alpha_learning_rate).update(g, state.alpha_opt)
-            log_alpha = optax.apply_updates(state.log_alpha, upd)
+    def alpha_step(state: LearnerState, logp, hp):
+        """The temperature's step toward the target entropy (none with ``learn_alpha=False``)."""
+        if not config.learn_alpha:
+            return state.log_alpha, state.alpha_opt, jnp.zeros(())
+        alpha_loss, g = jax.value_and_grad(losses.sac_alpha_loss)(state.log_alpha, logp, hp.target_entropy)
+        upd, alpha_opt = opt(hp.alpha_learning_rate).update(g, state.alpha_opt)
+        return optax.apply_updates(state.log_alpha, upd), alpha_opt, alpha_loss
 
+    def update(state: LearnerState, batch: Experience, hp: SACHyperparams, key: jax.Array, next_action=None):
+        """One SAC gradient step on ``batch`` (leaves ``[N, ...]``, raw observations): critics,
+        then actor, then temperature, then a Polyak step of the target critics.
+
+        ``next_action`` (``config.next_action="buffer"``): ``(actions [N, A], use [N])``, the
+        stored next actions at which the target critics value s' where ``use`` is true, in place
+        of the current policy's sample; the entropy term keeps the policy's own sample at s'."""
+        hp = _resolve(hp, action_size)
+        k_target, k_actor = jax.random.split(key)
+        obs = normalize(state, batch.obs)
+        next_obs = normalize(state, batch.next_obs)
+        alpha = jnp.exp(state.log_alpha)  # this step's α throughout, the temperature's step after
+        critic_params, critic_opt, critic_metrics = critic_step(state, batch, obs, next_obs, hp, alpha, k_target,
+                                                                next_action)
+        actor_params, actor_opt, logp, actor_metrics = actor_step(state, critic_params, obs, hp, alpha, k_actor)
+        # the log-probabilities of the actor's sampled actions, as SB3 does: one actor pass
+        # serves both losses
+        log_alpha, alpha_opt, alpha_loss = alpha_step(state, logp, hp)
         target_critic_params = optax.incremental_update(critic_params, state.target_critic_params, hp.tau)
         new_state = LearnerState(actor_params, critic_params, target_critic_params, log_alpha, actor_opt,
                                  critic_opt, alpha_opt, state.obs_stats, state.num_updates + 1)
-        metrics = {
-            "critic_loss": critic_loss,
-            "actor_loss": actor_loss,
-            "alpha_loss": alpha_loss,
-            "alpha": jnp.exp(log_alpha),
-            "entropy": -jnp.mean(logp),
-            "q_mean": jnp.mean(q),
-            "target_mean": jnp.mean(target),
-            "critic_grad_norm": critic_grad_norm,
-            "actor_grad_norm": actor_grad_norm,
-        }
-        return new_state, metrics
+        return new_state, {**critic_metrics, **actor_metrics, "alpha_loss": alpha_loss, "alpha": jnp.exp(log_alpha)}
 
     return Learner(init=init, act=act, mode=mode, update=update, update_obs_stats=update_obs_stats, config=config)
 
