@@ -76,53 +76,52 @@ def as_summary(per_seed: np.ndarray) -> dict:
     return {"final_mean": float(np.mean(per_seed)), "final_std": float(np.std(per_seed)), "seeds": int(len(per_seed))}
 
 
-def main(argv=None) -> str:
-    args, started, out, data, log = common.start(NAME, __doc__, argv)
-    sp = spec(args.size, args.seeds)
-    # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
-    result = common.run(sp, data, log, resumable=False)
+def _summarise(ms) -> dict:
+    """The return summaries, the critics' mean Q over the second half, α at the first update and
+    at the end, and the policy's entropy at the end."""
+    alpha = common.stacked(ms, "alpha")
+    alive = alpha[0] > 0  # iterations that ran updates (the warm-up's iterations record α 0)
+    first = int(np.argmax(alive)) if alive.any() else 0
+    return dict(common.returns_summary(ms), q_late=float(np.mean(late(ms, "q_mean"))),
+                alpha_first=float(np.mean(alpha[:, first])), alpha_last=float(np.mean(alpha[:, -1])),
+                entropy_last=float(np.mean(common.stacked(ms, "entropy")[:, -1])))
 
+
+def _figure(out: str, runs: dict) -> str:
     fig, axes = common.figure(3)
-    summary, ms_of = {}, {}
-    for label, _, params in VARIANTS:
-        ms = common.metrics(result, common.find(result, **params))
-        ms_of[label] = ms
+    for label, ms in runs.items():
         x = ms[0]["env_steps"]
         common.band(axes[0, 0], x, common.stacked(ms, "episode_return", fill=True), label)
         alpha = common.stacked(ms, "alpha")  # 0 in the warm-up's iterations, which run no update
         common.band(axes[0, 1], x, np.where(alpha > 0, common.stacked(ms, "q_mean"), np.nan), label)
         common.band(axes[0, 2], x, np.where(alpha > 0, alpha, np.nan), label, logy=True)
-        alive = alpha[0] > 0  # iterations that ran updates
-        first = int(np.argmax(alive)) if alive.any() else 0
-        summary[label] = dict(common.returns_summary(ms), q_late=float(np.mean(late(ms, "q_mean"))),
-                              alpha_first=float(np.mean(alpha[:, first])), alpha_last=float(np.mean(alpha[:, -1])),
-                              entropy_last=float(np.mean(common.stacked(ms, "entropy")[:, -1])))
     axes[0, 0].set_title("training return (mean ± std over seeds)", fontsize=9)
     axes[0, 1].set_title("critics' mean Q(s, a) on the sampled batch", fontsize=9)
     axes[0, 2].set_title("temperature α", fontsize=9)
     for a in axes[0]:
         a.set_xlabel("env steps")
         a.legend(fontsize=7)
-    fig_name = common.save(fig, out, "sac_components.png")
+    return common.save(fig, out, "sac_components.png")
 
-    base, stored, one, no_target, fixed = (label for label, _, _ in VARIANTS)
+
+def _table(summary: dict) -> str:
     rows = [[label, f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["final_iqm"]),
              common.fmt(s["auc"]), common.fmt(s["q_late"]), common.fmt(s["alpha_last"], 3),
              common.fmt(s["entropy_last"], 2)] for label, s in summary.items()]
-    tbl = common.table(["variant", "final return ± std", "final IQM", "mean over training",
-                        "mean Q (second half)", "α (end)", "entropy (end)"], rows)
+    return common.table(["variant", "final return ± std", "final IQM", "mean over training",
+                         "mean Q (second half)", "α (end)", "entropy (end)"], rows)
 
-    q_base, q_one = as_summary(late(ms_of[base], "q_mean")), as_summary(late(ms_of[one], "q_mean"))
+
+def _critic_checks(summary: dict, runs: dict, tau: float) -> list:
+    """The critic target's components against full SAC: the next action, twin critics and target
+    networks (``tau``: full SAC's)."""
+    base, stored, one, no_target, _ = (label for label, _, _ in VARIANTS)
+    q_base, q_one = as_summary(late(runs[base], "q_mean")), as_summary(late(runs[one], "q_mean"))
     sep_q, diff_q = common.difference(q_one, q_base)
     sep_one, diff_one = common.difference(summary[base], summary[one])
     sep_next, diff_next = common.difference(summary[base], summary[stored])
     sep_tgt, diff_tgt = common.difference(summary[base], summary[no_target])
-    sep_fix, diff_fix = common.difference(summary[base], summary[fixed])
-    learned = common.stacked(ms_of[base], "alpha")
-    base_conf = common.find(result, **VARIANTS[0][2])
-    # the target SAC's update used: the run's own, or SAC's default for the task's action size
-    target_entropy = float(sac._resolve(base_conf.hp, envs.make(sp["env"]).action_size).target_entropy)
-    checks = [
+    return [
         common.check("the next action from the current policy: a critic target at the buffer's next action learns "
                      "the value of the old policies that filled the buffer, and SAC learns less well with it "
                      "(final return)",
@@ -142,9 +141,18 @@ def main(argv=None) -> str:
         common.check("target networks: without them (τ = 1, the critic chases its own moving estimate) SAC learns "
                      "less well (final return)",
                      summary[base]["final_mean"] >= summary[no_target]["final_mean"],
-                     f"τ = {common.fmt(float(base_conf.hp.tau), 3)}: "
+                     f"τ = {common.fmt(tau, 3)}: "
                      f"{common.fmt(summary[base]['final_mean'])}, τ = 1: "
                      f"{common.fmt(summary[no_target]['final_mean'])}; {diff_tgt}.", sep_tgt),
+    ]
+
+
+def _temperature_checks(summary: dict, runs: dict, target_entropy: float) -> list:
+    """The learned temperature against full SAC's own start and a fixed α."""
+    base, fixed = VARIANTS[0][0], VARIANTS[-1][0]
+    learned = common.stacked(runs[base], "alpha")
+    sep_fix, diff_fix = common.difference(summary[base], summary[fixed])
+    return [
         common.check("a learned temperature adapts: α falls from its start on every seed as the policy's entropy "
                      "nears its target",
                      bool(np.all(learned[:, -1] < summary[base]["alpha_first"])),
@@ -158,14 +166,20 @@ def main(argv=None) -> str:
                      f"learned {common.fmt(summary[base]['final_mean'])}, fixed "
                      f"{common.fmt(summary[fixed]['final_mean'])}; {diff_fix}.", sep_fix),
     ]
+
+
+def _tied_note(summary: dict) -> str:
+    """The variants whose final return these seeds do not tell from the best one's, if any."""
     best = max(summary, key=lambda k: summary[k]["final_mean"])
     level = [k for k in summary if k == best or not common.difference(summary[best], summary[k])[0]]
-    tied = (f"{len(level)} of the {len(summary)} variants ({', '.join(level)}) end within twice the standard error "
+    return (f"{len(level)} of the {len(summary)} variants ({', '.join(level)}) end within twice the standard error "
             f"of the best final return ({common.fmt(summary[best]['final_mean'])}): the final return does not tell "
             "them apart on this task and budget; the mean over training says how soon each learned.\n\n"
             if len(level) > 1 else "")
-    c0 = base_conf.config
-    body = (
+
+
+def _body(sp: dict, result, c0, fig_name: str, tbl: str, tied: str, checks: list) -> str:
+    return (
         f"Task `{sp['env']}`, preset `{sp['preset']}`: {c0.updates_per_iteration} gradient update(s) of batch "
         f"{c0.batch_size} per iteration of {c0.num_envs} envs × {c0.steps_per_iteration} step(s), "
         f"{c0.warmup_steps:,} warm-up steps, {result.rows[0]['env_steps']:,} "
@@ -177,6 +191,22 @@ def main(argv=None) -> str:
         "α · entropy · γ / (1 − γ), so variants that end at different α are not comparable through it.\n\n"
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
+
+
+def main(argv=None) -> str:
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
+    sp = spec(args.size, args.seeds)
+    # a SAC sweep's state holds its replay buffers: too large to carry between time-limited calls
+    result = common.run(sp, data, log, resumable=False)
+    runs = {label: common.metrics(result, common.find(result, **params)) for label, _, params in VARIANTS}
+    fig_name = _figure(out, runs)
+    summary = {label: _summarise(ms) for label, ms in runs.items()}
+    base_conf = common.find(result, **VARIANTS[0][2])
+    # the target SAC's update used: the run's own, or SAC's default for the task's action size
+    target_entropy = float(sac._resolve(base_conf.hp, envs.make(sp["env"]).action_size).target_entropy)
+    checks = (_critic_checks(summary, runs, float(base_conf.hp.tau))
+              + _temperature_checks(summary, runs, target_entropy))
+    body = _body(sp, result, base_conf.config, fig_name, _table(summary), _tied_note(summary), checks)
     path = common.write_report(out, "SAC's components: next action, twin critics, target networks, temperature", args,
                                started, body, {"summary": summary, "checks": checks}, log)
     print(f"wrote {path}")
