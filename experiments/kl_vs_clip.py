@@ -20,6 +20,7 @@ import numpy as np
 from experiments import common
 
 NAME = "kl_vs_clip"
+CLIPPED = "clipped, ε = 0.2"  # the clipped variant's label
 
 SIZES = {
     "tiny": dict(env="cartpole", preset="quick", betas=(0.1, 10.0), kl_target=0.01,
@@ -62,32 +63,38 @@ def ceiling_note(summary: dict) -> str:
             "still can.\n\n")
 
 
-def main(argv=None) -> str:
-    args, started, out, data, log = common.start(NAME, __doc__, argv)
-    sp = spec(args.size, args.seeds)
-    target = sp["set"]["kl_target"]
-    result = common.run(sp, data, log)
-    fixed_confs = [c for c in result.configurations if c.params["objective"] == "kl_fixed"]
-    clip_conf = common.find(result, objective="clip")
+def _fixed_label(beta: float) -> str:
+    return f"KL penalty, β = {beta:g}"
 
-    variants = []  # (label, metrics per seed)
-    for c in fixed_confs:
-        variants.append((f"KL penalty, β = {c.params['kl_beta']:g}", common.metrics(result, c)))
-    variants.append((f"adaptive β (target KL {target:g})", common.metrics(result, common.find(result, objective="kl_adaptive"))))
-    variants.append(("clipped, ε = 0.2", common.metrics(result, clip_conf)))
 
+def _adaptive_label(target: float) -> str:
+    return f"adaptive β (target KL {target:g})"
+
+
+def _variants(result, target: float) -> dict:
+    """Each variant's metrics per seed, by its label: the fixed βs, adaptive β, clipping."""
+    variants = {_fixed_label(c.params["kl_beta"]): common.metrics(result, c)
+                for c in result.configurations if c.params["objective"] == "kl_fixed"}
+    variants[_adaptive_label(target)] = common.metrics(result, common.find(result, objective="kl_adaptive"))
+    variants[CLIPPED] = common.metrics(result, common.find(result, objective="clip"))
+    return variants
+
+
+def _summarise(label: str, ms) -> dict:
+    kl = common.stacked(ms, "policy_kl")
+    s = dict(common.returns_summary(ms), kl_median=float(np.median(kl)), kl_p90=float(np.percentile(kl, 90)))
+    if label == CLIPPED:  # (a fused penalty run trains with ε = ∞: its clip_fraction is 0)
+        s["clip_fraction"] = float(np.mean(common.stacked(ms, "clip_fraction")))
+    return s
+
+
+def _figure(out: str, variants: dict, target: float) -> str:
     fig, axes = common.figure(3)
-    summary = {}
-    for label, ms in variants:
+    for label, ms in variants.items():
         x = ms[0]["env_steps"]
         common.band(axes[0, 0], x, common.stacked(ms, "episode_return", fill=True), label)
         common.band(axes[0, 1], x, common.stacked(ms, "policy_kl"), label, logy=True)
-        kl = common.stacked(ms, "policy_kl")
-        summary[label] = dict(common.returns_summary(ms), kl_median=float(np.median(kl)),
-                              kl_p90=float(np.percentile(kl, 90)))
-        if label.startswith("clipped"):  # (a fused penalty run trains with ε = ∞: its clip_fraction is 0)
-            summary[label]["clip_fraction"] = float(np.mean(common.stacked(ms, "clip_fraction")))
-    ad = variants[-2][1]
+    ad = variants[_adaptive_label(target)]
     common.band(axes[0, 2], ad[0]["env_steps"], common.stacked(ad, "kl_beta"), "β after each update", logy=True)
     axes[0, 1].axhline(target, color="k", ls=":", lw=1, label="adaptive target")
     axes[0, 0].set_title("training return (mean ± std over seeds)", fontsize=9)
@@ -96,25 +103,27 @@ def main(argv=None) -> str:
     for a in axes[0]:
         a.set_xlabel("env steps")
         a.legend(fontsize=7)
-    fig_name = common.save(fig, out, "kl_vs_clip.png")
+    return common.save(fig, out, "kl_vs_clip.png")
 
+
+def _table(summary: dict) -> str:
     rows = [[label, f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["final_iqm"]),
              common.fmt(s["auc"]), common.fmt(s["drop_mean"], 2), common.fmt(s["kl_median"], 4),
              common.fmt(s["kl_p90"], 4)] for label, s in summary.items()]
-    tbl = common.table(["variant", "final return ± std", "final IQM", "mean over training", "drop from peak",
-                        "median KL", "90th pct KL"], rows)
+    return common.table(["variant", "final return ± std", "final IQM", "mean over training", "drop from peak",
+                         "median KL", "90th pct KL"], rows)
 
-    fixed = [(c.params["kl_beta"], summary[f"KL penalty, β = {c.params['kl_beta']:g}"]) for c in fixed_confs]
-    fixed.sort(key=lambda t: t[0])
-    s_ad = summary[variants[-2][0]]
-    s_clip = summary[variants[-1][0]]
+
+def _fixed_checks(fixed: list) -> list:
+    """The fixed penalty, its βs ``[(β, summary)]`` in increasing order: β moves the KL, the
+    final return and the learning speed."""
     best_beta, best = max(fixed, key=lambda t: t[1]["final_mean"])
     worst_beta, worst = min(fixed, key=lambda t: t[1]["final_mean"])
     sep_final, diff_final = common.difference(best, worst)
     fastest_beta, fastest = max(fixed, key=lambda t: t[1]["auc"])
     slowest_beta, slowest = min(fixed, key=lambda t: t[1]["auc"])
     sep_auc, diff_auc = common.difference(fastest, slowest, "auc")
-    checks = [
+    return [
         common.check("a larger fixed β keeps consecutive policies closer (smaller KL per update)",
                      all(a[1]["kl_median"] > b[1]["kl_median"] for a, b in zip(fixed, fixed[1:])),
                      "median KL " + ", ".join(f"β {b:g}: {common.fmt(s['kl_median'], 4)}" for b, s in fixed) + "."),
@@ -130,6 +139,12 @@ def main(argv=None) -> str:
                      "mean return over training " + ", ".join(f"β {b:g}: {common.fmt(s['auc'])} ± {common.fmt(s['auc_std'])}"
                                                               for b, s in fixed)
                      + f"; β {fastest_beta:g} against β {slowest_beta:g}: {diff_auc}.", sep_auc),
+    ]
+
+
+def _adaptive_and_clip_checks(s_ad: dict, s_clip: dict, best: dict, target: float) -> list:
+    """Adaptive β against its target, and clipping, untuned, against the best fixed β ``best``."""
+    return [
         common.check("adaptive β holds the KL per update near its target (median within a factor 3)",
                      target / 3 <= s_ad["kl_median"] <= 3 * target,
                      f"median KL {common.fmt(s_ad['kl_median'], 4)} for target {target:g}."),
@@ -142,10 +157,23 @@ def main(argv=None) -> str:
                      s_clip["kl_median"] < 0.05, f"median KL {common.fmt(s_clip['kl_median'], 4)}; "
                      f"fraction of clipped ratios {common.fmt(s_clip['clip_fraction'], 3)}."),
     ]
+
+
+def _checks(result, summary: dict, target: float) -> list:
+    """The lecture's expectations: the fixed βs', then adaptive β's and clipping's."""
+    betas = sorted(c.params["kl_beta"] for c in result.configurations if c.params["objective"] == "kl_fixed")
+    fixed = [(b, summary[_fixed_label(b)]) for b in betas]
+    best = max(fixed, key=lambda t: t[1]["final_mean"])[1]
+    return _fixed_checks(fixed) + _adaptive_and_clip_checks(summary[_adaptive_label(target)], summary[CLIPPED],
+                                                            best, target)
+
+
+def _body(sp: dict, result, fig_name: str, tbl: str, summary: dict, checks: list) -> str:
+    clip_conf = common.find(result, objective="clip")
     c0 = clip_conf.config
     row0 = next(r for r in result.rows if r["config_id"] == clip_conf.config_id)
     fused = common.trained_fused(result, clip_conf)
-    body = (
+    return (
         f"Task `{sp['env']}`, preset `{sp['preset']}` with {c0.num_envs} envs × {c0.rollout_length} "
         f"steps = {c0.batch_size} env steps per batch, {c0.num_epochs} epochs × {c0.num_minibatches} minibatches, "
         f"learning rate {sp['set'].get('learning_rate', 'of the preset')}, "
@@ -158,6 +186,18 @@ def main(argv=None) -> str:
         + ceiling_note(summary) +
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
+
+
+def main(argv=None) -> str:
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
+    sp = spec(args.size, args.seeds)
+    target = sp["set"]["kl_target"]
+    result = common.run(sp, data, log)
+    variants = _variants(result, target)
+    fig_name = _figure(out, variants, target)
+    summary = {label: _summarise(label, ms) for label, ms in variants.items()}
+    checks = _checks(result, summary, target)
+    body = _body(sp, result, fig_name, _table(summary), summary, checks)
     path = common.write_report(out, "KL penalty against clipping", args, started, body,
                                {"summary": summary, "checks": checks}, log)
     print(f"wrote {path}")
