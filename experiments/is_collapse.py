@@ -48,26 +48,24 @@ def spec(size: str, seeds: int | None = None) -> dict:
     return s
 
 
-def main(argv=None) -> str:
-    args, started, out, data, log = common.start(NAME, __doc__, argv)
-    sp = spec(args.size, args.seeds)
-    result = common.run(sp, data, log)
-    mb = sp["set"]["num_minibatches"]
-    steps = [e * mb for e in sp["grid"]["num_epochs"]]
+def _summarise(ms) -> dict:
+    """The return summaries, and the KL between consecutive policies: median, largest, and over
+    the last 10 % of training."""
+    kl = common.stacked(ms, "policy_kl")
+    return dict(common.returns_summary(ms), kl_median=float(np.median(kl)),
+                kl_max=float(np.max(kl)), kl_final=float(np.mean(kl[:, -max(1, kl.shape[1] // 10):])))
 
+
+def _figure(out: str, runs: dict, steps: list) -> str:
+    """Return (top) and KL per update (bottom), a column per objective, a curve per number of steps."""
     fig, axes = common.figure(2, 2)
-    summary = {}
     for col, obj in enumerate(OBJECTIVES):
         for n in steps:
-            conf = common.find(result, objective=obj, num_epochs=n // mb)
-            ms = common.metrics(result, conf)
+            ms = runs[(obj, n)]
             x = ms[0]["env_steps"]
             label = f"{n} step{'s' if n > 1 else ''}/batch"
             common.band(axes[0, col], x, common.stacked(ms, "episode_return", fill=True), label)
             common.band(axes[1, col], x, common.stacked(ms, "policy_kl"), label, logy=True)
-            kl = common.stacked(ms, "policy_kl")
-            summary[(obj, n)] = dict(common.returns_summary(ms), kl_median=float(np.median(kl)),
-                                     kl_max=float(np.max(kl)), kl_final=float(np.mean(kl[:, -max(1, kl.shape[1] // 10):])))
         name = "importance sampling, no constraint" if obj == "is" else "clipped surrogate, ε = 0.2"
         axes[0, col].set_title(f"{name}: return (mean ± std over seeds)", fontsize=9)
         axes[1, col].set_title(f"{name}: KL(π_old ‖ π_new) per update", fontsize=9)
@@ -76,22 +74,26 @@ def main(argv=None) -> str:
             axes[row, col].legend(fontsize=7)
         axes[0, col].set_ylabel("training episode return")
         axes[1, col].set_ylabel("KL between consecutive policies")
+    # one return scale for both objectives, so their collapses compare by eye
     ylo = min(a.get_ylim()[0] for a in axes[0]); yhi = max(a.get_ylim()[1] for a in axes[0])
     for a in axes[0]:
         a.set_ylim(ylo, yhi)
-    fig_name = common.save(fig, out, "is_collapse.png")
+    return common.save(fig, out, "is_collapse.png")
 
+
+def _table(summary: dict) -> str:
     rows = []
     for (obj, n), s in summary.items():
         rows.append([obj, n, common.fmt(s["initial"]), common.fmt(s["peak"]),
                      f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["drop_mean"], 2),
                      common.fmt(s["auc"]), common.fmt(s["kl_median"], 4), common.fmt(s["kl_max"], 4)])
-    tbl = common.table(["objective", "grad steps/batch", "initial return", "peak (smoothed)", "final ± std",
-                        "drop from peak", "mean over training", "median KL", "max KL"], rows)
+    return common.table(["objective", "grad steps/batch", "initial return", "peak (smoothed)", "final ± std",
+                         "drop from peak", "mean over training", "median KL", "max KL"], rows)
 
+
+def _return_checks(s_is: dict, s_clip: dict, steps: list) -> list:
+    """How the return went: the unconstrained objective at each number of steps, then clipping."""
     checks = []
-    s_is = {n: summary[("is", n)] for n in steps}
-    s_clip = {n: summary[("clip", n)] for n in steps}
     lo, hi = steps[0], steps[-1]
     stable = 0.25  # a run "collapses" when it ends more than 25 % of its gain below its peak
     checks.append(common.check(
@@ -118,17 +120,29 @@ def main(argv=None) -> str:
     checks.append(common.check(
         "clipped PPO stays stable at every number of steps", all(s["drop_mean"] < stable for s in s_clip.values()),
         "drops from the peak: " + ", ".join(f"{n} steps {common.fmt(s['drop_mean'], 2)}" for n, s in s_clip.items()) + "."))
-    checks.append(common.check(
-        f"without the constraint the policy moves further per update at {hi} steps (KL between consecutive policies)",
-        s_is[hi]["kl_median"] > s_clip[hi]["kl_median"],
-        f"median KL {common.fmt(s_is[hi]['kl_median'], 4)} (unconstrained) against {common.fmt(s_clip[hi]['kl_median'], 4)} (clipped)."))
-    checks.append(common.check(
-        "the unconstrained KL per update grows with the number of steps",
-        all(s_is[a]["kl_median"] < s_is[b]["kl_median"] for a, b in zip(steps, steps[1:])),
-        "median KL " + ", ".join(f"{n}: {common.fmt(s_is[n]['kl_median'], 4)}" for n in steps) + "."))
+    return checks
 
+
+def _kl_checks(s_is: dict, s_clip: dict, steps: list) -> list:
+    """How far the policy moved per update, with and without the constraint."""
+    hi = steps[-1]
+    return [
+        common.check(
+            f"without the constraint the policy moves further per update at {hi} steps (KL between consecutive policies)",
+            s_is[hi]["kl_median"] > s_clip[hi]["kl_median"],
+            f"median KL {common.fmt(s_is[hi]['kl_median'], 4)} (unconstrained) against "
+            f"{common.fmt(s_clip[hi]['kl_median'], 4)} (clipped)."),
+        common.check(
+            "the unconstrained KL per update grows with the number of steps",
+            all(s_is[a]["kl_median"] < s_is[b]["kl_median"] for a, b in zip(steps, steps[1:])),
+            "median KL " + ", ".join(f"{n}: {common.fmt(s_is[n]['kl_median'], 4)}" for n in steps) + "."),
+    ]
+
+
+def _body(sp: dict, result, fig_name: str, tbl: str, checks: list) -> str:
     cfg = result.configurations[0].config
-    body = (
+    mb = sp["set"]["num_minibatches"]
+    return (
         f"Task `{sp['env']}`, preset `{sp['preset']}` with {cfg.num_envs} envs × {cfg.rollout_length} steps = "
         f"{cfg.batch_size} env steps per batch, {mb} minibatch(es) per epoch (so gradient steps per batch = "
         f"epochs × {mb}), learning rate {sp['set'].get('learning_rate', 'of the preset')}, "
@@ -141,6 +155,22 @@ def main(argv=None) -> str:
         "best, 1 that it fell back to where it started. *KL*: KL(π_old ‖ π_new) over the batch after each update.\n\n"
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
+
+
+def main(argv=None) -> str:
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
+    sp = spec(args.size, args.seeds)
+    result = common.run(sp, data, log)
+    mb = sp["set"]["num_minibatches"]
+    steps = [e * mb for e in sp["grid"]["num_epochs"]]
+    runs = {(obj, n): common.metrics(result, common.find(result, objective=obj, num_epochs=n // mb))
+            for obj in OBJECTIVES for n in steps}
+    fig_name = _figure(out, runs, steps)
+    summary = {key: _summarise(ms) for key, ms in runs.items()}
+    s_is = {n: summary[("is", n)] for n in steps}
+    s_clip = {n: summary[("clip", n)] for n in steps}
+    checks = _return_checks(s_is, s_clip, steps) + _kl_checks(s_is, s_clip, steps)
+    body = _body(sp, result, fig_name, _table(summary), checks)
     numbers = {"summary": {f"{o}/{n}": v for (o, n), v in summary.items()}, "checks": checks}
     path = common.write_report(out, "Why unconstrained importance sampling collapses", args, started, body,
                                numbers, log)
