@@ -42,23 +42,22 @@ def spec(size: str, seeds: int | None = None) -> dict:
     return s
 
 
-def main(argv=None) -> str:
-    args, started, out, data, log = common.start(NAME, __doc__, argv)
-    sp = spec(args.size, args.seeds)
-    result = common.run(sp, data, log)
+def _summarise(ms) -> dict:
+    """The return summaries, and the advantage variance over the batch (``advantage_std``²) over
+    the whole run and its first 10 %, with the value function's explained variance at the end."""
+    var = common.stacked(ms, "advantage_std") ** 2
+    ev = common.stacked(ms, "explained_variance")
+    return dict(common.returns_summary(ms), adv_var_mean=float(np.mean(var)),
+                adv_var_median=float(np.median(var)), adv_var_first=float(np.mean(var[:, : max(1, var.shape[1] // 10)])),
+                explained_variance=float(np.mean(ev[:, -max(1, ev.shape[1] // 10):])))
 
+
+def _figure(out: str, runs: dict, summary: dict) -> str:
     fig, axes = common.figure(3)
-    summary = {}
-    for lam in LAMBDAS:
-        ms = common.metrics(result, common.find(result, gae_lambda=lam))
+    for lam, ms in runs.items():
         x = ms[0]["env_steps"]
-        var = common.stacked(ms, "advantage_std") ** 2
         common.band(axes[0, 0], x, common.stacked(ms, "episode_return", fill=True), f"λ = {lam:g}")
-        common.band(axes[0, 1], x, var, f"λ = {lam:g}", logy=True)
-        ev = common.stacked(ms, "explained_variance")
-        summary[lam] = dict(common.returns_summary(ms), adv_var_mean=float(np.mean(var)),
-                            adv_var_median=float(np.median(var)), adv_var_first=float(np.mean(var[:, : max(1, var.shape[1] // 10)])),
-                            explained_variance=float(np.mean(ev[:, -max(1, ev.shape[1] // 10):])))
+        common.band(axes[0, 1], x, common.stacked(ms, "advantage_std") ** 2, f"λ = {lam:g}", logy=True)
     lams = list(summary)
     axes[0, 2].bar([f"{lam:g}" for lam in lams], [summary[lam]["adv_var_median"] for lam in lams], color="C0")
     axes[0, 2].set_yscale("log")
@@ -70,27 +69,40 @@ def main(argv=None) -> str:
     for a in axes[0, :2]:
         a.set_xlabel("env steps")
         a.legend(fontsize=7)
-    fig_name = common.save(fig, out, "gae_lambda.png")
+    return common.save(fig, out, "gae_lambda.png")
 
+
+def _table(summary: dict) -> str:
     rows = [[f"{lam:g}", f"{common.fmt(s['final_mean'])} ± {common.fmt(s['final_std'])}", common.fmt(s["final_iqm"]),
              common.fmt(s["auc"]), common.fmt(s["adv_var_first"], 3), common.fmt(s["adv_var_median"], 3),
              common.fmt(s["explained_variance"], 2)] for lam, s in summary.items()]
-    tbl = common.table(["λ", "final return ± std", "final IQM", "mean over training",
-                        "adv. variance (first 10 %)", "adv. variance (median)", "explained variance (end)"], rows)
+    return common.table(["λ", "final return ± std", "final IQM", "mean over training",
+                         "adv. variance (first 10 %)", "adv. variance (median)", "explained variance (end)"], rows)
+
+
+def _variance_checks(summary: dict) -> list:
+    """The lecture's variance side of the trade-off: the advantages' variance grows with λ."""
+    lams = list(summary)
     early = [summary[lam]["adv_var_first"] for lam in lams]
     med = [summary[lam]["adv_var_median"] for lam in lams]
-    mids = [lam for lam in lams if 0 < lam < 1]
-    best_mid = max(mids, key=lambda lam: summary[lam]["final_mean"])
-    best_end = max((0.0, 1.0), key=lambda lam: summary[lam]["final_mean"])
-    sep_final, diff_final = common.difference(summary[best_mid], summary[best_end])
-    fastest_mid = max(mids, key=lambda lam: summary[lam]["auc"])
-    sep_auc, diff_auc = common.difference(summary[fastest_mid], summary[1.0], "auc")
-    checks = [
+    return [
         common.check("the variance of the advantage estimates grows with λ (first 10 % of training, same early policies)",
                      all(a < b for a, b in zip(early, early[1:])),
                      "variance " + ", ".join(f"λ {lam:g}: {common.fmt(v, 3)}" for lam, v in zip(lams, early)) + "."),
         common.check("... and over the whole run (median over updates)", all(a < b for a, b in zip(med, med[1:])),
                      "variance " + ", ".join(f"λ {lam:g}: {common.fmt(v, 3)}" for lam, v in zip(lams, med)) + "."),
+    ]
+
+
+def _return_checks(summary: dict) -> list:
+    """What the trade-off costs in return: the intermediate λs against the extremes and the default."""
+    mids = [lam for lam in summary if 0 < lam < 1]
+    best_mid = max(mids, key=lambda lam: summary[lam]["final_mean"])
+    best_end = max((0.0, 1.0), key=lambda lam: summary[lam]["final_mean"])
+    sep_final, diff_final = common.difference(summary[best_mid], summary[best_end])
+    fastest_mid = max(mids, key=lambda lam: summary[lam]["auc"])
+    sep_auc, diff_auc = common.difference(summary[fastest_mid], summary[1.0], "auc")
+    return [
         common.check("an intermediate λ does at least as well as both extremes (λ = 0: biased, λ = 1: high variance)",
                      summary[best_mid]["final_mean"] >= max(summary[0.0]["final_mean"], summary[1.0]["final_mean"]),
                      f"best intermediate λ {best_mid:g}: {common.fmt(summary[best_mid]['final_mean'])}; λ 0: "
@@ -109,8 +121,11 @@ def main(argv=None) -> str:
                      f"best: λ {max(summary, key=lambda k: summary[k]['final_mean']):g} "
                      f"{common.fmt(max(s['final_mean'] for s in summary.values()))}."),
     ]
+
+
+def _body(sp: dict, result, fig_name: str, tbl: str, checks: list) -> str:
     c0 = result.configurations[0].config
-    body = (
+    return (
         f"Task `{sp['env']}`, preset `{sp['preset']}` with {c0.num_envs} envs × {c0.rollout_length} steps = "
         f"{c0.batch_size} env steps per batch, {c0.num_epochs} epochs × {c0.num_minibatches} minibatches, "
         f"{result.rows[0]['env_steps']:,} env steps per run, {len(result.rows[0]['per_seed_score'])} seeds; "
@@ -122,6 +137,17 @@ def main(argv=None) -> str:
         "comparison.\n\n"
         "## What the run showed, against the lecture\n\n" + common.checks_markdown(checks)
     )
+
+
+def main(argv=None) -> str:
+    args, started, out, data, log = common.start(NAME, __doc__, argv)
+    sp = spec(args.size, args.seeds)
+    result = common.run(sp, data, log)
+    runs = {lam: common.metrics(result, common.find(result, gae_lambda=lam)) for lam in LAMBDAS}
+    summary = {lam: _summarise(ms) for lam, ms in runs.items()}
+    fig_name = _figure(out, runs, summary)
+    checks = _variance_checks(summary) + _return_checks(summary)
+    body = _body(sp, result, fig_name, _table(summary), checks)
     path = common.write_report(out, "GAE λ: returns and advantage variance", args, started, body,
                                {"summary": {str(k): v for k, v in summary.items()}, "checks": checks}, log)
     print(f"wrote {path}")
