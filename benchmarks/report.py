@@ -81,8 +81,9 @@ HEADLINES = [
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_ant_h100.json"),
     (_PPO_PARALLEL, "gpu/returns_ppo_parallel_humanoid_h200.json"),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_hopper_native_upi32_h200.json"),
-    (_SAC_PARALLEL, "gpu/returns_sac_parallel_native_1M_h200.json", ("halfcheetah",)),
-    (_SAC_PARALLEL, "gpu/returns_sac_parallel_walker2d_ant_native_h200.json"),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_halfcheetah_ant_native_upi32_h100.json", ("halfcheetah",)),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_walker2d_ant_native_h200.json", ("walker2d",)),
+    (_SAC_PARALLEL, "gpu/returns_sac_parallel_halfcheetah_ant_native_upi32_h100.json", ("ant",)),
     (_SAC_PARALLEL, "gpu/returns_sac_parallel_humanoid_native_h200.json"),
 ]
 

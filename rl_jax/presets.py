@@ -136,7 +136,6 @@ _SAC_CLASSIC = "benchmarks/results/cpu/returns_sac_classic.json"
 _SAC_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_sac_classic_halfcheetah.json"
 _SAC_CLASSIC_WALKER2D = "benchmarks/results/cpu/returns_sac_classic_walker2d.json"
 _SAC_CLASSIC_ANT = "benchmarks/results/cpu/returns_sac_classic_ant.json"
-_SAC_PARALLEL_1M = "benchmarks/results/gpu/returns_sac_parallel_native_1M_h200.json"
 _PPO_PARALLEL_6M = "benchmarks/results/gpu/returns_ppo_parallel_h100.json"
 _PPO_PARALLEL_20M = "benchmarks/results/gpu/returns_ppo_parallel_h200.json"
 _PPO_PARALLEL_ANT = "benchmarks/results/gpu/returns_ppo_parallel_ant_h100.json"
@@ -144,8 +143,10 @@ _PPO_PARALLEL_HALFCHEETAH = "benchmarks/results/gpu/returns_ppo_parallel_halfche
 _PPO_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_ppo_parallel_humanoid_h200.json"
 _SAC_PARALLEL_HUMANOID = "benchmarks/results/gpu/returns_sac_parallel_humanoid_native_h200.json"
 _SAC_PARALLEL_WALKER2D_ANT = "benchmarks/results/gpu/returns_sac_parallel_walker2d_ant_native_h200.json"
+_SAC_PARALLEL_HALFCHEETAH_ANT = "benchmarks/results/gpu/returns_sac_parallel_halfcheetah_ant_native_upi32_h100.json"
 _SAC_PARALLEL_HOPPER = "benchmarks/results/gpu/returns_sac_parallel_hopper_native_upi32_h200.json"
 _H200_NATIVE = "NVIDIA H200 learner, native MuJoCo on the host's 16 cores"
+_H100_NATIVE = "NVIDIA H100 learner, native MuJoCo on the host's 16 cores"
 
 
 def _swept(task: str, changes: Mapping[str, Any], num_timesteps: int, reached: Reached, held_to: str,
@@ -251,9 +252,12 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                   reached=Reached(10347, 10349, 639, 5, 1_000_000, _CPU, _SAC_CLASSIC_HALFCHEETAH),
                                   held_to="SB3 zoo 9535 at 1M env steps", evidence=_SAC_CLASSIC_HALFCHEETAH),
-            # the regime as it is: humanoid's shape returned 7 % less at 500k env steps
-            "parallel": _sac_parallel(Reached(9183, 8821, 804, 5, 999_936, _H200_NATIVE, _SAC_PARALLEL_1M),
-                                      "SB3 zoo 9535 at 1M env steps"),
+            # hopper's one update per 4 env steps: the regime as it is (one per 16) reached 9183
+            # at the same budget, humanoid's shape 7 % less than the regime at 500k
+            # (benchmarks/NOTES.md)
+            "parallel": _sac_parallel(Reached(9803, 9705, 1134, 5, 999_936, _H100_NATIVE,
+                                              _SAC_PARALLEL_HALFCHEETAH_ANT),
+                                      "SB3 zoo 9535 at 1M env steps", {"updates_per_iteration": 32}),
         },
     },
     # walker2d and ant start from a narrower policy than Tianshou's (log σ -1 against -0.5), as
@@ -288,11 +292,13 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
             "sac": {"classic": TaskPreset(changes=_SAC_QUARTER_FAST,
                                           reached=Reached(2106, 2113, 175, 5, 1_000_000, _CPU, _SAC_CLASSIC_ANT),
                                           held_to="SB3 zoo 4616 at 1M env steps", evidence=_SAC_CLASSIC_ANT),
-                    # walker2d's entry; below the zoo's figure, above ant's `classic` and the
-                    # regime as it is (2220 at the same budget, on an H100; benchmarks/NOTES.md)
-                    "parallel": _sac_parallel(Reached(2990, 3028, 397, 5, 999_936, _H200_NATIVE,
-                                                      _SAC_PARALLEL_WALKER2D_ANT),
-                                              "SB3 zoo 4616 at 1M env steps", _SAC_HUMANOID_SHAPE)}},
+                    # humanoid's critic layer norm at hopper's one update per 4 env steps: below
+                    # the zoo's figure, above humanoid's shape (2990 at one per 8) and the regime
+                    # as it is (2220) at the same budget (benchmarks/NOTES.md)
+                    "parallel": _sac_parallel(Reached(3949, 3888, 261, 5, 999_936, _H100_NATIVE,
+                                                      _SAC_PARALLEL_HALFCHEETAH_ANT),
+                                              "SB3 zoo 4616 at 1M env steps",
+                                              {**_SAC_HUMANOID_SHAPE, "updates_per_iteration": 32})}},
     # `classic`: humanoid's `parallel` values in 256 envs × 32 steps, a value network of 2 × 256
     # and 10M env steps, which one seed trained in 14 minutes on a CPU. Tianshou's shape, as the
     # other locomotion tasks have it, returned 838 at 1M env steps and 617-646 at 4-5M: the
