@@ -47,24 +47,25 @@ _PPO_CLASSIC = "PPO `classic`"  # on a CPU, native MuJoCo (each JSON names its p
 _SAC_CLASSIC = "SAC `classic`"
 _PPO_PARALLEL = "PPO `parallel`, MJX"
 _SAC_PARALLEL = "SAC `parallel`, native MuJoCo"
-_OURS_INIT = "the same, rl_jax's orthogonal init"
+_OURS_INIT = "the same, our orthogonal init"
 SEEDS = 5  # the seeds of a return row that names none (the README's intro says so)
 HEADLINES = [
     ("PPO, `inverted_pendulum`, brax's configuration, both on MJX", "cpu/ppo_vs_brax_inverted_pendulum.json"),
-    ("PPO, `halfcheetah`, brax's configuration scaled to the CPU, rl_jax on native MuJoCo, brax on MJX",
+    ("PPO, `halfcheetah`, brax's configuration scaled to the CPU, ours on native MuJoCo, brax on MJX",
      "cpu/ppo_vs_brax_halfcheetah_native.json"),
     ("PPO, `ant`, brax's published configuration, brax's logging default",
      "gpu/ppo_vs_brax_ant_h200.json"),
     ("SAC, `halfcheetah`, Playground's configuration, both on MJX", "gpu/sac_vs_brax_halfcheetah_native_h200.json"),
-    ("the same, rl_jax on native MuJoCo (16 host cores)",
+    ("the same, ours on native MuJoCo (16 host cores)",
      "gpu/sac_vs_brax_halfcheetah_native_h200.json", "rl_jax_native"),
-    ("PPO, `ant`, brax's published configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
-    ("PPO, `halfcheetah`, brax's published configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
+    ("PPO, `ant`, brax's configuration", "gpu/returns_ppo_vs_brax_ant_h100.json"),
+    (_OURS_INIT, "gpu/returns_ppo_vs_brax_ant_orthogonal_h100.json"),
+    ("PPO, `halfcheetah`, brax's configuration", "gpu/returns_ppo_vs_brax_halfcheetah_h200.json"),
     (_OURS_INIT, "gpu/returns_ppo_vs_brax_halfcheetah_orthogonal_h200.json"),
-    ("the same, rl_jax's `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
-    ("PPO, `humanoid`, brax's published configuration", "gpu/returns_ppo_vs_brax_humanoid_h100.json"),
+    ("the same, our `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_halfcheetah_h200.json"),
+    ("PPO, `humanoid`, brax's configuration", "gpu/returns_ppo_vs_brax_humanoid_h100.json"),
     (_OURS_INIT, "gpu/returns_ppo_vs_brax_humanoid_orthogonal_h200.json"),
-    ("the same, rl_jax's `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
+    ("the same, our `parallel` preset", "gpu/returns_ppo_parallel_vs_brax_humanoid_h100.json"),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou.json", ("hopper",)),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_tianshou_logstd1.json", ("walker2d", "ant")),
     (_PPO_CLASSIC, "cpu/returns_ppo_classic_halfcheetah.json"),
