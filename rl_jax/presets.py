@@ -125,7 +125,7 @@ _CPU = "2-core CPU, native MuJoCo"
 _PPO_QUICK = "benchmarks/results/cpu/returns_ppo_quick.json"
 _PPO_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_ppo_quick_inverted_pendulum.json"
 _SAC_QUICK_INVERTED_PENDULUM = "benchmarks/results/cpu/returns_sac_quick_inverted_pendulum_30k.json"
-_PPO_QUICK_CARTPOLE_SWINGUP = "benchmarks/results/cpu/returns_ppo_quick_cartpole_swingup_1M.json"
+_PPO_QUICK_CARTPOLE_SWINGUP = "benchmarks/results/cpu/returns_ppo_quick_cartpole_swingup_2M_linear.json"
 _SAC_QUICK_CARTPOLES = "benchmarks/results/cpu/returns_sac_quick_cartpoles.json"
 _PPO_CLASSIC_HALFCHEETAH = "benchmarks/results/cpu/returns_ppo_classic_halfcheetah.json"
 _PPO_CLASSIC_TIANSHOU = "benchmarks/results/cpu/returns_ppo_classic_tianshou.json"
@@ -190,6 +190,7 @@ _PARALLEL_NETWORKS = {"policy_hidden": PPO_PRESETS["parallel"][0].policy_hidden,
                       "clip_eps": PPO_PRESETS["parallel"][1].clip_eps,
                       "max_grad_norm": PPO_PRESETS["parallel"][1].max_grad_norm}
 _STANDING_STILL = "5000, what an episode pays a humanoid that stands still (5 a step)"
+_SWUNG_UP = "about 950, what an episode pays a pole swung up at once and balanced (at most 1 a step)"
 
 # Tianshou's published MuJoCo PPO (examples/mujoco/mujoco_ppo.py) where it differs from `classic`:
 # 8 envs × 256 steps, log σ -0.5, advantages unnormalised, rewards scaled, vf 0.25, lr 3e-4 decaying
@@ -326,16 +327,18 @@ TASKS: Dict[str, Dict[str, Dict[str, TaskPreset]]] = {
                  "sac": {"quick": TaskPreset(num_timesteps=60_000,
                                              reached=Reached(500, 500, 0, 5, 60_000, _CPU, _SAC_QUICK_CARTPOLES),
                                              held_to="500, the episode's length")}},
-    # the regime's values, for 1M env steps: at its 200k, IQM 475; at 600k 601, at 2M 662 (seeds
-    # that had reached about 940 fell back: benchmarks/NOTES.md)
-    "cartpole_swingup": {"ppo": {"quick": TaskPreset(num_timesteps=1_000_000,
-                                                     reached=Reached(944, 874, 141, 5, 999_424, _CPU,
+    # a learning rate decaying linearly to 0 over 2M env steps: every seed swings up and stays
+    # (931-951). At the constant rate the best budget was 1M (IQM 944, one seed of five at 593;
+    # tune_ppo_quick_cartpole_swingup_round2): past it seeds that had reached about 940 fell back
+    # (662 at 2M); the same decay over 1M returned 689 (benchmarks/NOTES.md)
+    "cartpole_swingup": {"ppo": {"quick": TaskPreset(changes={"lr_schedule": "linear"}, num_timesteps=2_000_000,
+                                                     reached=Reached(947, 945, 7, 5, 1_998_848, _CPU,
                                                                      _PPO_QUICK_CARTPOLE_SWINGUP),
-                                                     evidence="experiments/reports/tune/"
-                                                              "tune_ppo_quick_cartpole_swingup_round2")},
+                                                     held_to=_SWUNG_UP, evidence=_PPO_QUICK_CARTPOLE_SWINGUP)},
                          "sac": {"quick": TaskPreset(num_timesteps=60_000,
                                                      reached=Reached(936, 935, 12, 5, 60_000, _CPU,
-                                                                     _SAC_QUICK_CARTPOLES))}},
+                                                                     _SAC_QUICK_CARTPOLES),
+                                                     held_to=_SWUNG_UP)}},
     "inverted_pendulum": {
         "ppo": {"quick": TaskPreset(reached=Reached(1000, 1000, 0, 5, 198_656, _CPU, _PPO_QUICK_INVERTED_PENDULUM),
                                     held_to="1000, the episode's length")},

@@ -9,7 +9,7 @@ import os
 import pytest
 
 from rl_jax import cli, presets
-from rl_jax.config import fit_length
+from rl_jax.config import fit_length, validate_before_length
 from rl_jax.plan import TrainRequest, plan_run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -125,7 +125,7 @@ def test_every_task_entry_is_a_valid_preset_of_a_registered_task():
         for algo, table in algos.items():
             for name, entry in table.items():
                 config, hp = presets.get(algo, name, env)  # its changes name real fields
-                config.validate()
+                validate_before_length(config)  # as a run checks it: a schedule left at 0 spans the run
                 hp.validate()
                 assert set(entry.changes) <= {f.name for f in dataclasses.fields(config)} | \
                     {f.name for f in dataclasses.fields(hp)}, (env, algo, name)
@@ -238,8 +238,8 @@ def test_each_entry_runs_the_physics_its_figure_was_measured_on():
 
 def test_an_entry_names_what_its_sweep_chose():
     """A sweep's report behind an entry that changes fields chose the changes; behind one that
-    keeps the regime's values (cartpole_swingup's PPO entry), its budget."""
+    keeps the regime's values, its budget."""
     swept = presets.TaskPreset(changes={"gamma": 0.995}, evidence="experiments/reports/tune/x")
     assert presets.standing(swept).endswith("; changes chosen by experiments/reports/tune/x")
-    budget = presets.task_preset("ppo", "quick", "cartpole_swingup")
-    assert not budget.changes and "; budget chosen by experiments/reports/tune/" in presets.standing(budget)
+    budget = presets.TaskPreset(num_timesteps=1_000_000, evidence="experiments/reports/tune/x")
+    assert presets.standing(budget).endswith("; budget chosen by experiments/reports/tune/x")
