@@ -1,8 +1,9 @@
 """Evaluation return of rl_jax against brax's own trainer at equal env steps, over seeds.
 
-For each seed, both trainers train brax's env on MJX with the same configuration as the speed
-comparisons (``ppo_vs_brax.py``'s ``CONFIGS``, ``sac_vs_brax.py``'s ``CONFIG``) for the same
-number of env steps. Both final policies are then evaluated by the same code: our
+For each seed, both trainers train brax's env on MJX with brax's configuration for the task
+(``ppo_vs_brax.py``'s ``CONFIGS``; ``sac_vs_brax.py``'s ``CONFIGS``, brax's published SAC
+configurations for hopper and walker2d and Playground's elsewhere) for the same number of env
+steps. Both final policies are then evaluated by the same code: our
 :func:`rl_jax.evaluation.evaluate` on ``brax:<env>``, with deterministic actions (brax's
 ``deterministic=True`` policy, our ``mode``), the same episodes from the same start states, and
 at most ``episode_length`` steps. Reported per trainer: each seed's mean return, and the mean,
@@ -21,14 +22,20 @@ holds another comparison is refused, not overwritten). With
 has no such mode and runs its seeds one by one).
 
 With ``--ours-preset parallel``, ours trains with its own preset as tuned for the task instead of
-brax's configuration: each trainer at its own tuned settings, at equal env steps on brax's env.
+brax's configuration: each trainer at its own tuned settings, at equal env steps on brax's env
+(for SAC, ours then steps brax's env on MJX, not the native physics its entries name).
 ``--brax-from FILE`` takes brax's runs from a file of the same brax comparison, so such a
 comparison trains only ours:
 
     python benchmarks/returns_vs_brax.py --env halfcheetah --seeds 5 --timesteps 19988480 --trainers rl_jax \
         --ours-preset parallel --vmap-seeds 5 --brax-from benchmarks/results/gpu/returns_ppo_vs_brax_halfcheetah_h200.json
 
-``--ours-set KEY=VALUE`` (repeatable) changes one field of our configuration, brax's mapped
+brax's SAC at its hopper configuration against ours at our hopper preset, at the env steps our
+entry trains (brax's own runs are 6,553,600; how long brax's take at this budget is not measured):
+
+    python benchmarks/returns_vs_brax.py --algo sac --env hopper --seeds 5 --timesteps 999936 --ours-preset parallel
+
+``--ours-set KEY=VALUE`` (repeatable, PPO) changes one field of our configuration, brax's mapped
 onto ours or the preset, for an ablation of the mapping; the change is part of the comparison,
 and of the default ``--out`` name:
 
@@ -129,7 +136,7 @@ class Ours(NamedTuple):
 
     target_entropy: Optional[float] = None  # SAC: per action dimension (ours -1, brax's -0.5)
     warmup_actions: Optional[str] = None  # SAC: what acts in the warm-up (ours uniform)
-    preset: Optional[Tuple[str, str]] = None  # PPO: (name, task), our preset as tuned instead
+    preset: Optional[Tuple[str, str]] = None  # (name, task): our preset as tuned for the task instead
     changes: Optional[Dict[str, Any]] = None  # PPO: --ours-set, on top
 
 
@@ -146,6 +153,12 @@ def train_ours(algo, env, c, timesteps, seeds, ours: Ours = Ours()):
         config, iterations = fit_length("ppo", config, hp, timesteps)  # as a training: a schedule gets the run's length
         trainer = ppo.make_trainer(env, config)
         steps = iterations * config.batch_size
+        runs = [iterations]
+    elif ours.preset:
+        config, hp = presets.get("sac", *ours.preset)
+        config, iterations = fit_length("sac", config, hp, timesteps)
+        trainer = sac.make_trainer(env, config)
+        steps = iterations * config.env_steps_per_iteration
         runs = [iterations]
     else:
         config, hp = sac_vs_brax.ours_config(c, timesteps)
@@ -251,11 +264,11 @@ def _identity(algo, env, c, timesteps, episodes):
     return dict(algo=algo, env=env, config=c, timesteps_per_run=timesteps, episodes_per_evaluation=episodes)
 
 
-def _ours(ours: Ours, changed=None):
+def _ours(algo, ours: Ours, changed=None):
     """What, beside :func:`_identity`, makes our runs of two files the same: with a preset, each
     of its fields too, so that a preset tuned again is another comparison; and the ``--ours-set``
     changes as the run trains them (:func:`_changed`; None without any, as in a file from before them)."""
-    fields = returns.preset_fields("ppo", *ours.preset) if ours.preset else None
+    fields = returns.preset_fields(algo, *ours.preset) if ours.preset else None
     return dict(ours_target_entropy_per_dim=ours.target_entropy, ours_warmup_actions=ours.warmup_actions,
                 ours_preset=ours.preset[0] if ours.preset else None, ours_config=fields, ours_changes=changed)
 
@@ -322,7 +335,9 @@ def _parser():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
     p.add_argument("--env", default="inverted_pendulum")
-    p.add_argument("--config", default=None, help="PPO: one of ppo_vs_brax.CONFIGS (default: --env's)")
+    p.add_argument("--config", default=None,
+                   help="brax's configuration: PPO one of ppo_vs_brax.CONFIGS, SAC one of sac_vs_brax.CONFIGS "
+                        "(default: --env's; SAC on a task brax publishes none for: Playground's, 'playground')")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--timesteps", type=int, default=None,
                    help="env steps per run (default: PPO 1,966,080 = 12 brax training steps; SAC 59,392)")
@@ -339,7 +354,7 @@ def _parser():
                    help="SAC: what acts in our warm-up (default: ours, uniform; brax's prefill samples its "
                         "initial policy, as 'policy' does)")
     p.add_argument("--ours-preset", choices=sorted(presets.PPO_PRESETS), default=None,
-                   help="PPO: train ours with this preset as tuned for --env (its own configuration at the same "
+                   help="train ours with this preset as tuned for --env (its own configuration at the same "
                         "env steps) instead of brax's configuration mapped onto ours")
     p.add_argument("--ours-set", action="append", default=[], metavar="KEY=VALUE",
                    help="PPO: a field of our configuration or hyperparameters changed from brax's mapped configuration "
@@ -374,7 +389,9 @@ def _brax_side(p, args):
     """brax's configuration and the run's env steps, refused (``p.error``) where brax's trainer
     would train other steps than ours or refuse them itself."""
     if args.algo == "sac":
-        c = dict(sac_vs_brax.CONFIG)
+        if args.config is not None and args.config not in sac_vs_brax.CONFIGS:
+            p.error(f"--config: no brax SAC configuration {args.config!r}; allowed: {sorted(sac_vs_brax.CONFIGS)}")
+        c = dict(sac_vs_brax.CONFIGS.get(args.config or args.env, sac_vs_brax.CONFIG))
         timesteps = args.timesteps or 8192 + 128 * 400
         if timesteps <= c["min_replay_size"]:  # brax's trainer would refuse it after building its env
             p.error(f"--timesteps: SAC needs more than its {c['min_replay_size']:,} prefill env steps; got {timesteps:,}")
@@ -396,7 +413,7 @@ def _ours_side(p, args, c, timesteps, trainers):
     """Our side's departures and, for PPO, its changes as it trains them (:func:`_changed`),
     refused where one does not apply or would break the equal env steps."""
     sac_only = {"--ours-target-entropy": args.ours_target_entropy, "--ours-warmup-actions": args.ours_warmup_actions}
-    ppo_only = {"--ours-preset": args.ours_preset, "--ours-set": args.ours_set}
+    ppo_only = {"--ours-set": args.ours_set}
     for flag, only in [*((f, "sac") for f, v in sac_only.items() if v is not None),
                        *((f, "ppo") for f, v in ppo_only.items() if v)]:
         if args.algo != only:
@@ -405,7 +422,7 @@ def _ours_side(p, args, c, timesteps, trainers):
         p.error("--ours-set and --ours-preset change our trainer's runs, and --trainers trains none")
     preset = (args.ours_preset, args.env) if args.ours_preset else None
     if args.algo != "ppo":
-        return Ours(args.ours_target_entropy, args.ours_warmup_actions), None
+        return _sac_ours(p, args, preset, timesteps), None
     try:
         changes = parse_set(args.ours_set)
         config, hp = _ppo_config(c, preset, changes)
@@ -418,6 +435,21 @@ def _ours_side(p, args, c, timesteps, trainers):
         p.error(f"{what}: ours trains {config.batch_size:,} env steps an iteration, "
                 f"which does not divide --timesteps {timesteps:,}")
     return Ours(preset=preset, changes=changes), _changed(config, hp, changes)
+
+
+def _sac_ours(p, args, preset, timesteps) -> Ours:
+    """SAC's side: a preset as tuned for the task, or brax's configuration mapped with our
+    target entropy and warm-up unless the flags take brax's."""
+    if not preset:
+        return Ours(args.ours_target_entropy, args.ours_warmup_actions)
+    if args.ours_target_entropy is not None or args.ours_warmup_actions is not None:
+        p.error("--ours-target-entropy and --ours-warmup-actions change brax's configuration mapped onto ours; "
+                "--ours-preset trains ours at its own")
+    config, hp = presets.get("sac", *preset)
+    if timesteps % config.env_steps_per_iteration:  # ours would train fewer env steps than brax's
+        p.error(f"--ours-preset {args.ours_preset} on {args.env}: ours trains {config.env_steps_per_iteration:,} "
+                f"env steps an iteration, which does not divide --timesteps {timesteps:,}")
+    return Ours(preset=preset)
 
 
 def _checked(p, args) -> Comparison:
@@ -440,7 +472,7 @@ def _checked(p, args) -> Comparison:
     named = f"_{args.ours_preset}" if args.ours_preset else ""
     named += "".join(f"_{k}-{re.sub(r'[^A-Za-z0-9.+-]+', '', v)}" for k, v in (changed or {}).items())
     out = args.out or brax_compat.default_out(f"returns_{args.algo}{named}_vs_brax", args.env, "brax")
-    return Comparison(args.algo, args.env, c, timesteps, trainers, ours, identity, _ours(ours, changed), out,
+    return Comparison(args.algo, args.env, c, timesteps, trainers, ours, identity, _ours(args.algo, ours, changed), out,
                       tuple(borrowed))
 
 

@@ -46,6 +46,17 @@ CONFIG = dict(num_envs=128, batch_size=512, grad_updates_per_step=8, learning_ra
               tau=0.005, reward_scaling=1.0, normalize_observations=True, min_replay_size=8192,
               episode_length=1000)
 HIDDEN = (256, 256)
+# brax's published SAC configurations (brax's notebooks/training.ipynb) in CONFIG's terms, for
+# the tasks it publishes one for; the others take Playground's (CONFIG). τ is brax's default;
+# both trainers' replay holds the whole run, as brax's 1,048,576 does for a run of up to that
+# many env steps; the run's length (brax's 6,553,600 and 7,864,320) is the comparison's
+CONFIGS = {
+    "playground": CONFIG,
+    "hopper": dict(CONFIG, batch_size=512, grad_updates_per_step=64, learning_rate=6e-4, discounting=0.997,
+                   reward_scaling=30.0),
+    "walker2d": dict(CONFIG, batch_size=128, grad_updates_per_step=32, learning_rate=6e-4, discounting=0.997,
+                     reward_scaling=5.0),
+}
 
 
 class _NoEvaluator:

@@ -342,8 +342,8 @@ def _returns(files: dict, st: _Style) -> list[str]:
             for k, v in files.items()]
     return st.table(["## Evaluation return against brax's own trainers at equal env steps (seeds)", "",
                      "Both trainers' final policies scored by the same deterministic evaluation on brax's env "
-                     "(`returns_vs_brax.py`), brax's at the published configuration for the task (brax's for PPO, "
-                     "MuJoCo Playground's for SAC), ours at that configuration mapped onto ours or at one of its "
+                     "(`returns_vs_brax.py`), brax's at the published configuration for the task (brax's for PPO; "
+                     "for SAC brax's on hopper and walker2d, MuJoCo Playground's elsewhere), ours at that configuration mapped onto ours or at one of its "
                      "own presets as tuned for the task, with any field changed as the last column names.", ""],
                     "| comparison | env steps per run | seeds | rl_jax IQM, mean ± std (min–max) | brax IQM, mean ± std (min–max) "
                     "| rl_jax's configuration |", rows)

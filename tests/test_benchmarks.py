@@ -701,8 +701,9 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     """``--ours-preset`` trains ours with its own preset for the task, and ``--brax-from`` takes
     brax's runs from a file of the same brax comparison instead of training them again (each
     trainer at its own settings, brax's seeds paid for once). A file of another brax comparison,
-    a preset whose iteration does not divide the env steps, and a preset for SAC are refused
-    before anything trains; a file of ours at brax's configuration is not mixed in."""
+    a preset whose iteration does not divide the env steps, and a SAC preset with changes to
+    brax's mapped configuration are refused before anything trains; a file of ours at brax's
+    configuration is not mixed in."""
     import sys
     monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
     mod = _script("returns_vs_brax")
@@ -756,7 +757,8 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
     for flags, says in ((["--brax-from", str(tmp_path / "none.json")], "is not a readable returns_vs_brax JSON"),
                         (["--brax-from", str(theirs), "--episodes", "8"], "its episodes_per_evaluation differ"),
                         (["--ours-preset", "parallel"], "trains 65,536 env steps an iteration, which does not divide"),
-                        (["--algo", "sac", "--timesteps", "59392", "--ours-preset", "quick"], "--ours-preset: only for --algo ppo")):
+                        (["--algo", "sac", "--timesteps", "59392", "--ours-preset", "quick", "--ours-target-entropy",
+                          "-0.5"], "--ours-preset trains ours at its own")):
         with pytest.raises(SystemExit):
             main(*flags)
         assert says in capsys.readouterr().err
@@ -772,6 +774,59 @@ def test_returns_vs_brax_trains_ours_with_its_preset_beside_brax_runs_from_anoth
         real = _script("returns_vs_brax")  # (this test's module trains a fake)
         real.train_ours("ppo", None, c, 163_840, [0], real.Ours(preset=("parallel", "halfcheetah")))
     assert recorded == [("ppo", "parallel", "halfcheetah")]
+
+
+def test_returns_vs_brax_takes_brax_sac_configuration_for_the_task_and_trains_our_sac_preset(tmp_path, monkeypatch,
+                                                                                              capsys):
+    """SAC: brax's published configuration for hopper and walker2d (Playground's elsewhere, or
+    as --config names it; an unknown name is refused), and with --ours-preset ours trains its
+    own SAC preset as tuned for the task, for exactly the comparison's env steps."""
+    import sys
+
+    import envs
+
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    make, calls = envs.make, []
+
+    def fake_ours(algo, env, c, timesteps, seeds, ours):
+        calls.append((algo, c, ours.preset))
+        return (lambda params, obs: obs), [None] * len(seeds), 1.0, timesteps, [{} for _ in seeds]
+
+    monkeypatch.setattr(mod, "train_ours", fake_ours)
+    monkeypatch.setattr(mod.envs, "make", lambda *a, **k: None)  # (no brax env is built: evaluation is faked)
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [5.0]})
+
+    def main(*flags):
+        out = tmp_path / f"{len(calls)}.json"
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--algo", "sac", "--seeds", "1", "--trainers",
+                                          "rl_jax", "--timesteps", "59392", "--out", str(out), *flags])
+        mod.main()
+        return json.loads(out.read_text())
+
+    hopper = main("--env", "hopper")
+    assert hopper["config"]["grad_updates_per_step"] == 64 and hopper["config"]["reward_scaling"] == 30.0
+    assert calls[-1] == ("sac", hopper["config"], None)
+    walker = main("--env", "walker2d", "--ours-preset", "parallel")
+    assert walker["config"]["batch_size"] == 128 and walker["config"]["discounting"] == 0.997
+    assert calls[-1][2] == ("parallel", "walker2d") and walker["ours_preset"] == "parallel"
+    assert walker["ours_config"]["critic_layer_norm"] == "True"  # walker2d's entry, as tuned
+    assert main("--env", "halfcheetah")["config"] == mod.sac_vs_brax.CONFIG  # Playground's
+    assert main("--env", "hopper", "--config", "playground")["config"] == mod.sac_vs_brax.CONFIG
+    for flags, says in ((["--env", "hopper", "--config", "hoper"], "no brax SAC configuration 'hoper'"),
+                        (["--env", "hopper", "--ours-preset", "parallel", "--timesteps", "59400"],
+                         "ours trains 128 env steps an iteration, which does not divide --timesteps 59,400")):
+        with pytest.raises(SystemExit):
+            main(*flags)
+        assert says in capsys.readouterr().err, flags
+    assert len(calls) == 4
+    # the real train_ours: the SAC preset as tuned for the task, its iterations filling the env steps
+    real = _script("returns_vs_brax")
+    _, states, _, steps, curves = real.train_ours("sac", make("cartpole", episode_length=50), None, 512, [0],
+                                                   real.Ours(preset=("quick", "cartpole")))
+    config, _ = real.presets.get("sac", "quick", "cartpole")
+    assert steps == 512 and curves[0]["env_steps"][-1] == 512 and int(states[0].env_steps) == 512
+    assert states[0].env_state.obs.shape[0] == config.num_envs  # the preset's envs, not brax's mapped 128
 
 
 def test_returns_vs_brax_trains_ours_with_changes_as_another_comparison(tmp_path, monkeypatch, capsys):
