@@ -3,9 +3,12 @@
 # the ~940 that SAC's quick entry reaches in 60k. The swing-up's 1000-step episodes pay for the
 # whole horizon once the pole is up: γ (traced) × learning rate (traced) × entropy bonus
 # (traced), at 600k env steps: one program of 16 runs.
+# `tuned: false`: the `quick` regime's own values, as the task's entry was when this ran (it
+# now decays the learning rate over 2M env steps).
 algo: ppo
 env: cartpole_swingup
 preset: quick
+tuned: false
 num_timesteps: 600000
 seeds: 2
 eval_episodes: 10
