@@ -145,19 +145,13 @@ def train_ours(algo, env, c, timesteps, seeds, ours: Ours = Ours()):
     obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
     a curve holds each per-iteration scalar metric (the training episodes' return, the losses,
     KL, ...) at up to 100 points, to tell a run that never learned from one that learned and fell.
-    PPO with a preset: that preset as tuned for the task, for the whole iterations
-    ``timesteps`` holds."""
+    With a preset: that preset as tuned for the task, for the whole iterations ``timesteps``
+    holds."""
     t = time.perf_counter()
-    if algo == "ppo":
-        config, hp = _ppo_config(c, ours.preset, ours.changes)
-        config, iterations = fit_length("ppo", config, hp, timesteps)  # as a training: a schedule gets the run's length
-        trainer = ppo.make_trainer(env, config)
-        steps = iterations * config.batch_size
-        runs = [iterations]
-    elif ours.preset:
-        config, hp = presets.get("sac", *ours.preset)
-        config, iterations = fit_length("sac", config, hp, timesteps)
-        trainer = sac.make_trainer(env, config)
+    if algo == "ppo" or ours.preset:
+        config, hp = _ppo_config(c, ours.preset, ours.changes) if algo == "ppo" else presets.get("sac", *ours.preset)
+        config, iterations = fit_length(algo, config, hp, timesteps)  # as a training: a schedule gets the run's length
+        trainer = (ppo if algo == "ppo" else sac).make_trainer(env, config)
         steps = iterations * config.env_steps_per_iteration
         runs = [iterations]
     else:
@@ -429,12 +423,18 @@ def _ours_side(p, args, c, timesteps, trainers):
         config, _ = fit_length("ppo", config, hp, timesteps)
     except (UserError, ValueError) as e:  # (parse_set's and apply_overrides' words name --set)
         p.error(f"--ours-set: {str(e).replace('--set ', '')}")
-    if (preset or changes) and timesteps % config.batch_size:  # ours would train fewer env steps than brax's
+    if preset or changes:
         what = " and ".join(([f"--ours-preset {args.ours_preset} on {args.env}"] if preset else [])
                             + ([f"--ours-set {' '.join(args.ours_set)}"] if changes else []))
-        p.error(f"{what}: ours trains {config.batch_size:,} env steps an iteration, "
-                f"which does not divide --timesteps {timesteps:,}")
+        _check_divides(p, what, config, timesteps)
     return Ours(preset=preset, changes=changes), _changed(config, hp, changes)
+
+
+def _check_divides(p, what, config, timesteps):
+    """Refuses a configuration of ours whose iterations would train fewer env steps than brax's."""
+    if timesteps % config.env_steps_per_iteration:
+        p.error(f"{what}: ours trains {config.env_steps_per_iteration:,} env steps an iteration, "
+                f"which does not divide --timesteps {timesteps:,}")
 
 
 def _sac_ours(p, args, preset, timesteps) -> Ours:
@@ -445,10 +445,7 @@ def _sac_ours(p, args, preset, timesteps) -> Ours:
     if args.ours_target_entropy is not None or args.ours_warmup_actions is not None:
         p.error("--ours-target-entropy and --ours-warmup-actions change brax's configuration mapped onto ours; "
                 "--ours-preset trains ours at its own")
-    config, hp = presets.get("sac", *preset)
-    if timesteps % config.env_steps_per_iteration:  # ours would train fewer env steps than brax's
-        p.error(f"--ours-preset {args.ours_preset} on {args.env}: ours trains {config.env_steps_per_iteration:,} "
-                f"env steps an iteration, which does not divide --timesteps {timesteps:,}")
+    _check_divides(p, f"--ours-preset {args.ours_preset} on {args.env}", presets.get("sac", *preset)[0], timesteps)
     return Ours(preset=preset)
 
 
