@@ -165,22 +165,49 @@ def thin(steps, returns, points: int = CURVE_POINTS):
 TRAINING_CODE = ("rl_jax", "envs", "benchmarks/returns.py", "pyproject.toml")
 
 
-def commit() -> str:
-    """The checkout's commit, "+dirty" when the code that trains differs from it ("" outside git;
-    the results files, which a long run rewrites, do not count)."""
+def _git(*a):
     import subprocess
+    return subprocess.run(["git", "-C", os.path.dirname(HERE), *a], capture_output=True, text=True, timeout=30)
 
-    def git(*a):
-        return subprocess.run(["git", "-C", os.path.dirname(HERE), *a], capture_output=True, text=True, timeout=30)
 
+def commit() -> str:
+    """The checkout's commit; where the code that trains differs from it, "+dirty:" and the
+    digest of that code (:func:`code_digest`), which names the commit it matches even where the
+    checkout's history is stale (the device's copy keeps an older HEAD under a newer tree). ""
+    outside git; the results files, which a long run rewrites, do not count."""
+    import subprocess
     try:
-        head = git("rev-parse", "--short", "HEAD")
+        head = _git("rev-parse", "--short", "HEAD")
         if head.returncode:
             return ""
-        dirty = git("status", "--porcelain", "--untracked-files=no", "--", *TRAINING_CODE).stdout.strip()
+        dirty = _git("status", "--porcelain", "--untracked-files=no", "--", *TRAINING_CODE).stdout.strip()
+        return head.stdout.strip() + (f"+dirty:{code_digest()}" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return ""
-    return head.stdout.strip() + ("+dirty" if dirty else "")
+
+
+def code_digest(rev: Optional[str] = None) -> str:
+    """A short hash of the training code: of the files on disk (tracked or not yet added), or of
+    commit ``rev``'s; equal where the contents are. ``find_commit`` looks one up in the history."""
+    import hashlib
+    if rev is None:
+        paths = _git("ls-files", "--cached", "--others", "--exclude-standard", "--", *TRAINING_CODE).stdout.split()
+        paths = sorted(set(p for p in paths if os.path.isfile(os.path.join(os.path.dirname(HERE), p))))
+        blobs = _git("hash-object", "--", *paths).stdout.split() if paths else []
+        rows = zip(paths, blobs)
+    else:
+        listed = _git("ls-tree", "-r", rev, "--", *TRAINING_CODE).stdout.splitlines()
+        rows = sorted((line.split("\t", 1)[1], line.split()[2]) for line in listed)
+    return hashlib.sha1("".join(f"{p} {b}\n" for p, b in rows).encode()).hexdigest()[:12]
+
+
+def find_commit(digest: str, last: int = 200) -> Optional[str]:
+    """The newest of the last ``last`` commits whose training code has ``digest`` (the part of a
+    run's recorded ``commit`` after "+dirty:"), or None."""
+    for rev in _git("rev-list", f"--max-count={last}", "HEAD").stdout.split():
+        if code_digest(rev) == digest:
+            return rev[:7]
+    return None
 
 
 def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, max_seconds=None) -> dict:

@@ -423,6 +423,40 @@ def test_multi_device_refuses_bad_arguments_before_starting(capsys):
         assert message in str(e.value), (extra, e.value)
 
 
+def test_a_run_names_the_commit_its_training_code_matches(tmp_path, monkeypatch):
+    """``commit()`` on a checkout whose training code differs from HEAD records a digest of that
+    code, and ``find_commit`` finds the commit with the same code, the device's case: an old HEAD
+    under a newer tree. Files outside the training code do not count."""
+    import subprocess
+
+    mod = _script("returns")
+    repo = tmp_path / "repo"
+    (repo / "rl_jax").mkdir(parents=True)
+    (repo / "benchmarks").mkdir()
+    monkeypatch.setattr(mod, "HERE", str(repo / "benchmarks"))
+
+    def git(*a):
+        subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t", *a], check=True,
+                       capture_output=True)
+
+    (repo / "rl_jax" / "a.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-q", "-m", "one")
+    old = mod.commit()
+    assert "+" not in old and mod.code_digest() == mod.code_digest("HEAD")
+    (repo / "results.json").write_text("{}")  # not training code
+    assert mod.commit() == old
+    (repo / "rl_jax" / "a.py").write_text("x = 2\n")
+    (repo / "rl_jax" / "b.py").write_text("y = 1\n")  # not yet added: counts
+    recorded = mod.commit()
+    head, digest = recorded.split("+dirty:")
+    assert head == old and digest != mod.code_digest("HEAD") and mod.find_commit(digest) is None
+    git("add", "-A")
+    git("commit", "-q", "-m", "two")
+    assert mod.find_commit(digest) == mod.commit() and mod.find_commit(mod.code_digest(old)) == old
+
+
 def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
     """benchmarks/returns.py at a tiny size: every seed trained and evaluated, the statistics
     are those of the per-seed returns; a second call trains nothing, and a run spread over
