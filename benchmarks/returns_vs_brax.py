@@ -31,9 +31,14 @@ comparison trains only ours:
         --ours-preset parallel --vmap-seeds 5 --brax-from benchmarks/results/gpu/returns_ppo_vs_brax_halfcheetah_h200.json
 
 brax's SAC at its hopper configuration against ours at our hopper preset, at the env steps our
-entry trains (brax's own runs are 6,553,600; how long brax's take at this budget is not measured):
+entry trains (brax's own runs are 6,553,600; on an H100 one brax seed takes 240-320 s at this
+budget, five of ours vmapped 230 s). Each trainer can have calls of its own (``--trainers``),
+the flags naming ours still given, since they name the comparison the file holds:
 
-    python benchmarks/returns_vs_brax.py --algo sac --env hopper --seeds 5 --timesteps 999936 --ours-preset parallel
+    python benchmarks/returns_vs_brax.py --algo sac --env hopper --seeds 5 --timesteps 999936 --ours-preset parallel \
+        --trainers rl_jax --vmap-seeds 5 --out hopper.json
+    python benchmarks/returns_vs_brax.py --algo sac --env hopper --seeds 5 --timesteps 999936 --ours-preset parallel \
+        --trainers brax --out hopper.json
 
 ``--ours-set KEY=VALUE`` (repeatable, PPO) changes one field of our configuration, brax's mapped
 onto ours or the preset, for an ablation of the mapping; the change is part of the comparison,
@@ -412,8 +417,6 @@ def _ours_side(p, args, c, timesteps, trainers):
                        *((f, "ppo") for f, v in ppo_only.items() if v)]:
         if args.algo != only:
             p.error(f"{flag}: only for --algo {only}")
-    if (args.ours_set or args.ours_preset) and "rl_jax" not in trainers:
-        p.error("--ours-set and --ours-preset change our trainer's runs, and --trainers trains none")
     preset = (args.ours_preset, args.env) if args.ours_preset else None
     if args.algo != "ppo":
         return _sac_ours(p, args, preset, timesteps), None

@@ -626,6 +626,13 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     with pytest.raises(SystemExit):  # another comparison: refused, the file as it was
         main("--seeds", "1", "--timesteps", "163840")
     assert trained == [0, 1, 2] and out.read_text() == before
+    # a comparison with a change of ours: brax's seeds may come in calls of their own, which name
+    # the change so as to go on from its file
+    other = tmp_path / "changed.json"
+    main("--seeds", "1", "--ours-set", "adam_eps=1e-8", "--out", str(other))
+    assert json.loads(other.read_text())["ours_changes"] == {"adam_eps": "1e-08"} and trained == [0, 1, 2, 0]
+    main("--seeds", "2", "--ours-set", "adam_eps=1e-8", "--out", str(other))
+    assert trained == [0, 1, 2, 0, 1] and len(json.loads(other.read_text())["runs"]["brax"]) == 2
 
 
 def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, monkeypatch, capsys):
@@ -914,7 +921,6 @@ def test_returns_vs_brax_trains_ours_with_changes_as_another_comparison(tmp_path
                         (["--ours-set", "learning_rate=-1"], "learning_rate must be > 0"),
                         (["--ours-set", "obs_clip=0"], "obs_clip must be a number > 0 (inf: no clip), got 0"),
                         (["--ours-set", "num_envs=1000"], "--ours-set num_envs=1000: ours trains"),
-                        (["--ours-set", "adam_eps=1e-8", "--trainers", "brax"], "--trainers trains none"),
                         (["--algo", "sac", "--timesteps", "59392", "--ours-set", "adam_eps=1e-8"], "only for --algo ppo")):
         with pytest.raises(SystemExit):
             main(*flags)
