@@ -364,6 +364,9 @@ def _parser():
     p.add_argument("--trainers", default="brax,rl_jax",
                    help="which to train, comma-separated: brax, rl_jax (one alone: an ablation of the other's "
                         "runs kept elsewhere)")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="start no run that the longest of its kind timed so far says would end past this many "
+                        "seconds from the start (a GPU call's end); a kind never timed is started")
     p.add_argument("--out", default=None)
     return p
 
@@ -514,6 +517,7 @@ def _summary(cmp: Comparison, results):
 def main():
     p = _parser()
     args = p.parse_args()
+    clock = _Clock(args.max_seconds)
     cmp = _checked(p, args)
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache)
@@ -523,17 +527,50 @@ def main():
         p.error(f"--out: {cmp.out} holds another comparison (its {', '.join(differ)} differ): name another --out")
     results["brax"] += [r for r in cmp.borrowed if r["seed"] not in {x["seed"] for x in results["brax"]}]
     env = envs.make(f"brax:{cmp.env}", episode_length=cmp.c["episode_length"])
-    score = _scorer(env, cmp.c, args.episodes)
     os.makedirs(os.path.dirname(os.path.abspath(cmp.out)), exist_ok=True)
+    _train_lacking(cmp, args, results, env, _scorer(env, cmp.c, args.episodes), clock)
+    s = _summary(cmp, results)["across_seeds"]
+    print(f"\n{cmp.algo.upper()} on {cmp.env}, {cmp.timesteps:,} env steps each: "
+          + ", ".join(f"{t} {_across(s[t])} ({len(results[t])} of {args.seeds} seeds)" for t in cmp.trainers)
+          + f" (wrote {cmp.out})")
+
+
+class _Clock:
+    """``--max-seconds``: a run is started only where the longest run of its kind timed so far
+    (in this call or the file; of ours, at the same seeds to a program) would end in time, so
+    that a call does not spend its last minutes on a run it cannot finish. A kind never timed is
+    started."""
+
+    def __init__(self, limit: Optional[float]):
+        self.limit, self.start = limit, time.perf_counter()
+
+    def fits(self, rows, trainer: str, seeds_in_program: int = 1) -> bool:
+        if self.limit is None:
+            return True
+        taken = [r["wall_s"] + (r.get("eval_s") or 0.0) * seeds_in_program for r in rows
+                 if r.get("wall_s") is not None and r.get("seeds_in_program", 1) == seeds_in_program]
+        left = self.limit - (time.perf_counter() - self.start)
+        if not taken or max(taken) <= left:
+            return True
+        print(f"--max-seconds: {trainer}'s next run not started ({seeds_in_program} seed(s) took up to "
+              f"{max(taken):.0f} s, {left:.0f} s are left)", flush=True)
+        return False
+
+
+def _train_lacking(cmp: Comparison, args, results, env, score, clock: _Clock):
+    """Trains the seeds ``results`` lacks, the trainers alternating, and writes the file after
+    each seed, so that a call cut short keeps those it finished."""
     code = returns.commit()  # per run: a file's seeds may come from calls at different commits
 
     def kept(trainer, seed):
         return any(r["seed"] == seed for r in results[trainer])
 
-    def brax_up_to(last):
+    def brax_up_to(last) -> bool:  # False where a seed was not started for want of time
         if "brax" not in cmp.trainers:
-            return
+            return True
         for seed in [s for s in range(last + 1) if not kept("brax", s)]:
+            if not clock.fits(results["brax"], "brax"):
+                return False
             apply, params, wall, curve = train_brax(cmp.algo, cmp.env, cmp.c, cmp.timesteps, seed)
             trained = {"epochs": _brax_epochs(cmp.c, cmp.timesteps), "curve": curve} if cmp.algo == "ppo" else {}
             ret, eval_s = score(apply, params)
@@ -541,10 +578,13 @@ def main():
                                     "machine": brax_compat.machine(), "code": code, **trained})
             print(f"seed {seed}: brax {_shown(ret)} (evaluated in {eval_s:.0f} s)", flush=True)
             _write(cmp.out, _summary(cmp, results))
+        return True
 
     lacking = [s for s in range(args.seeds) if "rl_jax" in cmp.trainers and not kept("rl_jax", s)]
     for group in _groups(lacking, args.vmap_seeds):
-        brax_up_to(group[-1])  # the trainers alternate, so that a machine's drift touches both
+        # the trainers alternate, so that a machine's drift touches both
+        if not brax_up_to(group[-1]) or not clock.fits(results["rl_jax"], "rl_jax", len(group)):
+            return
         apply, states, wall, steps, curves = train_ours(cmp.algo, env, cmp.c, cmp.timesteps, group, cmp.ours)
         for seed, state, curve in zip(group, states, curves):
             ret, eval_s = score(apply, state)
@@ -552,11 +592,8 @@ def main():
                                       "seeds_in_program": len(group), "env_steps": steps,
                                       "machine": brax_compat.machine(), "code": code, "curve": curve})
             print(f"seed {seed}: rl_jax {_shown(ret)} ({steps:,} env steps; evaluated in {eval_s:.0f} s)", flush=True)
-            _write(cmp.out, _summary(cmp, results))  # each seed as it is scored: a call cut short keeps those it finished
+            _write(cmp.out, _summary(cmp, results))
     brax_up_to(args.seeds - 1)
-    s = _summary(cmp, results)["across_seeds"]
-    print(f"\n{cmp.algo.upper()} on {cmp.env}, {args.seeds} seeds, {cmp.timesteps:,} env steps each: "
-          + ", ".join(f"{t} {_across(s[t])}" for t in cmp.trainers) + f" (wrote {cmp.out})")
 
 
 if __name__ == "__main__":

@@ -635,6 +635,49 @@ def test_returns_vs_brax_goes_on_from_the_seeds_its_out_holds(tmp_path, monkeypa
     assert trained == [0, 1, 2, 0, 1] and len(json.loads(other.read_text())["runs"]["brax"]) == 2
 
 
+def test_returns_vs_brax_starts_no_run_that_would_end_past_max_seconds(tmp_path, monkeypatch, capsys):
+    """--max-seconds: a run is started only where the longest of its kind timed so far would end
+    in time (a GPU call's last minutes are not spent on a run cut short); a kind never timed is
+    started, and the call ends cleanly with the seeds it finished."""
+    import sys
+    monkeypatch.syspath_prepend(os.path.join(HERE, "..", "benchmarks"))
+    mod = _script("returns_vs_brax")
+    now, trained = [0.0], []
+
+    def fake_brax(algo, env_name, c, timesteps, seed):
+        trained.append(("brax", seed))
+        now[0] += 50.0
+        return (lambda params, obs: obs), None, 50.0, {}
+
+    def fake_ours(algo, env, c, timesteps, seeds, ours):
+        trained.append(("rl_jax", tuple(seeds)))
+        now[0] += 30.0
+        return (lambda params, obs: obs), [None] * len(seeds), 30.0, timesteps, [{} for _ in seeds]
+
+    monkeypatch.setattr(mod, "train_brax", fake_brax)
+    monkeypatch.setattr(mod, "train_ours", fake_ours)
+    monkeypatch.setattr(mod.time, "perf_counter", lambda: now[0])
+    monkeypatch.setattr(mod.evaluation, "evaluate", lambda *a, **k: {"return": [1.0]})
+    out = tmp_path / "r.json"
+
+    def main(*flags):
+        monkeypatch.setattr(sys, "argv", ["returns_vs_brax.py", "--out", str(out), *flags])
+        mod.main()
+        return json.loads(out.read_text()), capsys.readouterr().out
+
+    main("--seeds", "1", "--max-seconds", "10")  # neither timed yet: both start
+    assert trained == [("brax", 0), ("rl_jax", (0,))]
+    kept, said = main("--seeds", "3", "--max-seconds", "40")  # brax's 50 s do not fit: the trainers alternate
+    assert trained == [("brax", 0), ("rl_jax", (0,))] and len(kept["runs"]["rl_jax"]) == 1
+    assert "brax's next run not started (1 seed(s) took up to 50 s, 40 s are left)" in said
+    assert "(1 of 3 seeds)" in said
+    kept, said = main("--seeds", "4", "--max-seconds", "70", "--trainers", "rl_jax")  # 30 s, then 30 s, then 10 left
+    assert trained[2:] == [("rl_jax", (1,)), ("rl_jax", (2,))] and len(kept["runs"]["rl_jax"]) == 3
+    assert "rl_jax's next run not started" in said
+    main("--seeds", "5", "--vmap-seeds", "2", "--max-seconds", "1", "--trainers", "rl_jax")  # 2 to a program: untimed
+    assert trained[4:] == [("rl_jax", (3, 4))]
+
+
 def test_returns_vs_brax_groups_the_seeds_it_lacks_among_themselves(tmp_path, monkeypatch, capsys):
     """A file holds our seeds 0 and 1: ``--seeds 5 --vmap-seeds 3`` trains 2, 3 and 4 in one
     program (grouping all five seeds would train 2 alone, then 3 and 4). On a fresh file brax's
