@@ -61,7 +61,7 @@ def main(argv=None) -> int:
         **meta(),
         "what": args.what or "a newcomer's first command on the task, timed end to end (benchmarks/first_run.py)",
         "command": " ".join(["rl-jax", "train", "--env", args.env, "--out", folder, "--overwrite", "--no-progress", *extra]),
-        "code": commit(),
+        "code": commit(("benchmarks/first_run.py",)),
         "wall_s_whole_command": round(wall, 1),
         "max_rss_mib": round(rss_kib / 1024),
         "first_line": next((line for line in lines if line.startswith("preset ")), None),

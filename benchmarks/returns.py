@@ -37,7 +37,7 @@ import json
 import os
 import sys
 import time
-from typing import Dict, NamedTuple, Optional
+from typing import Dict, NamedTuple, Optional, Tuple
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:0] = [os.path.dirname(HERE), HERE]
@@ -165,49 +165,58 @@ def thin(steps, returns, points: int = CURVE_POINTS):
 TRAINING_CODE = ("rl_jax", "envs", "benchmarks/returns.py", "pyproject.toml")
 
 
-def _git(*a):
+def _git(*a, stdin=None):
     import subprocess
-    return subprocess.run(["git", "-C", os.path.dirname(HERE), *a], capture_output=True, text=True, timeout=30)
+    return subprocess.run(["git", "-C", os.path.dirname(HERE), *a], capture_output=True, text=True, timeout=30,
+                          input=stdin)
 
 
-def commit() -> str:
-    """The checkout's commit; where the code that trains differs from it, "+dirty:" and the
-    digest of that code (:func:`code_digest`), which names the commit it matches even where the
-    checkout's history is stale (the device's copy keeps an older HEAD under a newer tree). ""
-    outside git; the results files, which a long run rewrites, do not count."""
+def commit(extra: Tuple[str, ...] = ()) -> str:
+    """The checkout's commit; where the code that trains (``TRAINING_CODE`` and ``extra``, a
+    script's own modules) differs from it, "+dirty:" and the digest of that code
+    (:func:`code_digest`), which names the commit it matches even where the checkout's history
+    is stale (the device's copy keeps an older HEAD under a newer tree). "" outside git; the
+    results files, which a long run rewrites, do not count."""
     import subprocess
     try:
         head = _git("rev-parse", "--short", "HEAD")
         if head.returncode:
             return ""
-        dirty = _git("status", "--porcelain", "--untracked-files=no", "--", *TRAINING_CODE).stdout.strip()
-        return head.stdout.strip() + (f"+dirty:{code_digest()}" if dirty else "")
+        here = code_digest(extra=extra)
+        return head.stdout.strip() + ("" if here == code_digest("HEAD", extra) else f"+dirty:{here}")
     except (OSError, subprocess.SubprocessError):
         return ""
 
 
-def code_digest(rev: Optional[str] = None) -> str:
+def code_digest(rev: Optional[str] = None, extra: Tuple[str, ...] = ()) -> str:
     """A short hash of the training code: of the files on disk (tracked or not yet added), or of
     commit ``rev``'s; equal where the contents are. ``find_commit`` looks one up in the history."""
     import hashlib
+    paths = (*TRAINING_CODE, *extra)
     if rev is None:
-        paths = _git("ls-files", "--cached", "--others", "--exclude-standard", "--", *TRAINING_CODE).stdout.split()
-        paths = sorted(set(p for p in paths if os.path.isfile(os.path.join(os.path.dirname(HERE), p))))
-        blobs = _git("hash-object", "--", *paths).stdout.split() if paths else []
-        rows = zip(paths, blobs)
+        listed = _git("ls-files", "-z", "--cached", "--others", "--exclude-standard", "--", *paths).stdout
+        names = sorted(set(p for p in listed.split("\0") if p and os.path.isfile(os.path.join(os.path.dirname(HERE), p))))
+        blobs = _git("hash-object", "--stdin-paths", stdin="\n".join(names) + "\n").stdout.split() if names else []
+        if len(blobs) != len(names):
+            raise OSError(f"git hash-object hashed {len(blobs)} of {len(names)} files")
+        rows = zip(names, blobs)
     else:
-        listed = _git("ls-tree", "-r", rev, "--", *TRAINING_CODE).stdout.splitlines()
-        rows = sorted((line.split("\t", 1)[1], line.split()[2]) for line in listed)
+        listed = [e for e in _git("ls-tree", "-r", "-z", rev, "--", *paths).stdout.split("\0") if e]
+        rows = sorted((e.split("\t", 1)[1], e.split()[2]) for e in listed)
     return hashlib.sha1("".join(f"{p} {b}\n" for p, b in rows).encode()).hexdigest()[:12]
 
 
-def find_commit(digest: str, last: int = 200) -> Optional[str]:
-    """The newest of the last ``last`` commits whose training code has ``digest`` (the part of a
-    run's recorded ``commit`` after "+dirty:"), or None."""
+def find_commit(digest: str, extra: Tuple[str, ...] = (), last: int = 200) -> Optional[str]:
+    """The first commit (the oldest of the newest run of the last ``last`` commits) whose
+    training code has ``digest``, the part of a run's recorded ``commit`` after "+dirty:"; None
+    where none has. The commits after it up to the next change of that code hold the same code."""
+    found = None
     for rev in _git("rev-list", f"--max-count={last}", "HEAD").stdout.split():
-        if code_digest(rev) == digest:
-            return rev[:7]
-    return None
+        if code_digest(rev, extra) == digest:
+            found = rev
+        elif found:
+            break
+    return _git("rev-parse", "--short", found).stdout.strip() if found else None
 
 
 def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, max_seconds=None) -> dict:

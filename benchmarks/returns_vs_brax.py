@@ -145,6 +145,9 @@ class Ours(NamedTuple):
     changes: Optional[Dict[str, Any]] = None  # PPO: --ours-set, on top
 
 
+# this comparison's own training code, beside returns.TRAINING_CODE, for the commit a run records
+OWN_CODE = tuple(f"benchmarks/{m}.py" for m in ("returns_vs_brax", "brax_compat", "ppo_vs_brax", "sac_vs_brax"))
+
 def train_ours(algo, env, c, timesteps, seeds, ours: Ours = Ours()):
     """rl_jax's trainer on ``env``, the ``seeds`` vmapped in one program; returns ``(apply(state,
     obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
@@ -531,15 +534,15 @@ def main():
     _train_lacking(cmp, args, results, env, _scorer(env, cmp.c, args.episodes), clock)
     s = _summary(cmp, results)["across_seeds"]
     print(f"\n{cmp.algo.upper()} on {cmp.env}, {cmp.timesteps:,} env steps each: "
-          + ", ".join(f"{t} {_across(s[t])} ({len(results[t])} of {args.seeds} seeds)" for t in cmp.trainers)
+          + ", ".join(f"{t} {_across(s[t])} ({sum(r['seed'] < args.seeds for r in results[t])} of {args.seeds} seeds)" for t in cmp.trainers)
           + f" (wrote {cmp.out})")
 
 
 class _Clock:
-    """``--max-seconds``: a run is started only where the longest run of its kind timed so far
-    (in this call or the file; of ours, at the same seeds to a program) would end in time, so
-    that a call does not spend its last minutes on a run it cannot finish. A kind never timed is
-    started."""
+    """``--max-seconds``: a run is started only where the longest run of its kind timed on this
+    machine so far (in this call or the file; of ours, at the fewest seeds to a program of at
+    least this run's) would end in time, so that a call does not spend its last minutes on a run
+    it cannot finish. A kind never timed is started."""
 
     def __init__(self, limit: Optional[float]):
         self.limit, self.start = limit, time.perf_counter()
@@ -547,12 +550,14 @@ class _Clock:
     def fits(self, rows, trainer: str, seeds_in_program: int = 1) -> bool:
         if self.limit is None:
             return True
-        taken = [r["wall_s"] + (r.get("eval_s") or 0.0) * seeds_in_program for r in rows
-                 if r.get("wall_s") is not None and r.get("seeds_in_program", 1) == seeds_in_program]
+        timed = [r for r in rows if r.get("wall_s") is not None and not r.get("from_file")
+                 and r.get("machine") == brax_compat.machine() and r.get("seeds_in_program", 1) >= seeds_in_program]
+        size = min((r.get("seeds_in_program", 1) for r in timed), default=None)
+        taken = [r["wall_s"] + (r.get("eval_s") or 0.0) * size for r in timed if r.get("seeds_in_program", 1) == size]
         left = self.limit - (time.perf_counter() - self.start)
         if not taken or max(taken) <= left:
             return True
-        print(f"--max-seconds: {trainer}'s next run not started ({seeds_in_program} seed(s) took up to "
+        print(f"--max-seconds: {trainer}'s next run not started ({size} seed(s) to a program took up to "
               f"{max(taken):.0f} s, {left:.0f} s are left)", flush=True)
         return False
 
@@ -560,7 +565,7 @@ class _Clock:
 def _train_lacking(cmp: Comparison, args, results, env, score, clock: _Clock):
     """Trains the seeds ``results`` lacks, the trainers alternating, and writes the file after
     each seed, so that a call cut short keeps those it finished."""
-    code = returns.commit()  # per run: a file's seeds may come from calls at different commits
+    code = returns.commit(OWN_CODE)  # per run: a file's seeds may come from calls at different commits
 
     def kept(trainer, seed):
         return any(r["seed"] == seed for r in results[trainer])

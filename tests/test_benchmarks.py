@@ -425,8 +425,9 @@ def test_multi_device_refuses_bad_arguments_before_starting(capsys):
 
 def test_a_run_names_the_commit_its_training_code_matches(tmp_path, monkeypatch):
     """``commit()`` on a checkout whose training code differs from HEAD records a digest of that
-    code, and ``find_commit`` finds the commit with the same code, the device's case: an old HEAD
-    under a newer tree. Files outside the training code do not count."""
+    code, and ``find_commit`` finds the first commit with the same code, the device's case: an
+    old HEAD under a newer tree, a file added since counting as a change. Files outside the
+    training code do not count, and odd file names hash as on the commit."""
     import subprocess
 
     mod = _script("returns")
@@ -439,22 +440,32 @@ def test_a_run_names_the_commit_its_training_code_matches(tmp_path, monkeypatch)
         subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t", *a], check=True,
                        capture_output=True)
 
-    (repo / "rl_jax" / "a.py").write_text("x = 1\n")
+    def commit(message):
+        git("add", "-A")
+        git("commit", "-q", "-m", message)
+        return mod.commit()
+
+    (repo / "rl_jax" / "a b.py").write_text("x = 1\n")
+    (repo / "rl_jax" / "ü.py").write_text("u = 1\n")
     git("init", "-q")
-    git("add", "-A")
-    git("commit", "-q", "-m", "one")
-    old = mod.commit()
-    assert "+" not in old and mod.code_digest() == mod.code_digest("HEAD")
+    first = commit("one")
+    assert "+" not in first and mod.code_digest() == mod.code_digest("HEAD")
     (repo / "results.json").write_text("{}")  # not training code
-    assert mod.commit() == old
-    (repo / "rl_jax" / "a.py").write_text("x = 2\n")
-    (repo / "rl_jax" / "b.py").write_text("y = 1\n")  # not yet added: counts
-    recorded = mod.commit()
-    head, digest = recorded.split("+dirty:")
-    assert head == old and digest != mod.code_digest("HEAD") and mod.find_commit(digest) is None
-    git("add", "-A")
-    git("commit", "-q", "-m", "two")
-    assert mod.find_commit(digest) == mod.commit() and mod.find_commit(mod.code_digest(old)) == old
+    assert mod.commit() == first
+    second = commit("results only")  # the same training code
+    (repo / "rl_jax" / "b.py").write_text("y = 1\n")  # only a file not yet added: a change
+    head, digest = mod.commit().split("+dirty:")
+    assert head == second and digest != mod.code_digest("HEAD") and mod.find_commit(digest) is None
+    (repo / "rl_jax" / "a b.py").write_text("x = 2\n")
+    digest = mod.commit().split("+dirty:")[1]
+    third = commit("two")
+    (repo / "README").write_text("docs")
+    commit("docs only")
+    assert mod.find_commit(digest) == third  # the first commit with that code, not the newest
+    assert mod.find_commit(mod.code_digest(second)) == first
+    assert mod.commit(("README",)).split("+")[0] == mod.commit() and "+" not in mod.commit(("README",))
+    (repo / "README").write_text("changed")
+    assert "+dirty:" in mod.commit(("README",)) and "+" not in mod.commit()  # a script's own code counts
 
 
 def test_returns_trains_seeds_and_tables_them_beside_the_zoo(tmp_path, capsys):
@@ -669,8 +680,13 @@ def test_returns_vs_brax_starts_no_run_that_would_end_past_max_seconds(tmp_path,
     assert trained == [("brax", 0), ("rl_jax", (0,))]
     kept, said = main("--seeds", "3", "--max-seconds", "40")  # brax's 50 s do not fit: the trainers alternate
     assert trained == [("brax", 0), ("rl_jax", (0,))] and len(kept["runs"]["rl_jax"]) == 1
-    assert "brax's next run not started (1 seed(s) took up to 50 s, 40 s are left)" in said
+    assert "brax's next run not started (1 seed(s) to a program took up to 50 s, 40 s are left)" in said
     assert "(1 of 3 seeds)" in said
+    kept["runs"]["brax"][0]["machine"] = "another box"  # timed on another card: no estimate here
+    out.write_text(json.dumps(kept))
+    kept, _ = main("--seeds", "2", "--max-seconds", "40", "--trainers", "brax")
+    assert trained[2:] == [("brax", 1)] and len(kept["runs"]["brax"]) == 2
+    del trained[2]
     kept, said = main("--seeds", "4", "--max-seconds", "70", "--trainers", "rl_jax")  # 30 s, then 30 s, then 10 left
     assert trained[2:] == [("rl_jax", (1,)), ("rl_jax", (2,))] and len(kept["runs"]["rl_jax"]) == 3
     assert "rl_jax's next run not started" in said
