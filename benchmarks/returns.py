@@ -229,6 +229,7 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
     folder = data_folder(data, task)
     t0 = time.perf_counter()
     row = task_row(task, done, folder, 0.0)
+    loaded = commit()  # the code this process imported, not what a commit made mid-run changed on disk
     while pending := [s for s in range(task.seeds) if s not in done]:
         left = None if max_seconds is None else max_seconds - (time.perf_counter() - t0)
         if left is not None and left <= 0:
@@ -240,9 +241,8 @@ def train_task(task: Task, done: dict, data: str, log, save, chunk_size=None, ma
                                               backend=task.backend))
         result = sweep.run_sweep(spec, folder, log=log, max_seconds=left)
         (conf,) = result.configurations
-        trained_at = commit()
         finished = {s: seed_record(sweep.run_dir(folder, conf.config_id, s), s) for s in chunk}
-        finished = {s: dict(r, commit=trained_at, physics=result.physics) for s, r in finished.items() if r}
+        finished = {s: dict(r, commit=loaded, physics=result.physics) for s, r in finished.items() if r}
         if not finished:
             break  # cut short inside its chunk by max_seconds: the chunk's state is saved in --data
         done.update(finished)
