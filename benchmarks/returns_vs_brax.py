@@ -148,6 +148,7 @@ class Ours(NamedTuple):
 # this comparison's own training code, beside returns.TRAINING_CODE, for the commit a run records
 OWN_CODE = tuple(f"benchmarks/{m}.py" for m in ("returns_vs_brax", "brax_compat", "ppo_vs_brax", "sac_vs_brax"))
 
+
 def train_ours(algo, env, c, timesteps, seeds, ours: Ours = Ours()):
     """rl_jax's trainer on ``env``, the ``seeds`` vmapped in one program; returns ``(apply(state,
     obs) -> action, [each seed's state], wall seconds, env steps, [each seed's training curve])``:
@@ -533,8 +534,9 @@ def main():
     os.makedirs(os.path.dirname(os.path.abspath(cmp.out)), exist_ok=True)
     _train_lacking(cmp, args, results, env, _scorer(env, cmp.c, args.episodes), clock)
     s = _summary(cmp, results)["across_seeds"]
+    done = {t: sum(r["seed"] < args.seeds for r in results[t]) for t in cmp.trainers}
     print(f"\n{cmp.algo.upper()} on {cmp.env}, {cmp.timesteps:,} env steps each: "
-          + ", ".join(f"{t} {_across(s[t])} ({sum(r['seed'] < args.seeds for r in results[t])} of {args.seeds} seeds)" for t in cmp.trainers)
+          + ", ".join(f"{t} {_across(s[t])} ({done[t]} of {args.seeds} seeds)" for t in cmp.trainers)
           + f" (wrote {cmp.out})")
 
 
@@ -550,8 +552,9 @@ class _Clock:
     def fits(self, rows, trainer: str, seeds_in_program: int = 1) -> bool:
         if self.limit is None:
             return True
+        here = brax_compat.machine()
         timed = [r for r in rows if r.get("wall_s") is not None and not r.get("from_file")
-                 and r.get("machine") == brax_compat.machine() and r.get("seeds_in_program", 1) >= seeds_in_program]
+                 and r.get("machine") == here and r.get("seeds_in_program", 1) >= seeds_in_program]
         size = min((r.get("seeds_in_program", 1) for r in timed), default=None)
         taken = [r["wall_s"] + (r.get("eval_s") or 0.0) * size for r in timed if r.get("seeds_in_program", 1) == size]
         left = self.limit - (time.perf_counter() - self.start)
